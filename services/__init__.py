@@ -1,0 +1,1 @@
+"""dlfo services: one thin process per module, started with ``dlfo run <name>``."""

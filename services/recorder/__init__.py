@@ -1,0 +1,1 @@
+"""The recorder service: every ``dlfo/**`` sample into one MCAP file."""

@@ -1,0 +1,124 @@
+"""Typed numpy array fields for pydantic message models.
+
+A message field declared as ``Array(dtype="<f4", shape=(None, 3))`` holds a numpy array of
+exactly that little-endian dtype and shape (``None`` is a free dimension). Validation
+converts lists and other dtypes when the conversion is exact-kind (floats to floats, ints to
+ints), checks the shape, and by default refuses NaN and infinity. Arrays already of the
+right dtype are not copied, so the codec's zero-copy ``numpy.frombuffer`` views survive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import PlainSerializer, PlainValidator, WithJsonSchema
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """Dtype, shape and finiteness contract of one array field.
+
+    Attributes:
+        dtype: numpy dtype string, little-endian (``"<f4"``, ``"<f8"``, ``"<i4"``, ``"|u1"``).
+        shape: expected shape; ``None`` entries are free.
+        allow_nonfinite: whether NaN/inf values are allowed (float dtypes only).
+    """
+
+    dtype: str
+    shape: tuple[int | None, ...]
+    allow_nonfinite: bool = False
+
+    @property
+    def np_dtype(self) -> np.dtype:
+        return np.dtype(self.dtype)
+
+    def check(self, value: Any) -> np.ndarray:
+        """Return ``value`` as an array meeting this spec, or raise ``ValueError``."""
+        if isinstance(value, dict):
+            value = _array_from_jsonable(value)
+        if isinstance(value, (bytes, bytearray, memoryview)) and self.np_dtype == np.uint8:
+            arr = np.frombuffer(value, dtype=np.uint8)
+        else:
+            arr = np.asarray(value)
+        if arr.dtype != self.np_dtype:
+            if arr.size and arr.dtype.kind not in _COMPATIBLE_KINDS[self.np_dtype.kind]:
+                raise ValueError(f"dtype {arr.dtype} cannot hold {self.dtype} data")
+            arr = arr.astype(self.np_dtype)
+        if arr.size == 0 and arr.ndim != len(self.shape):
+            arr = arr.reshape(tuple(0 if d is None else d for d in self.shape))
+        if arr.ndim != len(self.shape):
+            raise ValueError(f"expected {len(self.shape)} dimensions {self.shape_str}, got {arr.shape}")
+        for axis, (want, got) in enumerate(zip(self.shape, arr.shape)):
+            if want is not None and want != got:
+                raise ValueError(f"axis {axis} must have length {want} {self.shape_str}, got {arr.shape}")
+        if (
+            not self.allow_nonfinite
+            and self.np_dtype.kind == "f"
+            and arr.size
+            and not np.isfinite(arr).all()
+        ):
+            raise ValueError("contains NaN or infinity")
+        return arr
+
+    @property
+    def shape_str(self) -> str:
+        return "(" + ", ".join("N" if d is None else str(d) for d in self.shape) + ")"
+
+
+_COMPATIBLE_KINDS = {"f": "fiub", "i": "iub", "u": "ub", "b": "b"}
+
+
+def Array(dtype: str, shape: tuple[int | None, ...], allow_nonfinite: bool = False) -> Any:
+    """An ``Annotated`` numpy array type for a pydantic field (see module docstring)."""
+    spec = ArraySpec(dtype=dtype, shape=shape, allow_nonfinite=allow_nonfinite)
+    schema = {
+        "type": "object",
+        "description": f"numpy array, dtype {dtype}, shape {spec.shape_str}",
+        "properties": {
+            "dtype": {"type": "string", "const": dtype},
+            "shape": {"type": "array", "items": {"type": "integer"}},
+            "data": {"type": "string", "contentEncoding": "base64"},
+        },
+    }
+    return Annotated[
+        np.ndarray,
+        spec,
+        PlainValidator(spec.check),
+        PlainSerializer(_array_to_jsonable, when_used="json"),
+        WithJsonSchema(schema),
+    ]
+
+
+def _array_to_jsonable(arr: np.ndarray) -> dict[str, Any]:
+    import base64
+
+    return {
+        "dtype": arr.dtype.str,
+        "shape": list(arr.shape),
+        "data": base64.b64encode(np.ascontiguousarray(arr).tobytes()).decode("ascii"),
+    }
+
+
+def _array_from_jsonable(obj: dict[str, Any]) -> np.ndarray:
+    """Inverse of the JSON form: ``{"dtype", "shape", "data" (base64)}``."""
+    import base64
+    import binascii
+
+    try:
+        raw = base64.b64decode(obj["data"], validate=True)
+        arr = np.frombuffer(raw, dtype=np.dtype(obj["dtype"]))
+        return arr.reshape([int(d) for d in obj["shape"]])
+    except (KeyError, TypeError, ValueError, binascii.Error) as exc:
+        raise ValueError(f"malformed array object: {exc}") from exc
+
+
+def array_specs(model_cls: type) -> dict[str, ArraySpec]:
+    """The array fields of a pydantic model class, by field name, in declaration order."""
+    specs: dict[str, ArraySpec] = {}
+    for name, field in model_cls.model_fields.items():
+        for meta in field.metadata:
+            if isinstance(meta, ArraySpec):
+                specs[name] = meta
+    return specs

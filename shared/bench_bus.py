@@ -1,0 +1,158 @@
+"""``dlfo bench bus``: codec cost and typed vs raw Zenoh latency across two processes.
+
+A router runs in this process; a second process publishes, alternately in small blocks,
+typed messages through :class:`dlfo.bus.Bus` and raw bytes of the same size through a
+plain zenoh-python publisher with the same QoS. This process receives both; latency is
+receive time minus the send time carried in the message (same host, same clock), so the
+typed figure includes encoding in the publisher and decoding plus validation in the
+subscriber. Ratios compare the two medians measured in the same run.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import socket
+import statistics
+import struct
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from dlfo import codec, topics
+from dlfo.bus import _QOS, Bus
+from dlfo.config import BusSection
+from dlfo.messages import PointCloud, WheelCommand
+
+ROBOT = "bench"
+RAW_CLOUD_KEY = "bench/raw/cloud"
+RAW_CMD_KEY = "bench/raw/cmd"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _cloud(n_points: int, seed: int = 0) -> PointCloud:
+    pts = np.random.default_rng(seed).uniform(-20, 20, size=(n_points, 3)).astype("<f4")
+    return PointCloud(points=pts)
+
+
+def _publisher_process(endpoint: str, n_points: int, rounds: int, block: int, go: Any, done: Any) -> None:
+    bus = Bus(BusSection(robot_id=ROBOT, connect=[endpoint]), "bench_pub", status=False)
+    typed_cloud = bus.publisher(topics.LIDAR_POINTS)
+    typed_cmd = bus.publisher(topics.CMD_WHEELS)
+    raw_cloud = bus.session.declare_publisher(RAW_CLOUD_KEY, **_QOS["sensor"])
+    raw_cmd = bus.session.declare_publisher(RAW_CMD_KEY, **_QOS["command"])
+    cloud = _cloud(n_points)
+    raw_payload = bytearray(len(codec.encode(cloud)))
+    cmd = WheelCommand(left=0.1, right=0.2)
+    raw_cmd_payload = bytearray(len(codec.encode(cmd)))
+    go.wait(30)
+    for _ in range(rounds):
+        for _ in range(block):
+            cloud.stamp_ns = time.time_ns()
+            typed_cloud.put(cloud)
+            time.sleep(0.02)
+            struct.pack_into("<q", raw_payload, 0, time.time_ns())
+            raw_cloud.put(bytes(raw_payload))
+            time.sleep(0.02)
+        for _ in range(block * 4):
+            cmd.stamp_ns = time.time_ns()
+            typed_cmd.put(cmd)
+            time.sleep(0.004)
+            struct.pack_into("<q", raw_cmd_payload, 0, time.time_ns())
+            raw_cmd.put(bytes(raw_cmd_payload))
+            time.sleep(0.004)
+    time.sleep(0.3)
+    done.set()
+    bus.close()
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def _codec_times(n_points: int, repeats: int = 50) -> dict[str, float]:
+    cloud = _cloud(n_points)
+    enc, dec = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        payload = codec.encode(cloud)
+        t1 = time.perf_counter()
+        codec.decode(payload, PointCloud)
+        t2 = time.perf_counter()
+        enc.append((t1 - t0) * 1e3)
+        dec.append((t2 - t1) * 1e3)
+    cmd = WheelCommand(left=0.1, right=0.2)
+    cmd_t = []
+    for _ in range(repeats * 10):
+        t0 = time.perf_counter()
+        codec.decode(codec.encode(cmd), WheelCommand)
+        cmd_t.append((time.perf_counter() - t0) * 1e6)
+    return {
+        "cloud_bytes": len(payload),
+        "cloud_encode_ms": statistics.median(enc),
+        "cloud_decode_ms": statistics.median(dec),
+        "cloud_encode_decode_ms": statistics.median([a + b for a, b in zip(enc, dec)]),
+        "cmd_encode_decode_us": statistics.median(cmd_t),
+    }
+
+
+def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10) -> dict[str, Any]:
+    """Measure; returns one flat dict (see module docstring)."""
+    result: dict[str, Any] = {"n_points": n_points}
+    result.update(_codec_times(n_points))
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    rconf = zenoh.Config()
+    rconf.insert_json5("mode", '"router"')
+    rconf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    rconf.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(rconf)
+    lat: dict[str, list[float]] = {"cloud": [], "cloud_raw": [], "cmd": [], "cmd_raw": []}
+    lock = threading.Lock()
+
+    def note(kind: str, sent_ns: int) -> None:
+        with lock:
+            lat[kind].append((time.time_ns() - sent_ns) / 1e3)
+
+    bus = Bus(BusSection(robot_id=ROBOT, connect=[endpoint]), "bench_sub", status=False)
+    bus.subscribe(topics.LIDAR_POINTS, lambda m: note("cloud", m.stamp_ns))
+    bus.subscribe(topics.CMD_WHEELS, lambda m: note("cmd", m.stamp_ns))
+    raw_handler = lambda kind: (lambda s: note(kind, struct.unpack_from("<q", s.payload.to_bytes(), 0)[0]))  # noqa: E731
+    bus.subscribe_raw(RAW_CLOUD_KEY, raw_handler("cloud_raw"))
+    bus.subscribe_raw(RAW_CMD_KEY, raw_handler("cmd_raw"))
+    ctx = mp.get_context("spawn")
+    go, done = ctx.Event(), ctx.Event()
+    proc = ctx.Process(target=_publisher_process, args=(endpoint, n_points, rounds, block, go, done))
+    proc.start()
+    try:
+        time.sleep(1.5)  # let the publisher's session and declarations reach us
+        go.set()
+        done.wait(120)
+    finally:
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+        bus.close()
+        router.close()
+    # Drop each stream's first samples (connection warm-up).
+    for kind, values in lat.items():
+        del values[: min(3, len(values))]
+        result[f"{kind}_latency_p50_us"] = _pct(values, 50)
+        result[f"{kind}_latency_p99_us"] = _pct(values, 99)
+        result[f"{kind}_received"] = len(values)
+    result["cloud_raw_latency_p50_us"] = result.pop("cloud_raw_latency_p50_us")
+    result["cloud_latency_ratio_vs_raw"] = result["cloud_latency_p50_us"] / result["cloud_raw_latency_p50_us"]
+    result["cmd_latency_ratio_vs_raw"] = result["cmd_latency_p50_us"] / result["cmd_raw_latency_p50_us"]
+    return result
+
+
+if __name__ == "__main__":
+    print(json.dumps(run_bench()))

@@ -1,0 +1,355 @@
+"""Typed publish/subscribe over Zenoh.
+
+A :class:`Bus` is one service's Zenoh session. It publishes and subscribes
+:mod:`dlfo.messages` models on ``dlfo/<robot_id>/<topic>`` with the QoS of the topic's
+delivery class (:mod:`dlfo.topics`), declares the service's liveliness token
+``dlfo/<robot_id>/alive/<service>``, reports bad samples on ``diagnostics`` and publishes
+a periodic :class:`~dlfo.messages.ServiceStatus` with per-topic message rates.
+
+A sample that fails to decode never reaches the callback and never kills the subscriber:
+it is counted, reported (rate-limited) and dropped. An exception raised by the callback
+itself is treated the same way.
+
+Example::
+
+    from dlfo.bus import Bus
+    from dlfo.config import load_config
+    from dlfo import topics, messages
+
+    cfg = load_config()
+    with Bus(cfg.bus, "teleop") as bus:
+        pub = bus.publisher(topics.CMD_WHEELS)
+        pub.put(messages.WheelCommand(left=1.0, right=1.0))
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from collections import defaultdict, deque
+from typing import Any, Callable, Generic, TypeVar
+
+import zenoh
+import zenoh.ext
+
+from dlfo import codec
+from dlfo.config import BusSection
+from dlfo.messages import Diagnostic, Message, ServiceStatus
+from dlfo.topics import DIAGNOSTICS, Topic, status_topic
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
+
+_QOS: dict[str, dict[str, Any]] = {
+    "command": dict(
+        congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True
+    ),
+    "sensor": dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA),
+    "state": dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_HIGH),
+    "event": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA),
+    "artifact": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA_LOW),
+}
+
+
+def zenoh_config(cfg: BusSection, mode: str | None = None) -> zenoh.Config:
+    """Build the Zenoh session config of a service from its bus section.
+
+    Multicast scouting is off: services find each other through their host's router.
+    """
+    conf = zenoh.Config.from_file(str(cfg.zenoh_config)) if cfg.zenoh_config else zenoh.Config()
+    mode = mode or cfg.mode
+    conf.insert_json5("mode", json.dumps(mode))
+    if cfg.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    listen = cfg.listen or (["tcp/127.0.0.1:0"] if mode == "peer" else [])
+    if mode != "client":
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    # The weights publisher's cache orders samples by timestamp, which peers and clients
+    # do not add unless asked to.
+    conf.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
+    return conf
+
+
+class RateMeter:
+    """Counts events per key and reports rates over a sliding window."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self._window = window_s
+        self._times: dict[str, deque[float]] = defaultdict(deque)
+        self._lock = threading.Lock()
+
+    def tick(self, key: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            q = self._times[key]
+            q.append(now)
+            while q and now - q[0] > self._window:
+                q.popleft()
+
+    def rates(self) -> dict[str, float]:
+        now = time.monotonic()
+        out = {}
+        with self._lock:
+            for key, q in self._times.items():
+                while q and now - q[0] > self._window:
+                    q.popleft()
+                out[key] = len(q) / self._window
+        return out
+
+
+class TypedPublisher(Generic[M]):
+    """Publishes one message type on one key, stamping sequence numbers and robot id."""
+
+    def __init__(self, bus: "Bus", topic: Topic, robot_id: str) -> None:
+        self.topic = topic
+        self.key = topic.key(robot_id)
+        self._bus = bus
+        self._robot_id = robot_id
+        self._seq = 0
+        self._lock = threading.Lock()
+        qos = _QOS[topic.delivery]
+        enc = zenoh.Encoding(codec.encoding_for(topic.message))
+        if topic.delivery == "artifact":
+            self._pub = zenoh.ext.declare_advanced_publisher(
+                bus.session,
+                self.key,
+                encoding=enc,
+                cache=zenoh.ext.CacheConfig(max_samples=1),
+                publisher_detection=True,
+                **qos,
+            )
+        else:
+            self._pub = bus.session.declare_publisher(self.key, encoding=enc, **qos)
+
+    def put(self, msg: M) -> M:
+        """Stamp ``seq`` and ``robot_id``, encode and publish; returns the message sent."""
+        if not isinstance(msg, self.topic.message):
+            raise TypeError(f"{self.key} carries {self.topic.message.__name__}, not {type(msg).__name__}")
+        with self._lock:
+            self._seq += 1
+            msg.seq = self._seq
+        msg.robot_id = self._robot_id
+        self._pub.put(codec.encode(msg))
+        self._bus.meter.tick("pub:" + self.topic.name)
+        return msg
+
+    def put_raw(self, payload: bytes) -> None:
+        """Publish already-encoded bytes unchanged (replay)."""
+        self._pub.put(payload)
+        self._bus.meter.tick("pub:" + self.topic.name)
+
+    def undeclare(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:  # noqa: BLE001 - a closed session has undeclared it already
+            pass
+
+
+class TypedSubscriber(Generic[M]):
+    """Delivers decoded messages of one topic to a callback.
+
+    Sensor topics keep only the newest sample (a one-slot ring drained by a worker thread),
+    so a slow consumer always processes the latest cloud; other classes deliver every
+    sample in order on Zenoh's callback thread.
+    """
+
+    def __init__(
+        self,
+        bus: "Bus",
+        topic: Topic,
+        callback: Callable[[M], None],
+        robot_id: str,
+        newest_only: bool | None = None,
+    ) -> None:
+        self.topic = topic
+        self.key = topic.key(robot_id)
+        self.received = 0
+        self.rejected = 0
+        self._bus = bus
+        self._callback = callback
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        newest_only = topic.delivery == "sensor" if newest_only is None else newest_only
+        if topic.delivery == "artifact":
+            self._sub = zenoh.ext.declare_advanced_subscriber(
+                bus.session,
+                self.key,
+                self._on_sample,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                subscriber_detection=True,
+            )
+        elif newest_only:
+            self._sub = bus.session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
+            self._thread = threading.Thread(target=self._drain, name=f"sub:{topic.name}", daemon=True)
+            self._thread.start()
+        else:
+            self._sub = bus.session.declare_subscriber(self.key, self._on_sample)
+
+    def _drain(self) -> None:
+        while not self._stop.is_set():
+            try:
+                sample = self._sub.recv()
+            except Exception:  # noqa: BLE001 - raised when the subscriber is undeclared
+                return
+            self._on_sample(sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), self.topic.message)
+        except codec.DecodeError as exc:
+            self.rejected += 1
+            self._bus.report_bad_sample(str(sample.key_expr), "decode_error", str(exc))
+            return
+        self.received += 1
+        self._bus.meter.tick("sub:" + self.topic.name)
+        try:
+            self._callback(msg)
+        except Exception as exc:  # noqa: BLE001 - one bad message must not stop delivery
+            self.rejected += 1
+            log.exception("handler for %s failed", self.key)
+            self._bus.report_bad_sample(str(sample.key_expr), "handler_error", repr(exc))
+
+    def undeclare(self) -> None:
+        self._stop.set()
+        try:
+            self._sub.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class Bus:
+    """One service's connection to the dlfo bus (see module docstring)."""
+
+    def __init__(
+        self,
+        cfg: BusSection,
+        service: str,
+        *,
+        liveliness: bool = True,
+        status: bool = True,
+        mode: str | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.service = service
+        self.robot_id = cfg.robot_id
+        self.meter = RateMeter()
+        self.counters: dict[str, int] = defaultdict(int)
+        self.info: dict[str, Any] = {}
+        self.state = "running"
+        self._started = time.monotonic()
+        self._last_diag: dict[tuple[str, str], float] = {}
+        self._diag_pending: dict[tuple[str, str], int] = defaultdict(int)
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self.session = zenoh.open(zenoh_config(cfg, mode))
+        self._entities: list[Any] = []
+        self._token = (
+            self.session.liveliness().declare_token(f"dlfo/{self.robot_id}/alive/{service}")
+            if liveliness
+            else None
+        )
+        self._diag_pub = TypedPublisher(self, DIAGNOSTICS, self.robot_id)
+        self._status_thread: threading.Thread | None = None
+        if status:
+            self._status_pub = TypedPublisher(self, status_topic(service), self.robot_id)
+            self._status_thread = threading.Thread(target=self._status_loop, daemon=True, name="status")
+            self._status_thread.start()
+
+    # -- typed entities -------------------------------------------------------------
+    def publisher(self, topic: Topic, robot_id: str | None = None) -> TypedPublisher:
+        pub = TypedPublisher(self, topic, robot_id or self.robot_id)
+        self._entities.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        topic: Topic,
+        callback: Callable[[Any], None],
+        *,
+        robot_id: str | None = None,
+        newest_only: bool | None = None,
+    ) -> TypedSubscriber:
+        sub = TypedSubscriber(self, topic, callback, robot_id or self.robot_id, newest_only)
+        self._entities.append(sub)
+        return sub
+
+    def subscribe_raw(self, keyexpr: str, callback: Callable[[zenoh.Sample], None]) -> Any:
+        """Subscribe to raw samples (the recorder and introspection tools)."""
+        sub = self.session.declare_subscriber(keyexpr, callback)
+        self._entities.append(sub)
+        return sub
+
+    # -- diagnostics ----------------------------------------------------------------
+    def diagnostic(self, code: str, detail: str, *, key: str = "", level: str = "warn") -> None:
+        """Publish a diagnostic, at most one per (key, code) per configured interval."""
+        now = time.monotonic()
+        with self._lock:
+            self.counters[code] += 1
+            ident = (key, code)
+            self._diag_pending[ident] += 1
+            last = self._last_diag.get(ident)
+            if last is not None and now - last < self.cfg.diagnostic_min_interval_s:
+                return
+            self._last_diag[ident] = now
+            count = self._diag_pending.pop(ident)
+        log.warning("%s: %s %s", code, key, detail)
+        if self._closed.is_set():
+            return
+        try:
+            self._diag_pub.put(
+                Diagnostic(level=level, source=self.service, code=code, detail=detail[:2000], key=key, count=count)
+            )
+        except Exception:  # noqa: BLE001 - diagnostics must never raise into callers
+            log.exception("could not publish diagnostic")
+
+    def report_bad_sample(self, key: str, code: str, detail: str) -> None:
+        self.diagnostic(code, detail, key=key)
+
+    # -- status -----------------------------------------------------------------
+    def status_message(self) -> ServiceStatus:
+        with self._lock:
+            counters = dict(self.counters)
+        return ServiceStatus(
+            service=self.service,
+            state=self.state,  # type: ignore[arg-type]
+            pid=os.getpid(),
+            uptime_s=time.monotonic() - self._started,
+            rates_hz=self.meter.rates(),
+            counters=counters,
+            info=dict(self.info),
+        )
+
+    def _status_loop(self) -> None:
+        while not self._closed.wait(self.cfg.status_period_s):
+            try:
+                self._status_pub.put(self.status_message())
+            except Exception:  # noqa: BLE001 - keep reporting through transient errors
+                log.debug("status publish failed", exc_info=True)
+
+    # -- lifetime -------------------------------------------------------------------
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self.session.close()
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,209 @@
+"""Binary codec for :mod:`dlfo.messages`: a validated JSON header plus raw array buffers.
+
+Wire layout of one payload (all integers little-endian)::
+
+    0   4 bytes  magic b"DLFO"
+    4   u16      codec format version (1)
+    6   u16      reserved, 0
+    8   u32      header length H
+    12  H bytes  header, UTF-8 JSON:
+                 {"t": type name, "v": schema version, "f": scalar fields,
+                  "a": [[name, dtype, shape, offset, nbytes], ...]}
+    ... zero padding to an 8-byte boundary, then each array's raw bytes at its offset
+        (offsets from the start of the payload, 8-byte aligned).
+
+Decoding views the arrays with ``numpy.frombuffer`` (no copy; the arrays are read-only)
+and validates every field with the message's pydantic model, so a NaN where NaN is not
+allowed, a wrong shape or a missing field is refused. Every failure raises
+:class:`DecodeError` with a message that names the problem.
+
+The Zenoh encoding of a sample names the type and schema version:
+``application/vnd.dlfo;<Type>@<version>`` (see :func:`encoding_for`).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from typing import Any, TypeVar
+
+import numpy as np
+from pydantic import ValidationError
+
+from dlfo.arrays import array_specs
+from dlfo.messages import MESSAGE_TYPES, Message
+
+MAGIC = b"DLFO"
+FORMAT_VERSION = 1
+MIME = "application/vnd.dlfo"
+_PREFIX = struct.Struct("<4sHHI")  # magic, format, reserved, header length
+_ALIGN = 8
+#: Refuse headers larger than this (a corrupted length field must not allocate gigabytes).
+MAX_HEADER_BYTES = 1 << 20
+
+M = TypeVar("M", bound=Message)
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid dlfo message; the text says what is wrong."""
+
+
+def encoding_for(cls: type[Message]) -> str:
+    """The Zenoh encoding string for a message type, e.g. ``application/vnd.dlfo;Scan@1``."""
+    return f"{MIME};{cls.type_name()}@{cls.schema_version}"
+
+
+def parse_encoding(encoding: str) -> tuple[str, int]:
+    """``"application/vnd.dlfo;Scan@1"`` -> ``("Scan", 1)``; raises :class:`DecodeError`."""
+    mime, _, schema = str(encoding).partition(";")
+    if mime != MIME or "@" not in schema:
+        raise DecodeError(f"encoding {encoding!r} is not a dlfo message encoding")
+    name, _, version = schema.partition("@")
+    try:
+        return name, int(version)
+    except ValueError:
+        raise DecodeError(f"encoding {encoding!r} has a non-integer schema version") from None
+
+
+def _pad(n: int) -> int:
+    return (-n) % _ALIGN
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a message to one ``bytes`` payload (one copy of each array)."""
+    specs = array_specs(type(msg))
+    fields = msg.model_dump(mode="json", exclude=set(specs))
+    arrays = []
+    for name in specs:
+        arr = getattr(msg, name)
+        arrays.append((name, np.ascontiguousarray(arr)))
+    # Offsets depend on the header length, which depends on the offsets' digits: lay the
+    # arrays out after a header sized with placeholder offsets, then fix the real ones.
+    table = [[name, arr.dtype.str, list(arr.shape), 0, arr.nbytes] for name, arr in arrays]
+    header = {"t": type(msg).type_name(), "v": type(msg).schema_version, "f": fields, "a": table}
+    for _ in range(3):
+        hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+        offset = _PREFIX.size + len(hbytes)
+        offset += _pad(offset)
+        changed = False
+        for row in table:
+            if row[3] != offset:
+                row[3], changed = offset, True
+            offset += row[4] + _pad(row[4])
+        if not changed:
+            break
+    hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    parts: list[Any] = [_PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)), hbytes]
+    pos = _PREFIX.size + len(hbytes)
+    for (_, arr), row in zip(arrays, table):
+        parts.append(b"\0" * (row[3] - pos))
+        parts.append(memoryview(arr).cast("B") if arr.size else b"")
+        pos = row[3] + row[4]
+    return b"".join(parts)
+
+
+def peek_type(payload: bytes | memoryview) -> str:
+    """The message type name stored in a payload's header, without validating it."""
+    return _read_header(memoryview(payload))[0]["t"]
+
+
+def _read_header(buf: memoryview) -> tuple[dict[str, Any], int]:
+    if len(buf) < _PREFIX.size:
+        raise DecodeError(f"payload of {len(buf)} bytes is shorter than the {_PREFIX.size}-byte prefix")
+    magic, fmt, _, hlen = _PREFIX.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise DecodeError(f"bad magic {bytes(magic)!r}: not a dlfo payload")
+    if fmt != FORMAT_VERSION:
+        raise DecodeError(f"codec format {fmt} is not supported (this build reads {FORMAT_VERSION})")
+    if hlen > MAX_HEADER_BYTES or _PREFIX.size + hlen > len(buf):
+        raise DecodeError(f"header length {hlen} exceeds the payload ({len(buf)} bytes): truncated")
+    try:
+        header = json.loads(bytes(buf[_PREFIX.size : _PREFIX.size + hlen]))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DecodeError(f"header is not valid JSON: {exc}") from None
+    if not isinstance(header, dict) or not {"t", "v", "f", "a"} <= header.keys():
+        raise DecodeError("header lacks one of the keys t, v, f, a")
+    return header, _PREFIX.size + hlen
+
+
+def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
+    """Parse and validate a payload.
+
+    Args:
+        payload: the bytes of one sample.
+        expected: the message class the caller wants; a payload of another type is refused.
+
+    Raises:
+        DecodeError: truncated, garbage, wrong type or version, inconsistent shapes, or a
+            field that fails validation (NaN where not allowed, out-of-range values).
+    """
+    buf = memoryview(payload)
+    header, data_start = _read_header(buf)
+    name, version = header["t"], header["v"]
+    cls = MESSAGE_TYPES.get(name) if isinstance(name, str) else None
+    if cls is None:
+        raise DecodeError(f"unknown message type {name!r}")
+    if expected is not None and cls is not expected:
+        raise DecodeError(f"expected a {expected.type_name()} message, got {name}")
+    if version != cls.schema_version:
+        raise DecodeError(f"{name} schema version {version} != supported {cls.schema_version}")
+    fields = header["f"]
+    if not isinstance(fields, dict):
+        raise DecodeError("header field 'f' is not an object")
+    specs = array_specs(cls)
+    values = dict(fields)
+    table = header["a"]
+    if not isinstance(table, list) or len(table) != len(specs):
+        raise DecodeError(f"{name} carries {len(specs)} arrays, header lists {table!r:.80}")
+    for row in table:
+        values.update(_view_array(cls, specs, row, buf, data_start))
+    try:
+        return cls.model_validate(values)  # type: ignore[return-value]
+    except ValidationError as exc:
+        raise DecodeError(f"invalid {name}: {_summarise(exc)}") from None
+
+
+def _view_array(cls: type[Message], specs: dict, row: Any, buf: memoryview, data_start: int) -> dict:
+    try:
+        aname, dtype_str, shape, offset, nbytes = row
+        spec = specs[aname]
+        dtype = np.dtype(dtype_str)
+        shape = tuple(int(d) for d in shape)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DecodeError(f"{cls.type_name()}: malformed array entry {row!r:.80} ({exc})") from None
+    if dtype != spec.np_dtype:
+        raise DecodeError(f"{cls.type_name()}.{aname}: dtype {dtype.str}, expected {spec.dtype}")
+    if any(d < 0 for d in shape) or int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != nbytes:
+        raise DecodeError(f"{cls.type_name()}.{aname}: shape {shape} does not match {nbytes} bytes")
+    if not isinstance(offset, int) or offset < data_start or offset + nbytes > len(buf):
+        raise DecodeError(
+            f"{cls.type_name()}.{aname}: bytes [{offset}, {offset}+{nbytes}) lie outside the "
+            f"payload of {len(buf)} bytes: truncated"
+        )
+    arr = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=offset)
+    return {aname: arr.reshape(shape)}
+
+
+def _summarise(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:4]:
+        loc = ".".join(str(p) for p in err["loc"]) or "<root>"
+        parts.append(f"{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def roundtrip_equal(a: Message, b: Message) -> bool:
+    """Field-by-field equality that compares arrays by value, for tests and replay checks."""
+    if type(a) is not type(b):
+        return False
+    for name in type(a).model_fields:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            if not (x.shape == y.shape and x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)):
+                return False
+        elif isinstance(x, Message):
+            if not roundtrip_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True

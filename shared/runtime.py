@@ -1,0 +1,70 @@
+"""The common shape of a dlfo service process.
+
+:func:`run_service` installs SIGINT/SIGTERM handlers that set a stop event, opens the
+service's :class:`~dlfo.bus.Bus`, runs the service body until it returns or the stop event
+is set, and closes the bus. A service module exposes ``main(cfg) -> int`` that calls it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Callable
+
+from dlfo.bus import Bus
+from dlfo.config import DlfoConfig, dump_config
+
+log = logging.getLogger(__name__)
+
+ServiceBody = Callable[[Bus, DlfoConfig, threading.Event], None]
+
+
+def setup_logging(name: str, level: str | None = None) -> None:
+    level = level or os.environ.get("DLFO_LOG", "INFO")
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format=f"%(asctime)s %(levelname).1s {name}: %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (a second signal exits at once)."""
+
+    def handler(signum: int, _frame: object) -> None:
+        if stop.is_set():
+            os._exit(128 + signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def save_effective_config(cfg: DlfoConfig, directory: str | os.PathLike, name: str = "config.yaml") -> Path:
+    """Write the effective configuration next to a run's outputs, for reproducibility."""
+    path = Path(directory) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(dump_config(cfg))
+    return path
+
+
+def run_service(name: str, cfg: DlfoConfig, body: ServiceBody) -> int:
+    """Run one service until it finishes or is told to stop; returns the exit code."""
+    setup_logging(name)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    bus = Bus(cfg.bus, name)
+    log.info("up (pid %d, robot %s)", os.getpid(), cfg.bus.robot_id)
+    try:
+        body(bus, cfg, stop)
+    finally:
+        bus.state = "stopping"
+        bus.close()
+        log.info("stopped")
+    return 0

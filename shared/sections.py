@@ -1,0 +1,109 @@
+"""Configuration sections of the services (see :mod:`dlfo.config` for the root)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class SimSection(_Section):
+    """The simulated robot service."""
+
+    #: ``realtime``: advance with the wall clock; ``lockstep``: one control period per
+    #: received command (deterministic, as fast as the consumers allow).
+    clock: Literal["realtime", "lockstep"] = "realtime"
+    #: In lockstep, also advance after this long without a command [s] (0: never).
+    lockstep_timeout_s: float = Field(default=0.5, ge=0)
+    world: str = "room"
+    control_period_s: float = Field(default=0.05, gt=0)
+    #: No valid command for this long -> zero input and a diagnostic [s].
+    watchdog_s: float = Field(default=0.25, gt=0)
+    #: Publish ``state/truth`` and ``wheels/odom`` every control period.
+    publish_truth: bool = True
+    #: Overrides of the simulated robot's true parameters (see ``dlfo.sim.params``).
+    robot: dict = Field(default_factory=dict)
+    #: Overrides of the LiDAR model (see ``dlfo.sim.params``).
+    lidar: dict = Field(default_factory=dict)
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class CollectSection(_Section):
+    """Excitation and data collection (``dlfo collect``)."""
+
+    trajectories: int = Field(default=8, ge=1)
+    steps: int = Field(default=100, ge=2)
+    dt_s: float = Field(default=0.05, gt=0)
+    excitation: Literal["ou", "chirp", "mixed"] = "mixed"
+    max_speed_mps: float = Field(default=1.2, gt=0)
+    #: Stop driving if no state arrives for this long [s].
+    state_timeout_s: float = Field(default=0.5, gt=0)
+
+
+class IngestSection(_Section):
+    """LiDAR ingest: sources and filtering."""
+
+    source: Literal["bus", "mcap", "folder"] = "bus"
+    path: str = ""
+    pointcloud2_topic: str = "/points"
+    min_range_m: float = Field(default=0.3, ge=0)
+    max_range_m: float = Field(default=30.0, gt=0)
+    voxel_m: float = Field(default=0.1, ge=0)
+    min_points: int = Field(default=200, ge=1)
+    #: Axis-aligned box in the body frame removed as the robot's own body:
+    #: (xmin, ymin, zmin, xmax, ymax, zmax) [m].
+    self_box: tuple[float, float, float, float, float, float] = (-0.3, -0.25, -0.2, 0.3, 0.25, 0.5)
+    #: Sensor -> body translation [m] and roll/pitch/yaw [rad], used when the cloud carries
+    #: no extrinsic of its own (real sensors, files).
+    extrinsic_xyz: tuple[float, float, float] = (0.0, 0.0, 0.30)
+    extrinsic_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class RegistrationSection(_Section):
+    """Scan-to-scan registration and correspondences."""
+
+    method: str = "icp"
+    correspondences: int = Field(default=40, ge=1)
+    min_fitness: float = Field(default=0.3, ge=0, le=1)
+    max_pair_distance_m: float = Field(default=0.1, gt=0)
+
+
+class LearnerSection(_Section):
+    """The learner (online service and ``dlfo train``)."""
+
+    scheme: Literal["rollout", "shooting"] = "shooting"
+    window_steps: int = Field(default=10, ge=2)
+    iterations: int = Field(default=200, ge=1)
+    lr: float = Field(default=0.03, gt=0)
+    residual: Literal["point_to_point", "point_to_plane"] = "point_to_plane"
+    penalty: Literal["squared", "huber", "geman_mcclure"] = "geman_mcclure"
+    penalty_scale_m: float = Field(default=0.02, gt=0)
+    g_l1_weight: float = Field(default=1e-3, ge=0)
+    eval_every: int = Field(default=25, ge=1)
+    checkpoint_dir: str = "out/learner"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+
+
+class ControllerSection(_Section):
+    """The IDA-PBC controller service."""
+
+    rate_hz: float = Field(default=20.0, gt=0)
+    state_source: Literal["truth", "lidar_odom", "estimator"] = "truth"
+    estimator_topic: str = "state/estimate"
+    #: ``nominal``, ``latest`` (take pushes from the learner), or a weights file path.
+    model: str = "latest"
+    variant: Literal["corrected", "paper"] = "corrected"
+    max_state_age_s: float = Field(default=0.2, gt=0)
+    torque_limit_nm: float = Field(default=20.0, gt=0)
+
+
+class DemoSection(_Section):
+    """The end-to-end demo."""
+
+    output_dir: str = "out"
+    run_name: str = ""
+    quick: bool = True

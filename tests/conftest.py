@@ -1,0 +1,100 @@
+"""Shared fixtures: a real Zenoh router process on a free loopback port, and helpers to
+run ``dlfo`` commands as separate processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
+
+
+def dlfo_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "dlfo.cli", *args]
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
+@pytest.fixture
+def router():
+    """A `dlfo router` process; yields its endpoint."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        dlfo_argv("router", "--listen", endpoint),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        wait_port(port)
+        yield endpoint
+    finally:
+        stop_process(proc)
+
+
+@pytest.fixture
+def bus_sets(router):
+    """`--set` overrides that put a process on the test router, with a unique robot id."""
+    robot = "t" + uuid.uuid4().hex[:8]
+    return [f"bus.connect=[{router}]", f"bus.robot_id={robot}", "bus.status_period_s=0.2"]
+
+
+@pytest.fixture
+def bus_cfg(bus_sets):
+    from dlfo.config import load_config
+
+    return load_config(None, bus_sets)
+
+
+def set_args(sets: list[str]) -> list[str]:
+    out: list[str] = []
+    for s in sets:
+        out += ["--set", s]
+    return out
+
+
+def wait_for(predicate, timeout_s: float = 10.0, period_s: float = 0.05, what: str = "condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period_s)
+    raise TimeoutError(f"timed out waiting for {what}")

@@ -1,0 +1,104 @@
+"""Two processes exchange typed messages through a router process."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from dlfo import messages as m
+from dlfo import topics
+from dlfo.bus import Bus
+from tests.conftest import wait_for
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+
+PUBLISHER = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from dlfo.bus import Bus
+    from dlfo.config import load_config
+    from dlfo import messages as m, topics
+    cfg = load_config(None, sys.argv[1:])
+    with Bus(cfg.bus, "pubproc") as bus:
+        pub = bus.publisher(topics.LIDAR_POINTS)
+        cmd = bus.publisher(topics.CMD_WHEELS)
+        time.sleep(0.8)
+        for i in range(40):
+            pub.put(m.PointCloud(points=np.full((1000, 3), i, dtype="<f4"), scan_index=i))
+            if i == 10:
+                bus.session.put(pub.key, b"\\x00garbage bytes on the cloud key")
+                bus.session.put(cmd.key, b"DLFO garbage")
+            cmd.put(m.WheelCommand(left=float(i), right=-float(i)))
+            time.sleep(0.02)
+        time.sleep(0.5)
+    """
+)
+
+
+def test_typed_messages_cross_processes_and_survive_garbage(bus_cfg, bus_sets):
+    clouds, cmds, diags = [], [], []
+    with Bus(bus_cfg.bus, "subproc") as bus:
+        bus.subscribe(topics.LIDAR_POINTS, clouds.append)
+        bus.subscribe(topics.CMD_WHEELS, cmds.append)
+        bus.subscribe(topics.DIAGNOSTICS, diags.append)
+        proc = subprocess.run([sys.executable, "-c", PUBLISHER, *bus_sets], timeout=40, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        wait_for(lambda: len(cmds) >= 40, 5, what="all commands")
+        sub_cloud = bus._entities[0]
+    # Every command arrived in order, typed; clouds after the garbage still arrived.
+    assert [c.left for c in cmds] == [float(i) for i in range(40)]
+    assert all(isinstance(c, m.WheelCommand) and c.robot_id == bus_cfg.bus.robot_id for c in cmds)
+    assert clouds and max(c.scan_index for c in clouds) == 39
+    assert clouds[-1].points.shape == (1000, 3) and float(clouds[-1].points[0, 0]) == 39.0
+    # The garbage was counted and reported, naming the key and the problem.
+    assert sub_cloud.rejected == 1
+    details = " ".join(d.detail + d.key for d in diags)
+    assert "lidar/points" in details and "cmd/wheels" in details and "bad magic" in details
+
+
+def test_weights_reach_a_late_joiner(bus_cfg):
+    blob = np.frombuffer(os.urandom(2_000_000), np.uint8)
+    with Bus(bus_cfg.bus, "learner") as pub_bus:
+        pub = pub_bus.publisher(topics.MODEL_WEIGHTS)
+        pub.put(m.ModelWeights(version=3, sha256=hashlib.sha256(blob).hexdigest(), architecture="x", blob=blob))
+        time.sleep(0.3)
+        got = []
+        with Bus(bus_cfg.bus, "controller") as sub_bus:  # joins after the publication
+            sub_bus.subscribe(topics.MODEL_WEIGHTS, got.append)
+            wait_for(lambda: got, 10, what="cached weights")
+    assert got[0].version == 3 and hashlib.sha256(got[0].blob.tobytes()).hexdigest() == got[0].sha256
+
+
+def test_liveliness_token_disappears_when_a_service_is_killed(bus_cfg, bus_sets):
+    script = "import sys, time\nfrom dlfo.bus import Bus\nfrom dlfo.config import load_config\n" \
+             "b = Bus(load_config(None, sys.argv[1:]).bus, 'victim')\nprint('up', flush=True)\ntime.sleep(60)\n"
+    proc = subprocess.Popen([sys.executable, "-c", script, *bus_sets], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        events: list[str] = []
+        lock = threading.Lock()
+        with Bus(bus_cfg.bus, "watcher", mode="client") as bus:
+            key = f"dlfo/{bus_cfg.bus.robot_id}/alive/victim"
+
+            def on_token(sample):
+                with lock:
+                    events.append(str(sample.kind))
+
+            sub = bus.session.liveliness().declare_subscriber(key, on_token, history=True)
+            wait_for(lambda: any("PUT" in e for e in events), 5, what="token")
+            proc.send_signal(signal.SIGKILL)
+            wait_for(lambda: any("DELETE" in e for e in events), 5, what="token removal")
+            sub.undeclare()
+    finally:
+        proc.kill()
+        proc.wait(5)

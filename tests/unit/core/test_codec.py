@@ -1,0 +1,156 @@
+"""Codec round trips and the refusal of every kind of bad payload."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from dlfo import codec
+from dlfo import messages as m
+
+finite32 = st.floats(-1e6, 1e6, allow_nan=False, width=32)
+
+
+@settings(max_examples=40, deadline=None)
+@given(pts=hnp.arrays("<f4", st.tuples(st.integers(0, 300), st.just(3)), elements=finite32),
+       seq=st.integers(0, 2**40), stamp=st.integers(0, 2**62))
+def test_pointcloud_roundtrip(pts, seq, stamp):
+    msg = m.PointCloud(points=pts, seq=seq, stamp_ns=stamp, intensity=np.ones(len(pts), "<f4"))
+    out = codec.decode(codec.encode(msg), m.PointCloud)
+    assert codec.roundtrip_equal(msg, out)
+    assert out.points.dtype == np.dtype("<f4") and out.points.shape == pts.shape
+
+
+@settings(max_examples=40, deadline=None)
+@given(left=st.floats(-50, 50), right=st.floats(-50, 50), version=st.text(max_size=20))
+def test_command_roundtrip(left, right, version):
+    msg = m.WheelCommand(left=left, right=right, model_version=version)
+    out = codec.decode(codec.encode(msg), m.WheelCommand)
+    assert (out.left, out.right, out.model_version) == (left, right, version)
+
+
+@settings(max_examples=20, deadline=None)
+@given(blob=st.binary(min_size=0, max_size=5000), version=st.integers(0, 1000))
+def test_weights_roundtrip(blob, version):
+    arr = np.frombuffer(blob, np.uint8)
+    msg = m.ModelWeights(version=version, sha256=hashlib.sha256(blob).hexdigest(), architecture="a", blob=arr,
+                         metrics={"loss": 0.5})
+    out = codec.decode(codec.encode(msg))
+    assert bytes(out.blob) == blob and out.metrics == {"loss": 0.5}
+
+
+def test_nested_message_with_arrays_roundtrip():
+    state = m.RobotState(position=[1.0, 2.0, 3.0], orientation=[1.0, 0, 0, 0], linear_velocity=[0.5, 0, 0])
+    ev = m.TrajectoryEvent(event="start", index=3, initial_state=state)
+    out = codec.decode(codec.encode(ev), m.TrajectoryEvent)
+    assert codec.roundtrip_equal(ev, out)
+
+
+def test_every_message_type_has_an_encoding():
+    for cls in m.MESSAGE_TYPES.values():
+        name, version = codec.parse_encoding(codec.encoding_for(cls))
+        assert name == cls.__name__ and version == cls.schema_version
+
+
+def test_decode_is_zero_copy_and_readonly():
+    msg = m.PointCloud(points=np.arange(30, dtype="<f4").reshape(10, 3))
+    payload = codec.encode(msg)
+    out = codec.decode(payload, m.PointCloud)
+    assert not out.points.flags.writeable
+    assert np.shares_memory(out.points, np.frombuffer(payload, np.uint8))
+
+
+def _cloud_payload() -> bytes:
+    return codec.encode(m.PointCloud(points=np.ones((50, 3), "<f4")))
+
+
+def _header(payload: bytes) -> tuple[dict, int]:
+    (hlen,) = struct.unpack_from("<I", payload, 8)
+    return json.loads(payload[12 : 12 + hlen]), 12 + hlen
+
+
+
+@pytest.mark.parametrize("cut", [0, 5, 11, 12, 40, 200, -1, -600])
+def test_truncated_payload_is_refused(cut):
+    payload = _cloud_payload()
+    with pytest.raises(codec.DecodeError, match="shorter|truncated|JSON"):
+        codec.decode(payload[:cut])
+
+
+@pytest.mark.parametrize("garbage", [b"hello world, not a message", bytes(range(256)) * 4, b"DLFO" + b"\xff" * 40])
+def test_garbage_is_refused(garbage):
+    with pytest.raises(codec.DecodeError):
+        codec.decode(garbage)
+
+
+def test_wrong_type_is_refused():
+    payload = codec.encode(m.WheelCommand(left=1, right=1))
+    with pytest.raises(codec.DecodeError, match="expected a PointCloud message, got WheelCommand"):
+        codec.decode(payload, m.PointCloud)
+
+
+def test_nan_in_points_is_refused():
+    payload = bytearray(_cloud_payload())
+    header, _ = _header(bytes(payload))
+    offset = next(row[3] for row in header["a"] if row[0] == "points")
+    struct.pack_into("<f", payload, offset + 4 * 7, float("nan"))
+    with pytest.raises(codec.DecodeError, match="points.*NaN"):
+        codec.decode(bytes(payload), m.PointCloud)
+
+
+def test_nan_in_scalar_command_is_refused():
+    payload = codec.encode(m.WheelCommand(left=1.0, right=2.0))
+    header, _ = _header(payload)
+    text = payload.replace(b'"left":1.0', b'"left":NaN')
+    assert text != payload
+    with pytest.raises(codec.DecodeError, match="left"):
+        codec.decode(text, m.WheelCommand)
+
+
+def test_inconsistent_shape_is_refused():
+    payload = _cloud_payload()
+    header, _ = _header(payload)
+    for row in header["a"]:
+        if row[0] == "points":
+            row[2] = [51, 3]
+    edited = payload.replace(b"[50,3]", b"[51,3]")
+    assert edited != payload
+    with pytest.raises(codec.DecodeError, match="shape"):
+        codec.decode(edited, m.PointCloud)
+
+
+def test_wrong_schema_version_and_unknown_type_are_refused():
+    payload = codec.encode(m.WheelCommand(left=1, right=1))
+    with pytest.raises(codec.DecodeError, match="schema version"):
+        codec.decode(payload.replace(b'"v":1', b'"v":9'))
+    with pytest.raises(codec.DecodeError, match="unknown message type"):
+        codec.decode(payload.replace(b'"t":"WheelCommand"', b'"t":"WheelCommanX"'))
+
+
+def test_wrong_dtype_is_refused():
+    payload = _cloud_payload()
+    edited = payload.replace(b'"points","<f4"', b'"points","<i4"')
+    assert edited != payload
+    with pytest.raises(codec.DecodeError, match="dtype"):
+        codec.decode(edited, m.PointCloud)
+
+
+def test_encoding_parse_errors():
+    with pytest.raises(codec.DecodeError):
+        codec.parse_encoding("application/json")
+    with pytest.raises(codec.DecodeError):
+        codec.parse_encoding("application/vnd.dlfo;Scan@x")
+
+
+def test_message_validation_names_the_field():
+    with pytest.raises(ValueError, match="points"):
+        m.PointCloud(points=np.zeros((4, 2), "<f4"))
+    with pytest.raises(ValueError, match="NaN"):
+        m.RobotState(position=[np.nan, 0, 0], orientation=[1, 0, 0, 0])

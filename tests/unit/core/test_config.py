@@ -1,0 +1,62 @@
+"""The configuration tree: files, overrides, and refusals that name the key."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+import yaml
+
+from dlfo.config import ConfigError, dump_config, load_config
+from tests.conftest import dlfo_argv
+
+
+def test_defaults_validate_and_dump_round_trip(tmp_path):
+    cfg = load_config()
+    path = tmp_path / "c.yaml"
+    path.write_text(dump_config(cfg))
+    assert load_config(path) == cfg
+
+
+def test_file_then_overrides(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({"seed": 7, "learner": {"lr": 0.1}}))
+    cfg = load_config(path, ["learner.lr=0.01", "bus.connect=[tcp/10.1.2.3:7447]"])
+    assert cfg.seed == 7 and cfg.learner.lr == 0.01 and cfg.bus.connect == ["tcp/10.1.2.3:7447"]
+
+
+@pytest.mark.parametrize(
+    "override, fragment",
+    [
+        (["learner.lrr=1"], "unknown key 'learner.lrr'"),
+        (["nosuch.key=1"], "unknown key 'nosuch'"),
+        (["learner.lr=fast"], "'learner.lr'"),
+        (["bus.status_period_s=-1"], "'bus.status_period_s'"),
+        (["learner=3"], "'learner'"),
+        (["no_equals_sign"], "section.key=value"),
+    ],
+)
+def test_bad_keys_and_types_are_named(override, fragment):
+    with pytest.raises(ConfigError) as info:
+        load_config(None, override)
+    assert fragment in str(info.value)
+
+
+def test_bad_file_is_named(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("seed: [unclosed")
+    with pytest.raises(ConfigError, match="bad.yaml"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_cli_config_show_prints_effective_yaml():
+    out = subprocess.run(dlfo_argv("config", "show", "--set", "seed=42"), capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert yaml.safe_load(out.stdout)["seed"] == 42
+
+
+def test_cli_refuses_unknown_key_with_exit_code_2():
+    out = subprocess.run(dlfo_argv("config", "show", "--set", "bus.nope=1"), capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "unknown key 'bus.nope'" in out.stderr
