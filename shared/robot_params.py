@@ -1,7 +1,7 @@
 """Physical constants of the robots dlfo knows about.
 
 Units: SI throughout (m, kg, kg m^2, s, N m). Frames: body frame x forward, y left, z up,
-origin at the centre of the wheel axle on the ground plane projection of the chassis.
+origin at the centre of the wheel axle (one wheel radius above the floor).
 
 The real Clearpath Jackal numbers are those of the DLFO paper (Sec. 5.2): m = 16 kg,
 inertia 0.4 I, wheel radius r = 0.098 m, track w = 0.31 m, wheel inertia eta = 0.0458 kg m^2,

@@ -6,30 +6,41 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
+
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
 class SimSection(_Section):
-    """The simulated robot service."""
+    """The simulated robot service (true parameters: see ``dlfo.sim.params``)."""
 
-    #: ``realtime``: advance with the wall clock; ``lockstep``: one control period per
-    #: received command (deterministic, as fast as the consumers allow).
+    #: ``realtime``: one control period per ``1 / speedup`` wall seconds; ``lockstep``:
+    #: one control period per received command (deterministic for a seed, as fast as the
+    #: controller answers). In lockstep, message stamps are simulation time.
     clock: Literal["realtime", "lockstep"] = "realtime"
-    #: In lockstep, also advance after this long without a command [s] (0: never).
-    lockstep_timeout_s: float = Field(default=0.5, ge=0)
+    speedup: float = Field(default=1.0, gt=0, le=100)
+    #: In lockstep, advance with zero input after this long without a command [s] (0: wait).
+    lockstep_timeout_s: float = Field(default=0.0, ge=0)
     world: str = "room"
-    control_period_s: float = Field(default=0.05, gt=0)
-    #: No valid command for this long -> zero input and a diagnostic [s].
+    world_seed: int = 0
+    #: No valid command for this long -> zero input and a diagnostic [s] (simulated time).
     watchdog_s: float = Field(default=0.25, gt=0)
-    #: Publish ``state/truth`` and ``wheels/odom`` every control period.
-    publish_truth: bool = True
-    #: Overrides of the simulated robot's true parameters (see ``dlfo.sim.params``).
-    robot: dict = Field(default_factory=dict)
-    #: Overrides of the LiDAR model (see ``dlfo.sim.params``).
-    lidar: dict = Field(default_factory=dict)
+    #: Refuse (do not saturate) commands beyond this multiple of the saturation limit.
+    refuse_factor: float = Field(default=3.0, ge=1.0)
+    #: Use the nominal robot (16 kg, wheel damping 0.1: the model a nominal controller
+    #: assumes) instead of the off-nominal default true robot.
+    nominal: bool = False
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    robot: RobotParams = Field(default_factory=RobotParams)
+    input: InputParams = Field(default_factory=InputParams)
+    physics: PhysicsParams = Field(default_factory=PhysicsParams)
+    lidar: LidarParams = Field(default_factory=LidarParams)
+
+    @property
+    def control_period_s(self) -> float:
+        return self.physics.control_period_s
 
 
 class CollectSection(_Section):
@@ -38,8 +49,10 @@ class CollectSection(_Section):
     trajectories: int = Field(default=8, ge=1)
     steps: int = Field(default=100, ge=2)
     dt_s: float = Field(default=0.05, gt=0)
-    excitation: Literal["ou", "chirp", "mixed"] = "mixed"
-    max_speed_mps: float = Field(default=1.2, gt=0)
+    excitation: Literal["ou", "chirp", "steps", "mix"] = "mix"
+    #: Drive a real robot: no simulator resets, speed cap, stop on loss of state.
+    real_robot: bool = False
+    max_speed_mps: float = Field(default=1.5, gt=0)
     #: Stop driving if no state arrives for this long [s].
     state_timeout_s: float = Field(default=0.5, gt=0)
 
