@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dlfo.control.ida_pbc import IdaPbcParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
 
@@ -101,17 +102,34 @@ class LearnerSection(_Section):
     device: Literal["auto", "cpu", "cuda"] = "auto"
 
 
+class ReferenceSection(_Section):
+    """The reference the controller follows until a planner publishes one."""
+
+    kind: Literal["pose", "circle", "lemniscate"] = "pose"
+    goal: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (x [m], y [m], yaw [rad])
+    radius_m: float = Field(default=2.0, gt=0)
+    a_m: float = Field(default=2.0, gt=0)
+    period_s: float = Field(default=20.0, gt=0)
+    center: tuple[float, float] = (0.0, 0.0)
+
+
 class ControllerSection(_Section):
     """The IDA-PBC controller service."""
 
     rate_hz: float = Field(default=20.0, gt=0)
+    #: ``timer``: tick at ``rate_hz`` on the newest state; ``state``: one tick per received
+    #: state (with the lockstep simulator: deterministic closed loop).
+    trigger: Literal["timer", "state"] = "timer"
     state_source: Literal["truth", "lidar_odom", "estimator"] = "truth"
     estimator_topic: str = "state/estimate"
-    #: ``nominal``, ``latest`` (take pushes from the learner), or a weights file path.
+    #: ``nominal``; ``latest`` (nominal until the learner pushes weights, then hot-swap);
+    #: ``oracle`` (the simulator's true parameters); or a path to a model.safetensors file.
     model: str = "latest"
-    variant: Literal["corrected", "paper"] = "corrected"
+    #: Refuse pushed models whose architecture fingerprint differs from this (empty: any).
+    expected_architecture: str = ""
     max_state_age_s: float = Field(default=0.2, gt=0)
-    torque_limit_nm: float = Field(default=20.0, gt=0)
+    law: IdaPbcParams = Field(default_factory=lambda: IdaPbcParams(input_limit=10.0))
+    reference: ReferenceSection = Field(default_factory=ReferenceSection)
 
 
 class DemoSection(_Section):

@@ -9,7 +9,8 @@ Run it::
 Publishes ``lidar/points`` (sensor frame, extrinsic in the message), ``state/truth``
 (world pose, body twist), ``wheels/odom`` and ``sim/clock`` every control period;
 subscribes ``cmd/wheels`` and ``sim/command`` (reset to a pose, switch world, change
-payload). A command that is not finite, in the wrong input mode, or beyond
+payload, pause and resume: a paused simulator ignores commands; reset, set_world
+and resume publish the resulting state at once). A command that is not finite, in the wrong input mode, or beyond
 ``sim.refuse_factor`` times the saturation limit is refused with a diagnostic; no valid
 command for ``sim.watchdog_s`` means zero input and a diagnostic.
 """
@@ -56,6 +57,7 @@ class SimService:
         self.last_cmd: m.WheelCommand | None = None
         self.last_cmd_clock = -np.inf
         self.watchdog_tripped = False
+        self.paused = False
         self.commands: queue.Queue[m.WheelCommand] = queue.Queue(maxsize=64)
         self.control: queue.Queue[m.SimCommand] = queue.Queue()
         self.pub_points = bus.publisher(topics.LIDAR_POINTS)
@@ -123,6 +125,9 @@ class SimService:
                     self.state = self.robot.reset(*c.pose)
                 elif c.action == "set_payload":
                     self._set_payload(c)
+                elif c.action in ("pause", "resume"):
+                    self.paused = c.action == "pause"
+                    self.last_cmd = None
                 log.info("sim command %s done", c.action)
             except (SimError, ValueError) as exc:
                 self.bus.diagnostic("sim_command_failed", f"{c.action}: {exc}", key=topics.SIM_COMMAND.name)
@@ -152,6 +157,8 @@ class SimService:
 
     def step(self, cmd: m.WheelCommand | None) -> None:
         self._apply_control()
+        if self.paused:
+            return
         u = self._input(cmd)
         try:
             self.state = self.robot.step(u)

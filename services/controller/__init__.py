@@ -1,0 +1,1 @@
+"""The IDA-PBC controller service."""
