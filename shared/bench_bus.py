@@ -104,7 +104,7 @@ def _codec_times(n_points: int, repeats: int = 50) -> dict[str, float]:
     }
 
 
-def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10) -> dict[str, Any]:
+def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10, newest_only: bool = True) -> dict[str, Any]:
     """Measure; returns one flat dict (see module docstring)."""
     result: dict[str, Any] = {"n_points": n_points}
     result.update(_codec_times(n_points))
@@ -123,7 +123,7 @@ def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10) -> dict
             lat[kind].append((time.time_ns() - sent_ns) / 1e3)
 
     bus = Bus(BusSection(robot_id=ROBOT, connect=[endpoint]), "bench_sub", status=False)
-    bus.subscribe(topics.LIDAR_POINTS, lambda m: note("cloud", m.stamp_ns))
+    bus.subscribe(topics.LIDAR_POINTS, lambda m: note("cloud", m.stamp_ns), newest_only=newest_only)
     bus.subscribe(topics.CMD_WHEELS, lambda m: note("cmd", m.stamp_ns))
     raw_handler = lambda kind: (lambda s: note(kind, struct.unpack_from("<q", s.payload.to_bytes(), 0)[0]))  # noqa: E731
     bus.subscribe_raw(RAW_CLOUD_KEY, raw_handler("cloud_raw"))

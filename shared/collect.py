@@ -94,9 +94,11 @@ class Collector:
         n, dt = excitation.n_steps, excitation.dt_s
         self.events.put(m.TrajectoryEvent(event="start", index=index, steps=n, dt_s=dt, initial_state=x0))
         mode = self.cfg.sim.input.mode
+        st = x0
         for k in range(n):
             u = excitation.command(k, self.wheels)
-            self.cmd.put(m.WheelCommand(mode=mode, left=float(u[0]), right=float(u[1])))
+            # Stamped with the state it answers: the command active from that instant on.
+            self.cmd.put(m.WheelCommand(stamp_ns=st.stamp_ns, mode=mode, left=float(u[0]), right=float(u[1])))
             st = self._next_state(self.cc.state_timeout_s)
             if self.cc.real_robot and np.linalg.norm(st.linear_velocity[:2]) > self.cc.max_speed_mps:
                 self.stop_robot()

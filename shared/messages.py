@@ -55,7 +55,8 @@ class PointCloud(Message):
     """A raw LiDAR sweep in the sensor frame (``lidar/points``)."""
 
     frame_id: str = "lidar"
-    points: Array("<f4", (None, 3))  # (N, 3) [m], sensor frame
+    #: (N, 3) [m], sensor frame; NaN rows (no return) are allowed, as in organised clouds.
+    points: Array("<f4", (None, 3), allow_nonfinite=True)
     intensity: Array("<f4", (None,)) = Field(default_factory=lambda: np.zeros(0, "<f4"))
     extrinsic: Array("<f8", (4, 4)) = Field(default_factory=_eye4)  # sensor -> body
     scan_index: int = Field(default=0, ge=0)

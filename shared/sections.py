@@ -7,6 +7,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.ida_pbc import IdaPbcParams
+from dlfo.registration.correspondences import CorrespondenceParams
+from dlfo.registration.register import RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
 
@@ -64,6 +66,12 @@ class IngestSection(_Section):
     source: Literal["bus", "mcap", "folder"] = "bus"
     path: str = ""
     pointcloud2_topic: str = "/points"
+    #: Process every cloud instead of only the newest (data collection, lockstep clock).
+    lossless: bool = False
+    #: Replay speed of file sources (1: recorded timing).
+    speed: float = Field(default=1.0, gt=0)
+    #: Rate assumed for a folder whose file names carry no timestamps [Hz].
+    folder_rate_hz: float = Field(default=10.0, gt=0)
     min_range_m: float = Field(default=0.3, ge=0)
     max_range_m: float = Field(default=30.0, gt=0)
     voxel_m: float = Field(default=0.1, ge=0)
@@ -78,12 +86,17 @@ class IngestSection(_Section):
 
 
 class RegistrationSection(_Section):
-    """Scan-to-scan registration and correspondences."""
+    """Scan-to-scan registration, correspondences and LiDAR odometry."""
 
     method: str = "icp"
+    #: M, correspondences per scan pair (the paper: 40).
     correspondences: int = Field(default=40, ge=1)
-    min_fitness: float = Field(default=0.3, ge=0, le=1)
-    max_pair_distance_m: float = Field(default=0.1, gt=0)
+    #: Scans waiting for registration beyond this are dropped (and counted).
+    queue_size: int = Field(default=8, ge=1)
+    #: Register every scan, however far behind (data collection with a lockstep clock).
+    lossless: bool = False
+    params: RegistrationParams = Field(default_factory=RegistrationParams)
+    pairing: CorrespondenceParams = Field(default_factory=CorrespondenceParams)
 
 
 class LearnerSection(_Section):

@@ -97,12 +97,19 @@ def test_wrong_type_is_refused():
 
 
 def test_nan_in_points_is_refused():
-    payload = bytearray(_cloud_payload())
+    payload = bytearray(codec.encode(m.Scan(points=np.ones((50, 3), "<f4"))))
     header, _ = _header(bytes(payload))
     offset = next(row[3] for row in header["a"] if row[0] == "points")
     struct.pack_into("<f", payload, offset + 4 * 7, float("nan"))
     with pytest.raises(codec.DecodeError, match="points.*NaN"):
-        codec.decode(bytes(payload), m.PointCloud)
+        codec.decode(bytes(payload), m.Scan)
+
+
+def test_raw_clouds_may_carry_nan_rows():
+    pts = np.ones((5, 3), "<f4")
+    pts[2] = np.nan
+    out = codec.decode(codec.encode(m.PointCloud(points=pts)), m.PointCloud)
+    assert np.isnan(out.points[2]).all() and np.isfinite(out.points[[0, 1, 3, 4]]).all()
 
 
 def test_nan_in_scalar_command_is_refused():

@@ -1,0 +1,1 @@
+"""LiDAR ingest service."""

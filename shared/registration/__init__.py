@@ -1,0 +1,115 @@
+"""LiDAR ingest and scan-to-scan registration, free of transport and global config.
+
+Pipeline (DLFO paper Sec. 3.2 and 5.1): a sensor-frame sweep is filtered into the body frame
+(:mod:`~dlfo.registration.filtering`, or decoded first from ROS 2 ``PointCloud2`` by
+:mod:`~dlfo.registration.pointcloud2`), registered against the previous scan
+(:mod:`~dlfo.registration.register`: ``T_n_next`` maps body(n+1) into body(n)), turned into
+M random point correspondences for the observation-space loss
+(:mod:`~dlfo.registration.correspondences`) and composed into LiDAR odometry
+(:mod:`~dlfo.registration.odometry`).
+
+Example::
+
+    import numpy as np
+    from dlfo.registration import (
+        FilterParams, LidarOdometry, Registrar, RegistrationParams, preprocess_scan,
+        sample_correspondences,
+    )
+
+    params = RegistrationParams(sensor_origin_m=tuple(T_body_sensor[:3, 3]))
+    reg, odo, rng = Registrar("icp", params), LidarOdometry(), np.random.default_rng(0)
+    for points_sensor in sweeps:                     # (N, 3) sensor frame, NaN allowed
+        body = preprocess_scan(points_sensor, T_body_sensor, FilterParams())
+        scan_n = reg.previous
+        result = reg.push(body)                      # None for the first scan
+        if result is not None:
+            pairs = sample_correspondences(scan_n, reg.previous, result, 64, rng)
+            step = odo.update(result.T_n_next, dt=0.05, measured=result.ok)
+"""
+
+from dlfo.registration.correspondences import (
+    CorrespondenceParams,
+    CorrespondenceQuality,
+    Correspondences,
+    fit_rigid_transform,
+    implied_transform,
+    sample_correspondences,
+)
+from dlfo.registration.errors import (
+    EmptyCloudError,
+    InvalidCloudError,
+    InvalidTransformError,
+    MissingDependencyError,
+    PointCloud2Error,
+    RegistrationError,
+    TooFewPointsError,
+    UnknownMethodError,
+)
+from dlfo.registration.filtering import (
+    FilterParams,
+    crop_box,
+    crop_range,
+    drop_nonfinite,
+    preprocess_scan,
+    transform_points,
+    voxel_downsample,
+)
+from dlfo.registration.odometry import LidarOdometry, OdometryStep, body_twist
+from dlfo.registration.pointcloud2 import DecodedCloud, decode_pointcloud2
+from dlfo.registration.register import (
+    DEFAULT_METHOD,
+    REGISTRATION_METHODS,
+    PreparedScan,
+    Registrar,
+    RegistrationParams,
+    RegistrationQuality,
+    RegistrationResult,
+    get_method,
+    gicp_available,
+    method_available,
+    prepare_scan,
+    register_method,
+    register_scans,
+)
+
+__all__ = [
+    "DEFAULT_METHOD",
+    "REGISTRATION_METHODS",
+    "CorrespondenceParams",
+    "CorrespondenceQuality",
+    "Correspondences",
+    "DecodedCloud",
+    "EmptyCloudError",
+    "FilterParams",
+    "InvalidCloudError",
+    "InvalidTransformError",
+    "LidarOdometry",
+    "MissingDependencyError",
+    "OdometryStep",
+    "PointCloud2Error",
+    "PreparedScan",
+    "Registrar",
+    "RegistrationError",
+    "RegistrationParams",
+    "RegistrationQuality",
+    "RegistrationResult",
+    "TooFewPointsError",
+    "UnknownMethodError",
+    "body_twist",
+    "crop_box",
+    "crop_range",
+    "decode_pointcloud2",
+    "drop_nonfinite",
+    "fit_rigid_transform",
+    "get_method",
+    "gicp_available",
+    "method_available",
+    "implied_transform",
+    "prepare_scan",
+    "preprocess_scan",
+    "register_method",
+    "register_scans",
+    "sample_correspondences",
+    "transform_points",
+    "voxel_downsample",
+]

@@ -1,0 +1,33 @@
+"""The benchmark runs and returns one flat dict with the headline keys."""
+
+from __future__ import annotations
+
+import math
+
+from dlfo.registration.bench import run_bench
+from dlfo.registration.register import DEFAULT_METHOD
+
+HEADLINE = (
+    "pair_ms_p50",
+    "pair_ms_p99",
+    "trans_err_cm_p95",
+    "rot_err_deg_p95",
+    "corr_inlier_ratio",
+    "corr_speed_bias_pct",
+    "fgr_pair_ms_p50",
+)
+
+
+def test_run_bench_small():
+    res = run_bench(
+        n_drives=1,
+        steps_per_drive=2,
+        methods=(DEFAULT_METHOD, "fgr"),
+        m_corr=64,
+        include_kiss_icp=False,
+    )
+    for k in HEADLINE:
+        assert k in res and isinstance(res[k], float) and math.isfinite(res[k]), k
+    assert all(isinstance(v, (int, float, str)) for v in res.values())
+    assert res["trans_err_cm_p95"] < 1.0 and res["corr_inlier_ratio"] > 0.9
+    assert res[f"{DEFAULT_METHOD}_32x1024_pairs"] == 2
