@@ -105,14 +105,17 @@ class RateMeter:
 class TypedPublisher(Generic[M]):
     """Publishes one message type on one key, stamping sequence numbers and robot id."""
 
-    def __init__(self, bus: "Bus", topic: Topic, robot_id: str) -> None:
+    def __init__(self, bus: "Bus", topic: Topic, robot_id: str, lossless: bool = False) -> None:
         self.topic = topic
         self.key = topic.key(robot_id)
         self._bus = bus
         self._robot_id = robot_id
         self._seq = 0
         self._lock = threading.Lock()
-        qos = _QOS[topic.delivery]
+        qos = dict(_QOS[topic.delivery])
+        if lossless:
+            # Data collection: wait for slow subscribers instead of dropping their samples.
+            qos["congestion_control"] = zenoh.CongestionControl.BLOCK
         enc = zenoh.Encoding(codec.encoding_for(topic.message))
         if topic.delivery == "artifact":
             self._pub = zenoh.ext.declare_advanced_publisher(
@@ -261,8 +264,9 @@ class Bus:
             self._status_thread.start()
 
     # -- typed entities -------------------------------------------------------------
-    def publisher(self, topic: Topic, robot_id: str | None = None) -> TypedPublisher:
-        pub = TypedPublisher(self, topic, robot_id or self.robot_id)
+    def publisher(self, topic: Topic, robot_id: str | None = None, *, lossless: bool = False) -> TypedPublisher:
+        """A typed publisher; ``lossless`` makes DROP classes BLOCK (no sample dropped)."""
+        pub = TypedPublisher(self, topic, robot_id or self.robot_id, lossless)
         self._entities.append(pub)
         return pub
 

@@ -58,7 +58,7 @@ class Ingest:
         self.bus, self.cfg = bus, cfg
         self.params = filter_params(cfg)
         self.extrinsic = configured_extrinsic(cfg)
-        self.pub = bus.publisher(topics.LIDAR_SCAN)
+        self.pub = bus.publisher(topics.LIDAR_SCAN, lossless=cfg.lidar_ingest.lossless)
         self.published = 0
 
     def process(self, points: np.ndarray, stamp_ns: int, source_seq: int, extrinsic: np.ndarray | None) -> bool:

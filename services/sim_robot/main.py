@@ -60,9 +60,10 @@ class SimService:
         self.paused = False
         self.commands: queue.Queue[m.WheelCommand] = queue.Queue(maxsize=64)
         self.control: queue.Queue[m.SimCommand] = queue.Queue()
-        self.pub_points = bus.publisher(topics.LIDAR_POINTS)
-        self.pub_truth = bus.publisher(topics.STATE_TRUTH)
-        self.pub_odom = bus.publisher(topics.WHEELS_ODOM)
+        lossless = self.sc.clock == "lockstep"  # nothing is late in lockstep: drop nothing
+        self.pub_points = bus.publisher(topics.LIDAR_POINTS, lossless=lossless)
+        self.pub_truth = bus.publisher(topics.STATE_TRUTH, lossless=lossless)
+        self.pub_odom = bus.publisher(topics.WHEELS_ODOM, lossless=lossless)
         self.pub_clock = bus.publisher(topics.SIM_CLOCK)
         bus.subscribe(topics.CMD_WHEELS, self._on_command)
         bus.subscribe(topics.SIM_COMMAND, self.control.put)

@@ -1,0 +1,274 @@
+"""Training data from the bus or from recordings: trajectories of correspondences.
+
+A data set is D trajectories of N control intervals at a fixed ``dt`` (DLFO paper,
+Problem 1). For interval n of trajectory d it holds the wheel input u held over the
+interval, up to M correspondences (y_n, y_n+1) with target normals, a validity mask (a
+missing or failed registration leaves the whole interval masked, never zero-filled), the
+initial state x0, and, in simulation, the true states for evaluation.
+
+Where the trajectories come from:
+
+- ``collect/events`` (``dlfo collect``): each start event carries x0 and the length;
+- otherwise contiguous runs of scans (gaps over 2.5 dt split them), x0 = rest at the
+  identity pose, as for a real robot that starts each run standing still.
+
+Where the correspondences come from: recorded ``registration/pairs``; or, for a
+recording of raw clouds only (``lidar/points``, or ROS 2 ``sensor_msgs/msg/PointCloud2``
+with topics mapped in config), registration is run offline with the same core the
+service uses.
+
+State vectors are (18,): p (3) [m], R (9, row-major, body to world), v (3) [m/s],
+omega (3) [rad/s], as in :mod:`dlfo.model`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from dlfo import codec
+from dlfo import messages as m
+from dlfo.geometry import quat_to_matrix
+
+log = logging.getLogger(__name__)
+
+#: Scans closer in time than this fraction of dt are the same sample.
+STAMP_TOLERANCE = 0.25
+
+
+def state_vector(s: m.RobotState) -> np.ndarray:
+    """(18,) state of a RobotState message."""
+    R = quat_to_matrix(s.orientation)
+    return np.concatenate([s.position, R.reshape(9), s.linear_velocity, s.angular_velocity])
+
+
+def rest_state() -> np.ndarray:
+    """(18,) identity pose, zero twist."""
+    return np.concatenate([np.zeros(3), np.eye(3).reshape(9), np.zeros(6)])
+
+
+@dataclass
+class TrajectorySet:
+    """Arrays of a data set (numpy; see :meth:`to_training_data` for the model's type).
+
+    Shapes: u (D, N, 2); src, tgt, normals (D, N, M, 3); mask (D, N, M) bool;
+    x0 (D, 18); states (D, N + 1, 18) or None; stamps (D, N + 1) int64 [ns].
+    """
+
+    u: np.ndarray
+    src: np.ndarray
+    tgt: np.ndarray
+    normals: np.ndarray
+    mask: np.ndarray
+    x0: np.ndarray
+    dt: float
+    stamps: np.ndarray
+    states: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.src.shape[:3])  # type: ignore[return-value]
+
+    def split(self, held_out: int) -> tuple["TrajectorySet", "TrajectorySet"]:
+        """(training, held-out): the last ``held_out`` trajectories are held out."""
+        if not 0 < held_out < self.u.shape[0]:
+            raise ValueError(f"cannot hold out {held_out} of {self.u.shape[0]} trajectories")
+        k = self.u.shape[0] - held_out
+
+        def part(sl: slice) -> TrajectorySet:
+            return TrajectorySet(
+                u=self.u[sl], src=self.src[sl], tgt=self.tgt[sl], normals=self.normals[sl],
+                mask=self.mask[sl], x0=self.x0[sl], dt=self.dt, stamps=self.stamps[sl],
+                states=None if self.states is None else self.states[sl], info=dict(self.info),
+            )
+
+        return part(slice(0, k)), part(slice(k, None))
+
+    def to_training_data(self, dtype: str = "float32"):  # type: ignore[no-untyped-def]
+        """The model's :class:`dlfo.model.CorrespondenceData` (torch tensors)."""
+        import torch
+
+        from dlfo.model import CorrespondenceData
+
+        t = getattr(torch, dtype)
+        return CorrespondenceData(
+            u=torch.as_tensor(self.u, dtype=t), src=torch.as_tensor(self.src, dtype=t),
+            tgt=torch.as_tensor(self.tgt, dtype=t), dt=self.dt, mask=torch.as_tensor(self.mask),
+            normals=torch.as_tensor(self.normals, dtype=t), x0=torch.as_tensor(self.x0, dtype=t),
+            states=None if self.states is None else torch.as_tensor(self.states, dtype=t),
+        )
+
+
+class Recording:
+    """Decoded dlfo messages of one robot, grouped by topic, sorted by stamp."""
+
+    def __init__(self) -> None:
+        self.events: list[m.TrajectoryEvent] = []
+        self.pairs: list[m.Correspondences] = []
+        self.commands: list[m.WheelCommand] = []
+        self.truth: list[m.RobotState] = []
+        self.clouds: list[m.PointCloud] = []
+        self.skipped = 0
+
+    def add(self, topic: str, payload: bytes) -> None:
+        wanted = {"collect/events": self.events, "registration/pairs": self.pairs, "cmd/wheels": self.commands,
+                  "state/truth": self.truth, "lidar/points": self.clouds}
+        target = wanted.get(topic)
+        if target is None:
+            return
+        try:
+            target.append(codec.decode(payload))
+        except codec.DecodeError:
+            self.skipped += 1
+
+    def sort(self) -> None:
+        for lst in (self.events, self.pairs, self.commands, self.truth, self.clouds):
+            lst.sort(key=lambda x: (x.stamp_ns, x.seq))
+
+    @classmethod
+    def from_mcap(cls, paths: Iterable[str | Path], robot_id: str | None = None) -> "Recording":
+        from dlfo.mcaplog import iter_samples
+
+        rec = cls()
+        for path in paths:
+            for s in iter_samples(path):
+                parts = s.key.split("/", 2)
+                if len(parts) < 3 or (robot_id and parts[1] != robot_id):
+                    continue
+                rec.add(parts[2], s.payload)
+        rec.sort()
+        return rec
+
+
+def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
+    """(start stamp, N, x0) per trajectory."""
+    starts = [e for e in rec.events if e.event == "start"]
+    if starts:
+        out = []
+        for e in starts:
+            x0 = state_vector(e.initial_state) if e.initial_state is not None else rest_state()
+            stamp = e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns
+            out.append((stamp, e.steps, x0))
+        return out
+    stamps = sorted({p.scan_stamps_ns[0] for p in rec.pairs} | {p.scan_stamps_ns[1] for p in rec.pairs})
+    stamps = stamps or [c.stamp_ns for c in rec.clouds]
+    out, run = [], [stamps[0]] if stamps else []
+    for s in stamps[1:]:
+        if (s - run[-1]) / 1e9 > 2.5 * dt:
+            if len(run) > 2:
+                out.append((run[0], len(run) - 1, rest_state()))
+            run = [s]
+        else:
+            run.append(s)
+    if len(run) > 2:
+        out.append((run[0], len(run) - 1, rest_state()))
+    return out
+
+
+def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | None = None) -> TrajectorySet:
+    """Arrange a recording into a :class:`TrajectorySet` (see module docstring).
+
+    Trajectories are cut to a common N: ``steps``, or the shortest trajectory.
+    """
+    if not rec.pairs and rec.clouds:
+        rec.pairs = register_offline(rec.clouds, m_corr=m_corr)
+    segs = _segments(rec, dt)
+    if not segs:
+        raise ValueError("the recording holds no trajectory (no collect events, pairs or clouds)")
+    n = steps or min(s[1] for s in segs)
+    segs = [s for s in segs if s[1] >= n]
+    D = len(segs)
+    u = np.zeros((D, n, 2))
+    src = np.zeros((D, n, m_corr, 3), np.float32)
+    tgt = np.zeros_like(src)
+    normals = np.zeros_like(src)
+    mask = np.zeros((D, n, m_corr), bool)
+    x0 = np.stack([s[2] for s in segs])
+    stamps = np.zeros((D, n + 1), np.int64)
+    states = np.zeros((D, n + 1, 18)) if rec.truth else None
+    pair_by_start = {p.scan_stamps_ns[0]: p for p in rec.pairs}
+    pair_starts = np.array(sorted(pair_by_start), dtype=np.int64)
+    cmd_stamps = np.array([c.stamp_ns for c in rec.commands], dtype=np.int64)
+    truth_stamps = np.array([s.stamp_ns for s in rec.truth], dtype=np.int64)
+    tol = int(STAMP_TOLERANCE * dt * 1e9)
+    for d, (t0, _, _) in enumerate(segs):
+        for k in range(n + 1):
+            t = t0 + int(round(k * dt * 1e9))
+            stamps[d, k] = t
+            if states is not None:
+                j = _nearest(truth_stamps, t, tol)
+                states[d, k] = state_vector(rec.truth[j]) if j is not None else np.nan
+            if k == n:
+                break
+            j = _nearest(pair_starts, t, tol)
+            if j is not None:
+                p = pair_by_start[int(pair_starts[j])]
+                c = min(p.count, m_corr)
+                ok = p.quality != "poor" and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt
+                if ok and c:
+                    src[d, k, :c], tgt[d, k, :c] = p.src[:c], p.dst[:c]
+                    if p.dst_normals.shape[0] >= c:
+                        normals[d, k, :c] = p.dst_normals[:c]
+                    mask[d, k, :c] = True
+            i = np.searchsorted(cmd_stamps, t + tol, side="right") - 1
+            if i >= 0:
+                u[d, k] = rec.commands[i].as_array()
+    if states is not None and np.isnan(states).any():
+        states = None
+    info = {"trajectories": D, "steps": n, "pairs_used": int(mask.any(-1).sum()),
+            "intervals": D * n, "correspondences": int(mask.sum())}
+    log.info("data set: %(trajectories)d trajectories x %(steps)d steps, %(pairs_used)d/%(intervals)d intervals with pairs", info)
+    return TrajectorySet(u=u, src=src, tgt=tgt, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
+                         states=states, info=info)
+
+
+def _nearest(sorted_stamps: np.ndarray, t: int, tol: int) -> int | None:
+    if sorted_stamps.size == 0:
+        return None
+    i = int(np.searchsorted(sorted_stamps, t))
+    best = None
+    for j in (i - 1, i):
+        if 0 <= j < sorted_stamps.size and abs(int(sorted_stamps[j]) - t) <= tol:
+            if best is None or abs(int(sorted_stamps[j]) - t) < abs(int(sorted_stamps[best]) - t):
+                best = j
+    return best
+
+
+def register_offline(clouds: list[m.PointCloud], *, m_corr: int, method: str = "icp",
+                     seed: int = 0, filter_kwargs: dict | None = None) -> list[m.Correspondences]:
+    """Run ingest filtering + registration + correspondence sampling over recorded clouds."""
+    from dlfo.registration.correspondences import sample_correspondences
+    from dlfo.registration.errors import RegistrationError
+    from dlfo.registration.filtering import FilterParams, preprocess_scan
+    from dlfo.registration.register import Registrar, RegistrationParams
+
+    fp = FilterParams(**(filter_kwargs or {"min_range_m": 0.3, "max_range_m": 30.0, "voxel_size_m": 0.1,
+                                           "body_box_min": (-0.3, -0.25, -0.2), "body_box_max": (0.3, 0.25, 0.5)}))
+    rng = np.random.default_rng(seed)
+    out: list[m.Correspondences] = []
+    reg: Registrar | None = None
+    prev_stamp = None
+    for cloud in clouds:
+        if reg is None:
+            reg = Registrar(method, RegistrationParams(sensor_origin_m=tuple(cloud.extrinsic[:3, 3])))
+        try:
+            pts = preprocess_scan(cloud.points, cloud.extrinsic, fp)
+            prepared = reg.prepare(pts)
+        except RegistrationError:
+            reg.reset()
+            prev_stamp = None
+            continue
+        scan_prev = reg.previous
+        res = reg.push(prepared)
+        if res is not None and res.ok and scan_prev is not None and prev_stamp is not None:
+            c = sample_correspondences(scan_prev, prepared, res, m_corr, rng)
+            out.append(m.Correspondences(stamp_ns=cloud.stamp_ns, src=c.y_n, dst=c.y_next, dst_normals=c.normals_next,
+                                         requested=m_corr, transform=res.T_n_next, quality=str(c.quality),
+                                         scan_stamps_ns=(prev_stamp, cloud.stamp_ns), method=method))
+        prev_stamp = cloud.stamp_ns
+    return out

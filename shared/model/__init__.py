@@ -1,0 +1,43 @@
+"""Port-Hamiltonian neural ODE on SE(3) learned from point-cloud correspondences.
+
+Implements Sec. 3 of "Hamiltonian Dynamics Learning from Point Cloud Observations for
+Nonholonomic Mobile Robot Control" (DLFO), building on Duong et al., "Port-Hamiltonian
+Neural ODE Networks on Lie Groups for Robot Dynamics Learning and Control".
+
+Quick start::
+
+    from dlfo.model import PortHamiltonianSE3, make_nominal, make_dataset, train, TrainParams
+    data = make_dataset(n_traj=8, n_steps=100, n_points=20)      # synthetic correspondences
+    model = PortHamiltonianSE3(make_nominal())                    # equals the nominal model
+    result = train(model, data, TrainParams(iterations=150))
+    print(result.identifiable["Minv_g"], result.identifiable["Minv_D"])
+"""
+
+from dlfo.model.adapter import HamiltonianAdapter
+from dlfo.model.blackbox import BlackBoxODE
+from dlfo.model.checkpoint import (
+    CheckpointError,
+    StabilityReport,
+    check_stability,
+    fingerprint,
+    load_weights,
+    save_weights,
+    weights_sha256,
+)
+from dlfo.model.evaluate import open_loop_error
+from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
+from dlfo.model.integrate import IntegratorParams, rollout
+from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
+from dlfo.model.nominal import NominalParams, make_nominal
+from dlfo.model.odometry import odometry_states
+from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
+from dlfo.model.training import TrainingError, TrainParams, TrainResult, train
+
+__all__ = [
+    "BlackBoxODE", "CheckpointError", "CorrespondenceData", "HamiltonianAdapter",
+    "IntegratorParams", "ModelOptions", "NominalParams", "PortHamiltonianSE3",
+    "StabilityReport", "TrainParams", "TrainResult", "TrainingError", "check_stability",
+    "fingerprint", "load_weights", "make_dataset", "make_nominal", "observation_loss",
+    "odometry_states", "open_loop_error", "penalty", "perturbed_truth", "predict_points",
+    "rollout", "save_weights", "state_loss", "train", "weights_sha256",
+]

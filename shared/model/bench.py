@@ -1,0 +1,133 @@
+"""Benchmark of the model core: one training iteration, f throughput, a full training run.
+
+``run_bench()`` builds a synthetic dataset of the paper's shape ((D, N, M, dt) =
+(32, 250, 40, 0.05), 1.38x mass, 2.5x forward damping, 1 cm noise, 7.5 % outliers), then
+measures with the default training settings. A trajectory-step is one RK4 step of one
+window (or trajectory).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from dlfo.model.adapter import HamiltonianAdapter
+from dlfo.model.evaluate import open_loop_error
+from dlfo.model.hamiltonian import PortHamiltonianSE3
+from dlfo.model.integrate import IntegratorParams
+from dlfo.model.nominal import make_nominal
+from dlfo.model.synthetic import make_dataset, perturbed_truth
+from dlfo.model.training import TrainParams, batch_loss, make_batch, resolve_device, train
+
+#: Untimed warm-up iterations (the allocator settles), timed iterations, timed f calls.
+ITER_WARMUP, ITER_REPEATS, F_REPEATS = 3, 3, 20
+#: States in the batched f benchmark.
+F_BATCH = 1024
+#: Held-out trajectories evaluated after training.
+HELD_OUT_TRAJECTORIES = 8
+
+
+def _time_iteration(model: PortHamiltonianSE3, data, params: TrainParams
+                    ) -> tuple[float, float, float, int]:
+    device = resolve_device(params.device)
+    model.to(device=device, dtype=torch.float32)
+    batch = make_batch(data.to(device, torch.float32), params)
+    integ = IntegratorParams()
+    fwd, bwd = [], []
+    for rep in range(ITER_WARMUP + ITER_REPEATS):
+        model.zero_grad(set_to_none=True)
+        t0 = time.perf_counter()
+        loss, _ = batch_loss(model, batch, data.dt, params, integ)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        t1 = time.perf_counter()
+        loss.backward()
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        t2 = time.perf_counter()
+        fwd.append(t1 - t0)
+        bwd.append(t2 - t1)
+    cold = fwd[0] + bwd[0]
+    steps = int(batch.u.shape[0] * batch.u.shape[1])
+    return min(fwd[ITER_WARMUP:]), min(bwd[ITER_WARMUP:]), cold, steps
+
+
+def _time_f(model: PortHamiltonianSE3, seed: int) -> float:
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.zeros(F_BATCH, 18)
+    x[:, 3:12] = torch.eye(3).reshape(9)
+    x[:, 12:] = torch.randn(F_BATCH, 6, generator=gen)
+    u = torch.randn(F_BATCH, 2, generator=gen)
+    device = next(model.parameters()).device
+    x, u = x.to(device), u.to(device)
+    with torch.no_grad():
+        model.f(x, u)
+        t0 = time.perf_counter()
+        for _ in range(F_REPEATS):
+            model.f(x, u)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+    return (time.perf_counter() - t0) / F_REPEATS * 1e3
+
+
+def _time_adapter(model: PortHamiltonianSE3, calls: int = 2000) -> float:
+    adapter = HamiltonianAdapter(model.cpu())
+    p, R, z = np.zeros(3), np.eye(3), np.zeros(6)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        adapter.terms(p, R, z)
+    return (time.perf_counter() - t0) / calls * 1e3
+
+
+def run_bench(n_traj: int = 32, n_steps: int = 250, n_points: int = 40, dt: float = 0.05,
+              threads: int = 2, seed: int = 0, device: str = "auto", full_training: bool = True
+              ) -> dict[str, float | int | str]:
+    """Measure and return one flat dict (see the module docstring for the setting)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        truth = perturbed_truth()
+        data = make_dataset(truth, n_traj, n_steps, n_points, dt, seed=seed)
+        params = TrainParams(device=device)
+        model = PortHamiltonianSE3(make_nominal())
+        fwd, bwd, cold, steps = _time_iteration(model, data, params)
+        iter_s = fwd + bwd
+        out: dict[str, float | int | str] = {
+            "device": str(resolve_device(device)), "threads": threads,
+            "scheme": params.scheme, "window": params.window, "stride": params.stride,
+            "traj_steps_per_iter": steps, "iter_s": iter_s, "forward_s": fwd,
+            "backward_s": bwd, "cold_iter_s": cold, "traj_steps_per_s": steps / iter_s,
+            "f_eval_1024_ms": _time_f(model, seed),
+            "adapter_terms_ms": _time_adapter(PortHamiltonianSE3(make_nominal())),
+        }
+        if full_training:
+            out.update(_full_training(data, truth, params, seed))
+        return out
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _full_training(data, truth, params: TrainParams, seed: int) -> dict[str, float | int]:
+    test = make_dataset(truth, HELD_OUT_TRAJECTORIES, data.n_steps, 8, data.dt, seed=seed + 1)
+    model = PortHamiltonianSE3(make_nominal())
+    nominal_err = open_loop_error(model, test.states, test.u, test.dt)["mean_m"]
+    t0 = time.perf_counter()
+    result = train(model, data, params)
+    wall = time.perf_counter() - t0
+    err = open_loop_error(model, test.states, test.u, test.dt)["mean_m"]
+    with torch.no_grad():
+        true_id = PortHamiltonianSE3(truth, dtype=torch.float64).identifiable()
+    def rel(name: str, r: int, c: int) -> float:
+        return float(abs(result.identifiable[name][r, c] / float(true_id[name][r, c]) - 1.0))
+
+    return {
+        "train_paper_dataset_s": wall, "train_iterations": result.iterations,
+        "train_diverged": int(result.diverged), "final_loss": result.losses[-1],
+        "heldout_2s_error_m": err, "nominal_2s_error_m": nominal_err,
+        "improvement_over_nominal": nominal_err / err,
+        "rel_err_Minv_g_vx": max(rel("Minv_g", 0, 0), rel("Minv_g", 0, 1)),
+        "rel_err_Minv_g_wz": max(rel("Minv_g", 5, 0), rel("Minv_g", 5, 1)),
+        "rel_err_Minv_D_vx": rel("Minv_D", 0, 0), "rel_err_Minv_D_wz": rel("Minv_D", 5, 5),
+    }

@@ -1,0 +1,108 @@
+"""Registration odometry from point correspondences: relative poses and body twists.
+
+Each correspondence pair satisfies y_{n+1} = T_{n+1}^-1 T_n y_n, so a robust rigid fit
+y_{n+1} ~ A_n y_n gives the relative pose Delta T_n = T_n^-1 T_{n+1} = A_n^-1. The twist at
+t_n is the central difference of the se(3) logs of the neighbouring relative poses; these
+twists start the multiple-shooting windows of the trainer.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from dlfo.model.so3 import log_se3
+
+#: Geman-McClure scale of the final rigid fit [m].
+IRLS_SCALE_M = 0.02
+#: Graduated non-convexity: the scale starts here [m] and halves each pass down to the final.
+GNC_START_SCALE_M = 2.0
+#: IRLS passes at the final scale.
+IRLS_FINAL_ITERATIONS = 3
+
+
+def weighted_kabsch(src: torch.Tensor, tgt: torch.Tensor, w: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Best rigid (R, t) with tgt ~ R src + t under weights.
+
+    src, tgt (..., P, 3), w (..., P) -> R (..., 3, 3), t (..., 3).
+    """
+    wsum = w.sum(-1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
+    cs = (w.unsqueeze(-1) * src).sum(-2) / wsum
+    ct = (w.unsqueeze(-1) * tgt).sum(-2) / wsum
+    H = ((src - cs.unsqueeze(-2)) * w.unsqueeze(-1)).transpose(-1, -2) @ (tgt - ct.unsqueeze(-2))
+    U, _, Vh = torch.linalg.svd(H)
+    d = torch.linalg.det(Vh.transpose(-1, -2) @ U.transpose(-1, -2))
+    S = torch.ones_like(cs)
+    S = torch.cat((S[..., :2], d.unsqueeze(-1)), -1)
+    R = Vh.transpose(-1, -2) @ torch.diag_embed(S) @ U.transpose(-1, -2)
+    t = ct - (R @ cs.unsqueeze(-1)).squeeze(-1)
+    return R, t
+
+
+def robust_rigid_fit(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None = None,
+                     scale: float = IRLS_SCALE_M, start_scale: float = GNC_START_SCALE_M
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Geman-McClure rigid fit tgt ~ R src + t, batched over leading dims.
+
+    Graduated non-convexity: IRLS with the GM scale halved from ``start_scale`` to ``scale``,
+    so gross outliers cannot trap the fit in the basin of a least-squares start.
+    """
+    valid = torch.ones_like(src[..., 0]) if mask is None else mask.to(src.dtype)
+    R, t = weighted_kabsch(src, tgt, valid)
+    n_anneal = max(0, math.ceil(math.log2(start_scale / scale)))
+    scales = [max(scale, start_scale / 2**k) for k in range(n_anneal)]
+    for s in scales + [scale] * IRLS_FINAL_ITERATIONS:
+        e2 = ((src @ R.transpose(-1, -2) + t.unsqueeze(-2) - tgt) ** 2).sum(-1)
+        w = valid * (s * s / (s * s + e2)) ** 2
+        R, t = weighted_kabsch(src, tgt, w)
+    return R, t
+
+
+def relative_poses(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Delta T_n = T_n^-1 T_{n+1} from pairs (..., N, P, 3) -> R (..., N, 3, 3), p (..., N, 3)."""
+    RA, tA = robust_rigid_fit(src, tgt, mask)
+    R = RA.transpose(-1, -2)
+    return R, -(R @ tA.unsqueeze(-1)).squeeze(-1)
+
+
+def twists_from_relative_poses(R: torch.Tensor, p: torch.Tensor, dt: float) -> torch.Tensor:
+    """Body twists at t_0..t_N (..., N + 1, 6) from relative poses (..., N, ...) [m/s, rad/s].
+
+    Interval twist xi_n = log(Delta T_n) / dt; sample twist = mean of the two neighbouring
+    intervals (one-sided at the ends).
+    """
+    xi = log_se3(R, p) / dt  # (..., N, 6)
+    mid = 0.5 * (xi[..., :-1, :] + xi[..., 1:, :])
+    return torch.cat((xi[..., :1, :], mid, xi[..., -1:, :]), -2)
+
+
+def chain_poses(R0: torch.Tensor, p0: torch.Tensor, R: torch.Tensor, p: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Absolute poses T_{n+1} = T_n Delta T_n from T_0 (R0 (..., 3, 3), p0 (..., 3))."""
+    Rs, ps = [R0], [p0]
+    for n in range(R.shape[-3]):
+        ps.append(ps[-1] + (Rs[-1] @ p[..., n, :].unsqueeze(-1)).squeeze(-1))
+        Rs.append(Rs[-1] @ R[..., n, :, :])
+    return torch.stack(Rs, -3), torch.stack(ps, -2)
+
+
+def odometry_states(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None, dt: float,
+                    x0: torch.Tensor | None = None) -> torch.Tensor:
+    """Odometry estimate of the states at t_0..t_N, (D, N + 1, 18), from pairs (D, N, P, 3).
+
+    Poses are chained from x0's pose (identity if None); twists from
+    :func:`twists_from_relative_poses`.
+    """
+    R, p = relative_poses(src, tgt, mask)
+    batch = src.shape[:-3]
+    if x0 is None:
+        R0 = torch.eye(3, dtype=src.dtype, device=src.device).expand(*batch, 3, 3)
+        p0 = torch.zeros(*batch, 3, dtype=src.dtype, device=src.device)
+    else:
+        R0, p0 = x0[..., 3:12].reshape(*batch, 3, 3), x0[..., :3]
+    Rs, ps = chain_poses(R0, p0, R, p)
+    zeta = twists_from_relative_poses(R, p, dt)
+    return torch.cat((ps, Rs.flatten(-2), zeta), -1)

@@ -1,0 +1,248 @@
+"""Training: the paper's rollout scheme, multiple shooting, and two baselines.
+
+Schemes (DLFO paper Sec. 3.2 and Eq. (8)):
+- ``rollout``: the paper's scheme, one open-loop rollout per trajectory from its x0.
+- ``multiple_shooting``: windows of K steps starting every ``stride`` steps, all in one
+  batch; each window starts from the registration-odometry state (pose chained from the
+  relative poses, twist from their central difference), or from the true state.
+Supervision: ``observation`` (the observation-space loss) or ``state`` (pose/twist errors
+against true states, the state-supervised baseline). The black-box baseline is
+:class:`dlfo.model.blackbox.BlackBoxODE` trained with the same function.
+
+The data term is a sum over correspondences (the paper's normalisation; overlapping windows
+are reweighted so each pair counts once), plus ``g_l1`` ||g||_1.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, field_validator
+from torch import nn
+
+from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
+from dlfo.model.integrate import IntegratorParams, rollout
+from dlfo.model.loss import Penalty, Residual, gain_l1, observation_loss, state_loss
+from dlfo.model.odometry import odometry_states
+from dlfo.model.synthetic import CorrespondenceData
+
+
+class TrainParams(BaseModel):
+    """Training settings (defaults: the recipe that recovered a known system best).
+
+    Attributes:
+        scheme: ``multiple_shooting`` or ``rollout`` (paper).
+        window, stride: multiple-shooting window length K and start spacing [steps].
+        initial_state: window starts from ``odometry`` (registration) or ``true`` states.
+        max_initial_speed, max_initial_rate: windows whose initial twist exceeds these
+            [m/s, rad/s] (a failed registration) are left out.
+        supervision: ``observation`` loss or ``state`` loss (baseline).
+        penalty, penalty_scale: robust penalty and its scale [m].
+        residual: ``point`` (paper) or ``plane`` (needs normals).
+        g_l1: weight of ||g||_1 against the summed data loss.
+        iterations, lr, lr_final_fraction: Adam with cosine decay to lr * fraction.
+        convergence_rtol, convergence_window: stop once the loss improved by less than this
+            relative amount over the last ``convergence_window`` iterations (None: never).
+        grad_clip: max gradient norm (None: off).
+        device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
+        dtype: ``float32`` or ``float64``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    scheme: Literal["multiple_shooting", "rollout"] = "multiple_shooting"
+    window: int = 10
+    stride: int = 2
+    initial_state: Literal["odometry", "true"] = "odometry"
+    supervision: Literal["observation", "state"] = "observation"
+    penalty: Penalty = "geman_mcclure"
+    penalty_scale: float = 0.02
+    residual: Residual = "point"
+    g_l1: float = 1e-3
+    iterations: int = 200
+    lr: float = 0.03
+    lr_final_fraction: float = 0.05
+    max_initial_speed: float = 5.0
+    max_initial_rate: float = 6.0
+    convergence_rtol: float | None = None
+    convergence_window: int = 20
+    grad_clip: float | None = None
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    dtype: Literal["float32", "float64"] = "float32"
+
+    @field_validator("window", "stride", "iterations")
+    @classmethod
+    def _positive(cls, value: int) -> int:
+        if value < 1:
+            raise ValueError("must be >= 1")
+        return value
+
+
+@dataclass
+class Batch:
+    """Segments integrated together: x0 (B, 18), u (B, K, m), pairs (B, K, P, 3)."""
+
+    x0: torch.Tensor
+    u: torch.Tensor
+    src: torch.Tensor
+    tgt: torch.Tensor
+    mask: torch.Tensor | None
+    normals: torch.Tensor | None
+    states: torch.Tensor | None
+    weight: float  # distinct pairs / pairs in the batch (overlap correction)
+
+
+@dataclass
+class TrainResult:
+    """Outcome of :func:`train`; ``losses`` per iteration, identifiable terms as numpy."""
+
+    losses: list[float] = field(default_factory=list)
+    iterations: int = 0
+    wall_s: float = 0.0
+    diverged: bool = False
+    identifiable: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class TrainingError(RuntimeError):
+    """Training could not run on the given data and settings."""
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise TrainingError("device 'cuda' requested but CUDA is not available")
+    return torch.device(name)
+
+
+def window_starts(n_steps: int, window: int, stride: int) -> list[int]:
+    """Start indices 0, stride, ... of windows of ``window`` intervals inside n_steps."""
+    if window > n_steps:
+        raise TrainingError(f"window {window} longer than the trajectories ({n_steps} steps)")
+    return list(range(0, n_steps - window + 1, stride))
+
+
+def make_batch(data: CorrespondenceData, params: TrainParams) -> Batch:
+    """Cut the dataset into the batch of the chosen scheme."""
+    if params.residual == "plane" and data.normals is None:
+        raise TrainingError("point-to-plane residual needs target normals in the data")
+    needs_states = params.supervision == "state" or params.initial_state == "true"
+    if needs_states and data.states is None:
+        raise TrainingError("state supervision / true initial states need data.states")
+    normals = data.normals if params.residual == "plane" else None
+    if params.scheme == "rollout":
+        x0 = data.x0
+        if x0 is None and data.states is not None:
+            x0 = data.states[:, 0]
+        if x0 is None:
+            raise TrainingError("the rollout scheme needs x0 (or states) for every trajectory")
+        return Batch(x0, data.u, data.src, data.tgt, data.mask, normals, data.states, 1.0)
+    K = params.window
+    starts = window_starts(data.n_steps, K, params.stride)
+    if params.initial_state == "true" and data.states is not None:
+        init = data.states
+    else:
+        init = odometry_states(data.src, data.tgt, data.mask, data.dt, data.x0)
+    idx = torch.tensor(starts)[:, None] + torch.arange(K)  # (S, K)
+    cut = lambda t: None if t is None else t[:, idx].flatten(0, 1)  # noqa: E731  (D*S, K, ...)
+    idx1 = torch.tensor(starts)[:, None] + torch.arange(K + 1)
+    states = None if data.states is None else data.states[:, idx1].flatten(0, 1)
+    x0 = init[:, starts].flatten(0, 1)  # (D*S, 18)
+    keep = (torch.isfinite(x0).all(-1) & (x0[:, 12:15].norm(dim=-1) <= params.max_initial_speed)
+            & (x0[:, 15:18].norm(dim=-1) <= params.max_initial_rate))
+    if not keep.any():
+        raise TrainingError("no window has a plausible initial twist (registration failed?)")
+    pick = lambda t: None if t is None else t[keep]  # noqa: E731
+    weight = data.n_trajectories * data.n_steps / (int(keep.sum()) * K)
+    return Batch(x0[keep], pick(cut(data.u)), pick(cut(data.src)), pick(cut(data.tgt)),
+                 pick(cut(data.mask)), pick(cut(normals)), pick(states), weight)
+
+
+def batch_loss(model: nn.Module, batch: Batch, dt: float, params: TrainParams,
+               integrator: IntegratorParams) -> tuple[torch.Tensor, torch.Tensor]:
+    """(total loss, predicted states (B, K + 1, 18)) for one pass over the batch."""
+    X = rollout(model, batch.x0, batch.u, dt, integrator)
+    if params.supervision == "state":
+        data = state_loss(X, batch.states)
+    else:
+        data = observation_loss(X, batch.src, batch.tgt, batch.mask, batch.normals,
+                                params.penalty, params.penalty_scale)
+    loss = batch.weight * data
+    if params.g_l1 > 0.0 and hasattr(model, "gain"):
+        loss = loss + params.g_l1 * gain_l1(model, batch.x0[..., :12])
+    return loss, X
+
+
+def _check_step_stability(model: nn.Module, dt: float, integrator: IntegratorParams) -> None:
+    bound = getattr(getattr(model, "options", None), "max_damping_rate", None)
+    h = dt / integrator.substeps
+    if (integrator.method == "rk4" and integrator.damping == "explicit" and bound is not None
+            and h * bound >= RK4_STABILITY_LIMIT):
+        raise TrainingError(f"max_damping_rate {bound} 1/s is beyond the RK4 limit "
+                            f"{RK4_STABILITY_LIMIT / h:.1f} 1/s at step {h} s")
+
+
+def train(model: nn.Module, data: CorrespondenceData, params: TrainParams | None = None,
+          integrator: IntegratorParams | None = None) -> TrainResult:
+    """Fit ``model`` to ``data`` in place (full batch, Adam, cosine decay); see the module doc.
+
+    The model is moved to ``params.device`` and cast to ``params.dtype``. On a non-finite
+    loss or gradient the last finite parameters are restored and training stops with
+    ``diverged=True``. ``TrainResult.identifiable`` holds M^-1 g and M^-1 D for models with
+    constant terms (state-dependent models: use ``model.identifiable(x)``).
+    """
+    params = params or TrainParams()
+    integrator = integrator or IntegratorParams()
+    device = resolve_device(params.device)
+    dtype = torch.float64 if params.dtype == "float64" else torch.float32
+    _check_step_stability(model, data.dt, integrator)
+    model.to(device=device, dtype=dtype)
+    batch = make_batch(data.to(device, dtype), params)
+    opt = torch.optim.Adam(model.parameters(), lr=params.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+        opt, T_max=params.iterations, eta_min=params.lr * params.lr_final_fraction)
+    result = TrainResult()
+    last_good = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    t0 = time.perf_counter()
+    for it in range(params.iterations):
+        opt.zero_grad(set_to_none=True)
+        loss, _ = batch_loss(model, batch, data.dt, params, integrator)
+        if torch.isfinite(loss):
+            loss.backward()
+        grads = [p.grad for p in model.parameters() if p.grad is not None]
+        finite = torch.isfinite(loss) and all(torch.isfinite(g).all() for g in grads)
+        if not finite:
+            model.load_state_dict(last_good)
+            result.diverged = True
+            break
+        last_good = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        if params.grad_clip is not None:
+            nn.utils.clip_grad_norm_(model.parameters(), params.grad_clip)
+        opt.step()
+        sched.step()
+        result.losses.append(float(loss.detach()))
+        result.iterations = it + 1
+        if _converged(result.losses, params):
+            break
+    result.wall_s = time.perf_counter() - t0
+    if hasattr(model, "identifiable") and getattr(model, "constant_gain", False):
+        with torch.no_grad():
+            try:
+                result.identifiable = {k: v.cpu().double().numpy()
+                                       for k, v in model.identifiable().items()}
+            except ValueError:
+                result.identifiable = {}
+    return result
+
+
+def _converged(losses: list[float], params: TrainParams) -> bool:
+    w = params.convergence_window
+    if params.convergence_rtol is None or len(losses) <= w:
+        return False
+    old, new = losses[-w - 1], losses[-1]
+    return math.isfinite(old) and (old - new) <= params.convergence_rtol * abs(old)

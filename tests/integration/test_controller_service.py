@@ -1,0 +1,177 @@
+"""The controller in closed loop with the simulated robot over the bus (lockstep clock):
+pose stabilisation from the five reference starts, circle and lemniscate tracking, model
+hot-swap, refusal of corrupted pushes, and safety on stale state."""
+
+from __future__ import annotations
+
+import hashlib
+import queue
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from dlfo import messages as m
+from dlfo import topics
+from dlfo.bus import Bus
+from dlfo.control.references import CircleReference, LemniscateReference
+from dlfo.geometry import quat_to_matrix, yaw_of_matrix
+from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+STARTS = [(-5, -5, 60), (-5, 5, 45), (5, -5, -120), (5, -5, 120), (6, 0, 90)]
+DT = 0.05
+
+
+def _procs(bus_sets, *controller_sets):
+    sim = subprocess.Popen(
+        dlfo_argv("run", "sim_robot", *set_args(bus_sets + ["sim.clock=lockstep", "sim.nominal=true", "sim.world=empty"])),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    ctl = subprocess.Popen(
+        dlfo_argv("run", "controller", *set_args(bus_sets + ["controller.trigger=state", *controller_sets])),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return sim, ctl
+
+
+class Experiment:
+    def __init__(self, bus):
+        self.states: queue.Queue = queue.Queue()
+        self.cmds: list = []
+        self.status: list = []
+        self.diags: list = []
+        bus.subscribe(topics.STATE_TRUTH, self.states.put)
+        bus.subscribe(topics.CMD_WHEELS, self.cmds.append)
+        bus.subscribe(topics.CONTROLLER_STATUS, self.status.append)
+        bus.subscribe(topics.DIAGNOSTICS, self.diags.append)
+        self.sim = bus.publisher(topics.SIM_COMMAND)
+        self.ref = bus.publisher(topics.REFERENCE)
+
+    def run(self, start, reference: m.ReferenceTrajectory, steps: int):
+        """Pause, place the robot, set the reference, resume; return the next `steps` states."""
+        self.sim.put(m.SimCommand(action="pause"))
+        self.sim.put(m.SimCommand(action="reset", pose=start))
+        time.sleep(0.3)
+        self.ref.put(reference)
+        time.sleep(0.3)
+        while not self.states.empty():
+            self.states.get_nowait()
+        self.sim.put(m.SimCommand(action="resume"))
+        out = []
+        while len(out) < steps:
+            s = self.states.get(timeout=15)
+            out.append(s)
+        return out
+
+
+def _xy_yaw(states):
+    xy = np.array([s.position[:2] for s in states])
+    yaw = np.array([yaw_of_matrix(quat_to_matrix(s.orientation)) for s in states])
+    return xy, yaw
+
+
+@pytest.mark.timeout(240)
+def test_pose_stabilisation_from_the_five_reference_starts(bus_cfg, bus_sets):
+    sim, ctl = _procs(bus_sets, "controller.model=nominal")
+    results = []
+    try:
+        with Bus(bus_cfg.bus, "experiment") as bus:
+            ex = Experiment(bus)
+            wait_for(lambda: not ex.states.empty(), 30, what="closed loop running")
+            goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
+            for x, y, yaw in STARTS:
+                states = ex.run((x, y, np.deg2rad(yaw)), goal, steps=int(30 / DT))
+                xy, yaws = _xy_yaw(states)
+                dist = np.linalg.norm(xy, axis=1)
+                near = np.argmax(dist < 0.5)
+                rebound = float(np.max(dist[near:] - np.minimum.accumulate(dist[near:])))
+                results.append((dist[-1], abs(np.rad2deg(yaws[-1])), rebound))
+    finally:
+        stop_process(ctl)
+        stop_process(sim)
+    for (x, y, yaw), (d, e_yaw, rebound) in zip(STARTS, results):
+        assert d < 0.01, f"start {(x, y, yaw)}: {d * 100:.2f} cm from the goal after 30 s"
+        assert e_yaw < 2.0, f"start {(x, y, yaw)}: {e_yaw:.2f} deg yaw error"
+        assert rebound < 0.05, f"start {(x, y, yaw)}: rebound {rebound:.3f} m"
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("kind", ["circle", "lemniscate"])
+def test_tracking_rmse_after_the_first_period(bus_cfg, bus_sets, kind):
+    if kind == "circle":
+        ref_obj, params, period = CircleReference(radius_m=2.0, period_s=20.0), {"radius_m": 2.0, "period_s": 20.0}, 20.0
+    else:
+        ref_obj, params, period = LemniscateReference(a_m=2.0, period_s=30.0), {"a_m": 2.0, "period_s": 30.0}, 30.0
+    s0 = ref_obj.sample(0.0)
+    start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
+    sim, ctl = _procs(bus_sets, "controller.model=nominal")
+    try:
+        with Bus(bus_cfg.bus, "experiment") as bus:
+            ex = Experiment(bus)
+            wait_for(lambda: not ex.states.empty(), 30, what="closed loop running")
+            msg = m.ReferenceTrajectory(kind=kind, samples=np.zeros((0, 4)), params=params)
+            states = ex.run(start, msg, steps=int(2 * period / DT))
+    finally:
+        stop_process(ctl)
+        stop_process(sim)
+    t0 = states[0].stamp_ns
+    errs = []
+    for s in states:
+        t = (s.stamp_ns - t0) / 1e9
+        if t >= period:
+            errs.append(np.linalg.norm(s.position[:2] - ref_obj.sample(t).p[:2]))
+    rmse = float(np.sqrt(np.mean(np.square(errs))))
+    assert rmse < 0.03, f"{kind}: position RMSE {rmse * 100:.2f} cm after the first period"
+
+
+def _weights_message(version, tamper=None):
+    from dlfo.model import PortHamiltonianSE3, fingerprint, make_nominal, save_weights
+
+    model = PortHamiltonianSE3(make_nominal())
+    blob = save_weights(model)
+    sha = hashlib.sha256(blob).hexdigest()
+    arch = fingerprint(model)
+    if tamper == "bytes":
+        blob = blob[:-16] + b"\x00" * 16
+    if tamper == "garbage":
+        blob = b"not safetensors at all" * 10
+        sha = hashlib.sha256(blob).hexdigest()
+    return m.ModelWeights(version=version, sha256=sha, architecture=arch,
+                          blob=np.frombuffer(blob, np.uint8))
+
+
+@pytest.mark.timeout(180)
+def test_weights_push_swaps_without_a_missed_tick_and_corrupt_pushes_are_refused(bus_cfg, bus_sets):
+    sim, ctl = _procs(bus_sets, "controller.model=latest")
+    try:
+        with Bus(bus_cfg.bus, "learner") as bus:
+            ex = Experiment(bus)
+            weights = bus.publisher(topics.MODEL_WEIGHTS)
+            wait_for(lambda: not ex.states.empty(), 30, what="closed loop running")
+            ex.run((-3.0, 2.0, 0.5), m.ReferenceTrajectory(kind="pose", samples=[[0, 0, 0, 0]]), steps=40)
+            weights.put(_weights_message(1, tamper="bytes"))
+            weights.put(_weights_message(2, tamper="garbage"))
+            wait_for(lambda: sum(d.code == "model_refused" for d in ex.diags) >= 1, 20, what="refusal")
+            weights.put(_weights_message(5))
+            wait_for(lambda: any(s.model_version == "v5" for s in ex.status), 30, what="swap to v5")
+            n = len(ex.cmds)
+            wait_for(lambda: len(ex.cmds) > n + 40, 30, what="commands after the swap")
+            weights.put(_weights_message(4))  # older than the one in use
+            wait_for(lambda: any("not newer" in d.detail for d in ex.diags), 20, what="older refused")
+            cmds = list(ex.cmds)
+    finally:
+        stop_process(ctl)
+        stop_process(sim)
+    versions = [c.model_version for c in cmds]
+    i = versions.index("v5")
+    assert set(versions[:i]) == {"nominal"} or set(versions[:i]) <= {"nominal", "jackal-torque"}
+    # one command per simulator step across the swap: consecutive stamps, none missing
+    stamps = np.array([c.stamp_ns for c in cmds[i - 20 : i + 20]]) / 1e9
+    gaps = np.diff(stamps)
+    assert np.all(np.abs(gaps[gaps > 0] - DT) < 1e-6) and np.sum(gaps > 0) >= 38
+    # the pushed model equals the nominal one, so the command stream is smooth across it
+    u = np.array([[c.left, c.right] for c in cmds[i - 5 : i + 5]])
+    assert np.max(np.abs(np.diff(u, axis=0))) < 2.0
+    codes = [d.detail for d in ex.diags if d.code == "model_refused"]
+    assert any("sha256" in c or "load" in c for c in codes)

@@ -1,0 +1,107 @@
+"""Observation-space loss: zero at the truth, growing with pose error, masking, robustness."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
+from dlfo.model.so3 import exp_so3
+
+F64 = torch.float64
+
+
+def _trajectory(K: int, seed: int) -> torch.Tensor:
+    """(K + 1, 18) poses along a random smooth path (twists left 0, unused by the loss)."""
+    gen = torch.Generator().manual_seed(seed)
+    w = 0.1 * torch.randn(K + 1, 3, generator=gen, dtype=F64).cumsum(0)
+    p = 0.2 * torch.randn(K + 1, 3, generator=gen, dtype=F64).cumsum(0)
+    return torch.cat((p, exp_so3(w).reshape(K + 1, 9), torch.zeros(K + 1, 6, dtype=F64)), -1)
+
+
+def _correspondences(states: torch.Tensor, n_points: int, seed: int
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact pairs y_{n+1} = T_{n+1}^-1 T_n y_n for random body-frame points."""
+    gen = torch.Generator().manual_seed(seed)
+    K = states.shape[0] - 1
+    src = 5.0 * torch.randn(K, n_points, 3, generator=gen, dtype=F64)
+    R = states[:, 3:12].reshape(K + 1, 3, 3)
+    p = states[:, :3]
+    world = src @ R[:-1].transpose(-1, -2) + p[:-1, None, :]
+    tgt = (world - p[1:, None, :]) @ R[1:]
+    return src, tgt
+
+
+@pytest.mark.parametrize("kind", ["squared", "huber", "geman_mcclure"])
+def test_loss_is_zero_at_true_poses_and_grows_with_pose_error(kind: str) -> None:
+    X = _trajectory(8, seed=0)
+    src, tgt = _correspondences(X, 30, seed=1)
+    assert observation_loss(X, src, tgt, kind=kind) < 1e-20
+    losses = []
+    for err in (0.002, 0.01, 0.05):
+        Xe = X.clone()
+        Xe[1:, 0] += err * torch.arange(1, 9, dtype=F64)  # drifting x error
+        losses.append(observation_loss(Xe, src, tgt, kind=kind).item())
+    assert 0 < losses[0] < losses[1] < losses[2]
+    Xr = X.clone()
+    Xr[4, 3:12] = (exp_so3(torch.tensor([0.0, 0.0, 0.01], dtype=F64))
+                   @ X[4, 3:12].reshape(3, 3)).reshape(9)
+    assert observation_loss(Xr, src, tgt, kind=kind) > 0
+
+
+def test_predicted_points_match_relative_transform() -> None:
+    X = _trajectory(3, seed=2)
+    src, tgt = _correspondences(X, 10, seed=3)
+    pred = predict_points(X[:, 3:12].reshape(4, 3, 3), X[:, :3], src)
+    torch.testing.assert_close(pred, tgt, rtol=1e-12, atol=1e-12)
+
+
+def test_mask_removes_missing_correspondences() -> None:
+    X = _trajectory(5, seed=4)
+    src, tgt = _correspondences(X, 20, seed=5)
+    mask = torch.ones(5, 20, dtype=torch.bool)
+    garbage = tgt.clone()
+    garbage[2, :7] = 0.0  # zero-filled missing pairs
+    mask[2, :7] = False
+    assert observation_loss(X, src, garbage, kind="squared") > 1.0
+    assert observation_loss(X, src, garbage, mask, kind="squared") < 1e-20
+
+
+def test_point_to_plane_ignores_motion_along_the_surface() -> None:
+    X = _trajectory(4, seed=6)
+    src, tgt = _correspondences(X, 15, seed=7)
+    normals = torch.zeros_like(tgt)
+    normals[..., 2] = 1.0
+    slid = tgt.clone()
+    slid[..., 0] += 0.05  # tangential offset: the plane residual does not see it
+    assert observation_loss(X, src, slid, normals=normals, kind="squared") < 1e-20
+    assert observation_loss(X, src, slid, kind="squared") > 0.1
+
+
+def test_geman_mcclure_bounds_outlier_influence() -> None:
+    e2 = torch.tensor([0.0, 1e-4, 1.0, 100.0], dtype=F64)
+    gm = penalty(e2, "geman_mcclure", 0.02)
+    assert gm[-1] < 0.02**2 and gm[-1] > gm[-2] > gm[1] > gm[0] == 0
+    hub = penalty(e2.requires_grad_(True), "huber", 0.02)
+    (g,) = torch.autograd.grad(hub.sum(), e2)
+    assert torch.isfinite(g).all()
+    with pytest.raises(ValueError, match="unknown penalty"):
+        penalty(e2, "cauchy")  # type: ignore[arg-type]
+
+
+def test_loss_gradient_finite_at_exact_fit() -> None:
+    X = _trajectory(4, seed=8).requires_grad_(True)
+    src, tgt = _correspondences(X.detach(), 10, seed=9)
+    for kind in ("squared", "huber", "geman_mcclure"):
+        (g,) = torch.autograd.grad(observation_loss(X, src, tgt, kind=kind), X)
+        assert torch.isfinite(g).all()
+
+
+def test_bad_shapes_raise() -> None:
+    X = _trajectory(3, seed=10)
+    src, tgt = _correspondences(X, 5, seed=11)
+    with pytest.raises(ValueError, match="K \\+ 1"):
+        observation_loss(X[:3], src, tgt)
+    with pytest.raises(ValueError, match="mask"):
+        observation_loss(X, src, tgt, torch.ones(3, 4, dtype=torch.bool))
+    assert state_loss(X, X) == 0

@@ -1,0 +1,140 @@
+"""Learning recovers a known port-Hamiltonian system from correspondences."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dlfo.model.blackbox import BlackBoxODE
+from dlfo.model.evaluate import open_loop_error
+from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
+from dlfo.model.integrate import IntegratorParams
+from dlfo.model.nominal import make_nominal
+from dlfo.model.odometry import odometry_states
+from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
+from dlfo.model.training import TrainingError, TrainParams, make_batch, train
+
+#: Identifiable entries compared with the truth: (row, column) of M^-1 g and of M^-1 D.
+GAIN_ENTRIES = [(0, 0), (0, 1), (5, 0), (5, 1)]
+DAMPING_ENTRIES = [(0, 0), (5, 5)]
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    """1.38x mass and 2.5x forward damping; 1 cm noise, 7.5 % outliers, 5 % missing pairs."""
+    data = make_dataset(perturbed_truth(1.38, 2.5), n_traj=12, n_steps=100, n_points=20,
+                        seed=0, noise_std_m=0.01, outlier_fraction=0.075, missing_fraction=0.05)
+    return data.subset(slice(0, 8)), data.subset(slice(8, 12))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_learning_recovers_identifiable_terms_and_prediction(dataset) -> None:
+    train_set, test_set = dataset
+    truth = PortHamiltonianSE3(perturbed_truth(1.38, 2.5), dtype=torch.float64).identifiable()
+    model = PortHamiltonianSE3(make_nominal())
+    nominal_err = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
+    result = train(model, train_set, TrainParams(iterations=150))
+    assert not result.diverged
+    assert result.losses[-1] < 0.6 * result.losses[0]  # the rest is noise and outliers
+    learned = result.identifiable
+    for name, entries in (("Minv_g", GAIN_ENTRIES), ("Minv_D", DAMPING_ENTRIES)):
+        want = truth[name].detach().numpy()
+        for r, c in entries:
+            rel = abs(learned[name][r, c] - want[r, c]) / abs(want[r, c])
+            assert rel < 0.10, (name, r, c, learned[name][r, c], want[r, c])
+    err = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
+    assert err * 10.0 <= nominal_err, (err, nominal_err)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_default_training_stays_finite(seed: int) -> None:
+    data = make_dataset(n_traj=3, n_steps=40, n_points=12, seed=100 + seed)
+    model = PortHamiltonianSE3(make_nominal())
+    result = train(model, data, TrainParams(iterations=25))
+    assert not result.diverged and result.iterations == 25
+    assert all(math.isfinite(v) for v in result.losses)
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+    assert result.losses[-1] < result.losses[0]
+
+
+def test_paper_rollout_scheme_improves_on_nominal(dataset) -> None:
+    train_set, test_set = dataset
+    model = PortHamiltonianSE3(make_nominal())
+    before = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
+    sub = train_set.subset(slice(0, 4))
+    short = CorrespondenceData(u=sub.u[:, :50], src=sub.src[:, :50], tgt=sub.tgt[:, :50],
+                               mask=sub.mask[:, :50], dt=sub.dt, x0=sub.x0)
+    result = train(model, short, TrainParams(scheme="rollout", iterations=20))
+    after = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
+    assert not result.diverged
+    assert after < 0.5 * before
+
+
+def test_state_supervised_and_black_box_baselines_train(dataset) -> None:
+    train_set, test_set = dataset
+    small = train_set.subset(slice(0, 3))
+    ph = PortHamiltonianSE3(make_nominal())
+    res = train(ph, small, TrainParams(supervision="state", initial_state="true", iterations=40))
+    assert res.losses[-1] < 0.2 * res.losses[0]
+    bb = BlackBoxODE(n_inputs=2, hidden=32)
+    res_bb = train(bb, small, TrainParams(iterations=20, lr=0.003))
+    assert not res_bb.diverged and res_bb.losses[-1] < res_bb.losses[0]
+    assert math.isfinite(open_loop_error(bb, test_set.states, test_set.u, test_set.dt)["mean_m"])
+
+
+def test_odometry_recovers_true_states_from_exact_pairs() -> None:
+    data = make_dataset(n_traj=2, n_steps=30, n_points=15, seed=3, noise_std_m=0.0,
+                        outlier_fraction=0.0)
+    est = odometry_states(data.src, data.tgt, data.mask, data.dt, data.x0)
+    torch.testing.assert_close(est[..., :12], data.states[..., :12], rtol=0, atol=1e-9)
+    # twists by central differences: the error follows the (piecewise constant) acceleration
+    err = est[:, 1:-1, 12:] - data.states[:, 1:-1, 12:]
+    assert err.abs().max() < 0.15 and err.square().mean().sqrt() < 0.03
+
+
+def test_windows_weight_each_pair_once_and_bad_settings_raise() -> None:
+    data = make_dataset(n_traj=2, n_steps=20, n_points=5, seed=4)
+    batch = make_batch(data, TrainParams(window=10, stride=5))
+    assert batch.x0.shape == (2 * 3, 18) and batch.src.shape == (6, 10, 5, 3)
+    assert batch.weight == pytest.approx(2 * 20 / (6 * 10))
+    broken = make_dataset(n_traj=2, n_steps=20, n_points=5, seed=4)
+    broken.tgt[0, 5] += 3.0  # a failed registration: a 60 m/s jump
+    kept = make_batch(broken, TrainParams(window=10, stride=5))
+    assert kept.x0.shape[0] < 6 and kept.x0[:, 12:15].norm(dim=-1).max() <= 5.0
+    with pytest.raises(TrainingError, match="normals"):
+        make_batch(data, TrainParams(residual="plane"))
+    with pytest.raises(TrainingError, match="window"):
+        make_batch(data, TrainParams(window=30))
+    model = PortHamiltonianSE3(make_nominal(), ModelOptions(max_damping_rate=80.0))
+    with pytest.raises(TrainingError, match="RK4 limit"):
+        train(model, data, TrainParams(iterations=1))
+    with pytest.raises(ValueError):
+        TrainParams(scheme="adjoint_rollout")
+    np.testing.assert_equal(data.u.shape, (2, 20, 2))
+
+
+def test_point_to_plane_training_improves_prediction() -> None:
+    data = make_dataset(n_traj=5, n_steps=60, n_points=15, seed=7, with_normals=True)
+    train_set, test_set = data.subset(slice(0, 3)), data.subset(slice(3, 5))
+    model = PortHamiltonianSE3(make_nominal())
+    before = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
+    result = train(model, train_set, TrainParams(residual="plane", iterations=100))
+    after = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
+    assert not result.diverged and after < 0.3 * before
+
+
+@pytest.mark.parametrize(("options", "integrator"), [
+    (ModelOptions(mass="state", damping="state", gain="state", potential=True), None),
+    (ModelOptions(mirror_symmetric=True, block_diagonal_mass=True, gauge="mass"),
+     IntegratorParams(damping="implicit")),
+])
+def test_training_runs_for_structured_and_state_dependent_models(options, integrator) -> None:
+    data = make_dataset(n_traj=2, n_steps=20, n_points=20, seed=9)
+    model = PortHamiltonianSE3(make_nominal(), options)
+    result = train(model, data, TrainParams(iterations=6), integrator)
+    assert not result.diverged and result.losses[-1] < result.losses[0]
+    assert all(torch.isfinite(p).all() for p in model.parameters())
