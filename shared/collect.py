@@ -92,7 +92,8 @@ class Collector:
         else:
             x0 = self._reset_to(plan.start)  # type: ignore[attr-defined]
         n, dt = excitation.n_steps, excitation.dt_s
-        self.events.put(m.TrajectoryEvent(event="start", index=index, steps=n, dt_s=dt, initial_state=x0))
+        self.events.put(m.TrajectoryEvent(stamp_ns=x0.stamp_ns, event="start", index=index, steps=n, dt_s=dt,
+                                          initial_state=x0))
         mode = self.cfg.sim.input.mode
         st = x0
         for k in range(n):
@@ -107,7 +108,7 @@ class Collector:
                 break
             if progress is not None:
                 progress.update(1)
-        self.events.put(m.TrajectoryEvent(event="end", index=index, steps=n, dt_s=dt))
+        self.events.put(m.TrajectoryEvent(stamp_ns=st.stamp_ns, event="end", index=index, steps=n, dt_s=dt))
         return n
 
 

@@ -202,7 +202,7 @@ def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | N
             stamps[d, k] = t
             if states is not None:
                 j = _nearest(truth_stamps, t, tol)
-                states[d, k] = state_vector(rec.truth[j]) if j is not None else np.nan
+                states[d, k] = x0[d] if k == 0 else (state_vector(rec.truth[j]) if j is not None else np.nan)
             if k == n:
                 break
             j = _nearest(pair_starts, t, tol)

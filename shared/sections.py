@@ -100,19 +100,40 @@ class RegistrationSection(_Section):
 
 
 class LearnerSection(_Section):
-    """The learner (online service and ``dlfo train``)."""
+    """The learner (online service and ``dlfo train``); see ``dlfo.model.TrainParams``."""
 
-    scheme: Literal["rollout", "shooting"] = "shooting"
-    window_steps: int = Field(default=10, ge=2)
-    iterations: int = Field(default=200, ge=1)
-    lr: float = Field(default=0.03, gt=0)
-    residual: Literal["point_to_point", "point_to_plane"] = "point_to_plane"
+    scheme: Literal["multiple_shooting", "rollout"] = "multiple_shooting"
+    window: int = Field(default=10, ge=2)
+    stride: int = Field(default=2, ge=1)
+    initial_state: Literal["odometry", "true"] = "odometry"
+    supervision: Literal["observation", "state"] = "observation"
+    residual: Literal["point", "plane"] = "point"
     penalty: Literal["squared", "huber", "geman_mcclure"] = "geman_mcclure"
     penalty_scale_m: float = Field(default=0.02, gt=0)
-    g_l1_weight: float = Field(default=1e-3, ge=0)
-    eval_every: int = Field(default=25, ge=1)
-    checkpoint_dir: str = "out/learner"
+    g_l1: float = Field(default=1e-3, ge=0)
+    iterations: int = Field(default=150, ge=1)
+    lr: float = Field(default=0.03, gt=0)
     device: Literal["auto", "cpu", "cuda"] = "auto"
+    dtype: Literal["float32", "float64"] = "float32"
+    threads: int = Field(default=2, ge=1)
+    #: Nominal model the residuals start from: the simulated robot or the paper's Jackal.
+    nominal_robot: Literal["sim", "jackal"] = "sim"
+    nominal_damping: Literal["physical", "paper"] = "physical"
+    #: Options of ``dlfo.model.ModelOptions`` (validated when the learner starts).
+    model_options: dict = Field(default_factory=dict)
+    #: M, correspondences per interval (must match ``registration.correspondences``).
+    correspondences: int = Field(default=40, ge=1)
+    #: Trajectories held out for evaluation (the last ones).
+    held_out: int = Field(default=2, ge=1)
+    eval_horizon_s: float = Field(default=2.0, gt=0)
+    # -- online learner ---------------------------------------------------------------
+    #: Train again after this many new intervals with pairs arrived.
+    retrain_every_intervals: int = Field(default=200, ge=1)
+    #: Trajectories kept in the sliding data window.
+    max_trajectories: int = Field(default=64, ge=2)
+    #: Iterations of each online training round (warm-started from the last model).
+    online_iterations: int = Field(default=60, ge=1)
+    checkpoint_dir: str = "out/learner"
 
 
 class ReferenceSection(_Section):

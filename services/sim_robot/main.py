@@ -121,9 +121,13 @@ class SimService:
                 if c.action == "reset":
                     self.state = self.robot.reset(*c.pose)
                     self.last_cmd = None
+                    # A reset takes one control period of the service clock, so every
+                    # published state has a unique, increasing stamp.
+                    self.clock_s += self.dt
                 elif c.action == "set_world":
                     self.robot.set_world(c.world)
                     self.state = self.robot.reset(*c.pose)
+                    self.clock_s += self.dt
                 elif c.action == "set_payload":
                     self._set_payload(c)
                 elif c.action in ("pause", "resume"):
