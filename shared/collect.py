@@ -137,9 +137,16 @@ def collect(cfg: DlfoConfig, output: str | Path, stop: threading.Event | None = 
     rec.add_attachment("config.yaml", dump_config(cfg).encode(), "application/yaml")
     steps = 0
     t0 = time.monotonic()
+    last_pair = [0.0]
+
+    def on_sample(s) -> None:  # type: ignore[no-untyped-def]
+        key = str(s.key_expr)
+        if key.endswith("registration/pairs"):
+            last_pair[0] = time.monotonic()
+        rec.write_sample(key, str(s.encoding), s.payload.to_bytes())
+
     with Bus(cfg.bus, "collect") as bus:
-        bus.subscribe_raw(f"dlfo/{cfg.bus.robot_id}/**", lambda s: rec.write_sample(
-            str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+        bus.subscribe_raw(f"dlfo/{cfg.bus.robot_id}/**", on_sample)
         collector = Collector(bus, cfg)
         time.sleep(0.5)
         try:
@@ -152,6 +159,10 @@ def collect(cfg: DlfoConfig, output: str | Path, stop: threading.Event | None = 
         finally:
             collector.stop_robot()
             time.sleep(0.3)
+        # Registration may lag the lockstep clock: keep recording until its pairs stop.
+        deadline = time.monotonic() + cfg.collect.drain_timeout_s
+        while last_pair[0] and time.monotonic() - last_pair[0] < 1.5 and time.monotonic() < deadline:
+            time.sleep(0.2)
     rec.close()
     summary = {"trajectories": len(plans), "steps": steps, "wall_s": time.monotonic() - t0,
                "messages": rec.stats.messages, "output": str(output)}

@@ -58,6 +58,8 @@ class CollectSection(_Section):
     max_speed_mps: float = Field(default=1.5, gt=0)
     #: Stop driving if no state arrives for this long [s].
     state_timeout_s: float = Field(default=0.5, gt=0)
+    #: After the last trajectory, keep recording while registration pairs still arrive.
+    drain_timeout_s: float = Field(default=120.0, ge=0)
 
 
 class IngestSection(_Section):
