@@ -1,14 +1,22 @@
-"""``dlfo demo``: the pipeline in simulation, end to end, as separate processes.
+"""``dlfo demo``: the whole pipeline in simulation, as separate processes, end to end.
 
-Phases (each timed into ``report.json``):
+1. ``launch``: a Zenoh router and every service as its own process under the launcher:
+   sim_robot (off-nominal true robot, lockstep clock), lidar_ingest, registration,
+   learner, controller (inactive until the evaluation) and the recorder;
+2. ``collect``: D persistently exciting trajectories are driven over the bus while the
+   learner trains on the correspondences as they arrive and pushes models; the
+   controller verifies and takes each push live (reported by model version);
+3. ``learn``: once registration has caught up, the demo waits for the learner's model
+   trained on all trajectories;
+4. ``evaluate``: with the same gains, pose stabilisation from the five reference starts
+   and circle and lemniscate tracking, each with the nominal, the learned and (where the
+   simulator knows it) the true-parameter model;
+5. ``report``: ``out/<run>/report.json`` (every metric, the config, versions, seeds),
+   ``report.md`` with plots, and ``run.mcap`` (every topic, Foxglove views).
 
-1. ``launch``: a Zenoh router, the simulated robot (lockstep clock) and the recorder start
-   as their own processes under the launcher;
-2. ``collect``: D persistently exciting trajectories are driven over the bus;
-3. ``summary``: the recording is closed and its contents are listed.
-
-Outputs go to ``out/<run>/``: ``run.mcap`` (every topic, with Foxglove views),
-``config.yaml`` (the effective configuration) and ``report.json``.
+``--scenario payload-change`` adds a payload to the robot after the first evaluation and
+shows tracking before the change, right after it, and once the learner's new model is in
+use.
 """
 
 from __future__ import annotations
@@ -16,26 +24,61 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import platform
+import queue
 import socket
 import threading
 import time
 from datetime import datetime, timezone
+from importlib import metadata
 from pathlib import Path
+from typing import Any
 
-from dlfo import mcaplog
-from dlfo.collect import PAPER_SHAPE, Collector, make_plans
+import numpy as np
+
+from dlfo import messages as m
+from dlfo import topics
 from dlfo.bus import Bus
-from dlfo.config import DlfoConfig, dump_config, load_config, validate_tree
+from dlfo.collect import PAPER_SHAPE, Collector, make_plans
+from dlfo.config import DlfoConfig, dump_config, validate_tree
+from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from dlfo.launcher import Launcher, Profile, RouterSpec, ServiceSpec
 from dlfo.runtime import install_stop_handlers, setup_logging
 
 log = logging.getLogger("dlfo.demo")
+
+STARTS_DEG = [(-5.0, -5.0, 60.0), (-5.0, 5.0, 45.0), (5.0, -5.0, -120.0), (5.0, -5.0, 120.0), (6.0, 0.0, 90.0)]
+SERVICES = ["recorder", "sim_robot", "lidar_ingest", "registration", "learner", "controller"]
+
+
+class DemoError(RuntimeError):
+    """A phase of the demo could not complete."""
 
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_dir: Path) -> DlfoConfig:
+    """The demo's effective config: the user's, with the settings the demo needs."""
+    tree = cfg.model_dump(mode="json")
+    tree["bus"]["connect"] = [endpoint]
+    tree["sim"]["clock"] = "lockstep"
+    tree["lidar_ingest"]["lossless"] = True
+    tree["registration"]["lossless"] = True
+    tree["controller"].update(trigger="state", model="latest", autostart=False)
+    tree["learner"]["checkpoint_dir"] = str(run_dir / "learner")
+    # One core for the learner, one for the rest; training rounds slow the lockstep loop,
+    # which is not a loss of state.
+    tree["learner"]["threads"] = 1
+    tree["collect"]["state_timeout_s"] = max(tree["collect"]["state_timeout_s"], 10.0)
+    if getattr(args, "paper", False):
+        tree["collect"].update(PAPER_SHAPE)
+        tree["learner"].update(iterations=400, online_iterations=400, correspondences=40)
+        tree["registration"]["correspondences"] = 40
+    return validate_tree(tree)
 
 
 def _run_dir(cfg: DlfoConfig) -> Path:
@@ -46,90 +89,324 @@ def _run_dir(cfg: DlfoConfig) -> Path:
 
 
 def _profile(run_dir: Path, endpoint: str) -> Profile:
-    return Profile(
-        router=RouterSpec(listen=[endpoint]),
-        services=[
-            ServiceSpec(name="recorder", service="recorder", set=[f"recorder.output={run_dir / 'run.mcap'}"]),
-            ServiceSpec(name="sim_robot", service="sim_robot"),
-        ],
-    )
+    specs = [ServiceSpec(name="recorder", service="recorder", set=[f"recorder.output={run_dir / 'run.mcap'}"])]
+    specs += [ServiceSpec(name=n, service=n) for n in SERVICES[1:]]
+    return Profile(router=RouterSpec(listen=[endpoint]), services=specs)
 
 
-def _wait_services(cfg: DlfoConfig, names: list[str], timeout_s: float = 60.0) -> None:
-    from dlfo.introspect import live_services
-
+def _wait_router(endpoint: str, timeout_s: float) -> None:
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
     deadline = time.monotonic() + timeout_s
-    host, port = cfg.bus.connect[0].split("/", 1)[1].rsplit(":", 1)
     while True:
         try:
             socket.create_connection((host, int(port)), timeout=0.2).close()
-            break
+            return
         except OSError:
             if time.monotonic() > deadline:
-                raise TimeoutError("the router did not come up") from None
+                raise DemoError("the router did not come up") from None
             time.sleep(0.1)
-    with Bus(cfg.bus, "demo-probe", liveliness=False, status=False, mode="client") as bus:
-        while time.monotonic() < deadline:
-            alive = {k.rsplit("/", 1)[-1] for k in live_services(bus, 0.5)}
-            if set(names) <= alive:
+
+
+class Experiment:
+    """The demo's own bus client: drives collection and evaluation episodes."""
+
+    def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
+        self.bus, self.cfg = bus, cfg
+        self.states: queue.Queue[m.RobotState] = queue.Queue()
+        self.weights: list[m.ModelWeights] = []
+        self.ctl_status: list[m.ControllerStatus] = []
+        self.pairs = 0
+        bus.subscribe(topics.STATE_TRUTH, self.states.put)
+        bus.subscribe(topics.MODEL_WEIGHTS, self.weights.append)
+        bus.subscribe(topics.CONTROLLER_STATUS, self._on_status)
+        bus.subscribe(topics.REGISTRATION_PAIRS, self._on_pair)
+        self.sim = bus.publisher(topics.SIM_COMMAND)
+        self.ref = bus.publisher(topics.REFERENCE)
+        self.ctl = bus.publisher(topics.CONTROLLER_COMMAND)
+        self.last_pair_t = 0.0
+
+    def _on_status(self, s: m.ControllerStatus) -> None:
+        if len(self.ctl_status) > 5000:
+            del self.ctl_status[:2500]
+        self.ctl_status.append(s)
+
+    def _on_pair(self, _p: m.Correspondences) -> None:
+        self.pairs += 1
+        self.last_pair_t = time.monotonic()
+
+    def drain(self) -> None:
+        while not self.states.empty():
+            self.states.get_nowait()
+
+    def episode(self, start: tuple[float, float, float], reference: m.ReferenceTrajectory, steps: int,
+                model: str) -> tuple[list[m.RobotState], str]:
+        """Place the robot, select the model, run the controller for ``steps`` states."""
+        self.ctl.put(m.ControllerCommand(action="deactivate"))
+        self.ctl.put(m.ControllerCommand(action="select_model", model=model))
+        self.sim.put(m.SimCommand(action="pause"))
+        self.sim.put(m.SimCommand(action="reset", pose=start))
+        self.ref.put(reference)
+        time.sleep(0.4)
+        self.ctl.put(m.ControllerCommand(action="activate"))
+        time.sleep(0.3)
+        self.drain()
+        n_status = len(self.ctl_status)
+        self.sim.put(m.SimCommand(action="resume"))
+        out = []
+        while len(out) < steps:
+            try:
+                out.append(self.states.get(timeout=20))
+            except queue.Empty:
+                raise DemoError("the closed loop stopped (no state for 20 s)") from None
+        self.ctl.put(m.ControllerCommand(action="deactivate"))
+        versions = [s.model_version for s in self.ctl_status[n_status:]]
+        return out, (max(set(versions), key=versions.count) if versions else "")
+
+
+def _xy_yaw(states: list[m.RobotState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.array([s.stamp_ns for s in states]) / 1e9
+    xy = np.array([s.position[:2] for s in states])
+    yaw = np.array([yaw_of_matrix(quat_to_matrix(s.orientation)) for s in states])
+    return t - t[0], xy, yaw
+
+
+def stabilization_metrics(states: list[m.RobotState], start: tuple[float, float, float]) -> dict[str, Any]:
+    t, xy, yaw = _xy_yaw(states)
+    dist = np.linalg.norm(xy, axis=1)
+
+    def first_below(r: float) -> float | None:
+        idx = np.nonzero(dist < r)[0]
+        return float(t[idx[0]]) if idx.size else None
+
+    return {"start": list(start), "final_dist_m": float(dist[-1]), "final_yaw_deg": float(np.degrees(yaw[-1])),
+            "time_to_5cm_s": first_below(0.05), "time_to_2cm_s": first_below(0.02)}
+
+
+def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float) -> dict[str, Any]:
+    t, xy, yaw = _xy_yaw(states)
+    keep = t >= period
+    ref = [ref_obj.sample(float(ti)) for ti in t]
+    ref_xy = np.array([r.p[:2] for r in ref])
+    ref_yaw = np.array([r.yaw for r in ref])
+    e_pos = np.linalg.norm(xy - ref_xy, axis=1)
+    e_yaw = np.angle(np.exp(1j * (yaw - ref_yaw)))
+    return {"rmse_pos_m": float(np.sqrt(np.mean(e_pos[keep] ** 2))),
+            "rmse_yaw_rad": float(np.sqrt(np.mean(e_yaw[keep] ** 2))),
+            "path": xy[::4].tolist(), "ref_path": ref_xy[::4].tolist()}
+
+
+def _references(cfg: DlfoConfig) -> dict[str, tuple[Any, m.ReferenceTrajectory, float]]:
+    from dlfo.control.references import CircleReference, LemniscateReference
+
+    return {
+        "circle": (CircleReference(radius_m=2.0, period_s=20.0),
+                   m.ReferenceTrajectory(kind="circle", samples=np.zeros((0, 4)), params={"radius_m": 2.0, "period_s": 20.0}),
+                   20.0),
+        "lemniscate": (LemniscateReference(a_m=2.0, period_s=30.0),
+                       m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)), params={"a_m": 2.0, "period_s": 30.0}),
+                       30.0),
+    }
+
+
+def evaluate_models(ex: Experiment, cfg: DlfoConfig, models: dict[str, str], stop: threading.Event,
+                    report: dict, progress: Any) -> None:
+    dt = cfg.sim.physics.control_period_s
+    goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
+    report.setdefault("stabilization", {})
+    report.setdefault("tracking", {})
+    for label, model in models.items():
+        runs = []
+        for x, y, yaw in STARTS_DEG:
+            if stop.is_set():
                 return
-            time.sleep(0.2)
-    raise TimeoutError(f"services did not come up: {sorted(set(names))}")
+            states, version = ex.episode((x, y, np.radians(yaw)), goal, int(30.0 / dt), model)
+            runs.append(stabilization_metrics(states, (x, y, yaw)) | {"model_version": version})
+            progress(f"stabilisation {label} from {(x, y, yaw)}: {runs[-1]['final_dist_m'] * 100:.1f} cm")
+        report["stabilization"][label] = {"runs": runs}
+        for kind, (ref_obj, msg, period) in _references(cfg).items():
+            if stop.is_set():
+                return
+            s0 = ref_obj.sample(0.0)
+            states, version = ex.episode((float(s0.p[0]), float(s0.p[1]), float(s0.yaw)), msg,
+                                         int(2 * period / dt), model)
+            res = tracking_metrics(states, ref_obj, period) | {"model_version": version}
+            report["tracking"].setdefault(kind, {})[label] = res
+            progress(f"{kind} {label}: RMSE {res['rmse_pos_m'] * 100:.1f} cm")
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("dlfo", "eclipse-zenoh", "torch", "mujoco", "open3d", "mcap", "numpy", "pydantic"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "?"
+    return out
+
+
+def _wait_final_model(ex: Experiment, n_traj: int, timeout_s: float, stop: threading.Event) -> m.ModelWeights | None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        done = [w for w in ex.weights if w.metrics.get("trajectories", 0) >= n_traj]
+        if done:
+            return done[-1]
+        time.sleep(0.5)
+    return ex.weights[-1] if ex.weights else None
 
 
 def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
-    setup_logging("demo")
+    setup_logging("demo", level="WARNING")
     stop = threading.Event()
     install_stop_handlers(stop)
-    tree = cfg.model_dump(mode="json")
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    tree["bus"]["connect"] = [endpoint]
-    tree["sim"]["clock"] = "lockstep"
-    if getattr(args, "paper", False):
-        tree["collect"].update(PAPER_SHAPE)
-    cfg = validate_tree(tree)
     run_dir = _run_dir(cfg)
+    cfg = demo_config(cfg, args, endpoint, run_dir)
     (run_dir / "config.yaml").write_text(dump_config(cfg))
-    report: dict = {"config": tree, "seed": cfg.seed, "wall_s": {}, "run_dir": str(run_dir)}
+    report: dict[str, Any] = {"config": cfg.model_dump(mode="json"), "seed": cfg.seed, "versions": _versions(),
+                              "wall_s": {}, "run_dir": str(run_dir), "scenario": args.scenario, "checks": {}}
     t_start = time.monotonic()
 
-    launcher = Launcher(_profile(run_dir, endpoint), cfg)
+    def say(text: str) -> None:
+        print(f"[demo {time.monotonic() - t_start:6.1f} s] {text}", flush=True)
+
+    launcher = Launcher(_profile(run_dir, endpoint), cfg, out=open(run_dir / "services.log", "w"))
     thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     t0 = time.monotonic()
     thread.start()
+    ok = True
     try:
-        _wait_services(cfg, ["sim_robot", "recorder"])
-        report["wall_s"]["launch"] = time.monotonic() - t0
-        print(f"[demo] phase 1/3 launch: router, sim_robot, recorder up in {report['wall_s']['launch']:.1f} s")
-
-        t0 = time.monotonic()
-        plans = make_plans(cfg)
-        from tqdm import tqdm
-
+        _wait_router(endpoint, 30)
         with Bus(cfg.bus, "demo") as bus:
+            ex = Experiment(bus, cfg)
+            from dlfo.introspect import live_services
+
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                alive = {k.rsplit("/", 1)[-1] for k in live_services(bus, 0.5)}
+                if set(SERVICES) <= alive:
+                    break
+                time.sleep(0.3)
+            else:
+                raise DemoError(f"services did not come up: {sorted(set(SERVICES) - alive)}")
+            report["wall_s"]["launch"] = time.monotonic() - t0
+            say(f"phase 1/5 launch: {', '.join(SERVICES)} up (logs: {run_dir / 'services.log'})")
+
+            t0 = time.monotonic()
             collector = Collector(bus, cfg)
+            plans = make_plans(cfg)
             time.sleep(0.5)
-            total = sum(p.excitation.n_steps for p in plans)
-            with tqdm(total=total, unit="step", desc="[demo] phase 2/3 collect", dynamic_ncols=True) as bar:
-                for i, plan in enumerate(plans):
-                    if stop.is_set():
-                        break
-                    bar.set_postfix_str(f"trajectory {i + 1}/{len(plans)}")
-                    collector.drive(i, plan, bar)
+            steps = 0
+            for i, plan in enumerate(plans):
+                if stop.is_set():
+                    raise DemoError("interrupted")
+                steps += collector.drive(i, plan)
+                version = ex.ctl_status[-1].model_version if ex.ctl_status else "-"
+                say(f"phase 2/5 collect: trajectory {i + 1}/{len(plans)}, {ex.pairs} pairs, "
+                    f"models pushed {len(ex.weights)} (latest v{ex.weights[-1].version if ex.weights else 0})")
             collector.stop_robot()
-            time.sleep(1.0)
-        report["wall_s"]["collect"] = time.monotonic() - t0
-        report["collect"] = {"trajectories": len(plans), "steps": total}
+            report["wall_s"]["collect"] = time.monotonic() - t0
+            report["collect"] = {"trajectories": len(plans), "steps": steps}
+
+            t0 = time.monotonic()
+            while ex.last_pair_t and time.monotonic() - ex.last_pair_t < 2.0 and not stop.is_set():
+                time.sleep(0.2)
+            say(f"phase 3/5 learn: registration done ({ex.pairs} pairs); waiting for the final model")
+            final = _wait_final_model(ex, len(plans) - 1, cfg.demo.learn_timeout_s, stop)
+            if final is None:
+                raise DemoError("the learner published no model")
+            report["wall_s"]["learn"] = time.monotonic() - t0
+            report["model"] = {"version": final.version, "sha256": final.sha256, "architecture": final.architecture,
+                               "metrics": final.metrics, "pushes": [w.version for w in ex.weights]}
+            nominal_err = final.metrics.get("heldout_error_nominal_m")
+            report["learning"] = {"heldout_pos_err_2s_m": {"nominal": nominal_err, "learned": final.metrics.get("heldout_score")}}
+            say(f"phase 3/5 learn: model v{final.version}, held-out 2 s error "
+                f"{100 * final.metrics.get('heldout_score', float('nan')):.1f} cm vs nominal "
+                f"{100 * (nominal_err or float('nan')):.1f} cm")
+            model_path = run_dir / "model.safetensors"
+            model_path.write_bytes(final.blob.tobytes())
+
+            t0 = time.monotonic()
+            models = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
+            evaluate_models(ex, cfg, models, stop, report, lambda s: say("phase 4/5 evaluate: " + s))
+            report["wall_s"]["evaluate"] = time.monotonic() - t0
+            if args.scenario == "payload-change":
+                report["adaptation"] = payload_change(ex, cfg, bus, stop, say)
+    except DemoError as exc:
+        say(f"stopped: {exc}")
+        report["error"] = str(exc)
+        ok = False
     finally:
         launcher.stop.set()
-        thread.join(15)
-    mcap_path = run_dir / "run.mcap"
-    counts = mcaplog.summary(mcap_path) if mcap_path.exists() else {}
-    report["recording"] = {"path": str(mcap_path), "channels": counts}
+        thread.join(20)
     report["wall_s"]["total"] = time.monotonic() - t_start
-    (run_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
-    print("[demo] phase 3/3 summary: recorded")
-    for topic, n in sorted(counts.items()):
-        print(f"  {n:8d}  {topic}")
-    print(f"[demo] done in {report['wall_s']['total']:.1f} s: {run_dir}/run.mcap, report.json")
-    return 0 if counts else 1
+    checks(report)
+    from dlfo.report import write_report
+
+    write_report(run_dir, report)
+    print_table(report)
+    say(f"done: {run_dir}/report.md, report.json, run.mcap")
+    return 0 if ok else 1
+
+
+def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any) -> dict:
+    """Track the lemniscate before a payload change, right after it, and on the new model."""
+    ref_obj, msg, period = _references(cfg)["lemniscate"]
+    s0 = ref_obj.sample(0.0)
+    start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
+    steps = int(2 * period / cfg.sim.physics.control_period_s)
+    out: dict[str, Any] = {}
+    states, v = ex.episode(start, msg, steps, "latest")
+    out["before"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    ex.sim.put(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12)))
+    time.sleep(0.5)
+    states, v = ex.episode(start, msg, steps, "latest")
+    out["after_change"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    say(f"adaptation: payload added; re-collecting and waiting for a new model")
+    n_before = len(ex.weights)
+    collector = Collector(bus, cfg)
+    plans = make_plans(cfg.model_copy(update={"seed": cfg.seed + 1000}))
+    for i, plan in enumerate(plans):
+        if stop.is_set():
+            break
+        collector.drive(1000 + i, plan)
+    collector.stop_robot()
+    deadline = time.monotonic() + cfg.demo.learn_timeout_s
+    while len(ex.weights) == n_before and time.monotonic() < deadline and not stop.is_set():
+        time.sleep(0.5)
+    states, v = ex.episode(start, msg, steps, "latest")
+    out["new_model"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    return out
+
+
+def checks(report: dict) -> None:
+    """The demo's own success criteria, recorded (never tuned) in the report."""
+    c = report["checks"]
+    tr = report.get("tracking", {})
+    for kind in ("lemniscate", "circle"):
+        if "nominal" in tr.get(kind, {}) and "learned" in tr.get(kind, {}):
+            ratio = tr[kind]["learned"]["rmse_pos_m"] / max(tr[kind]["nominal"]["rmse_pos_m"], 1e-9)
+            c[f"{kind}_learned_over_nominal"] = ratio
+            c[f"{kind}_learned_at_most_half_nominal"] = bool(ratio <= 0.5)
+    runs = report.get("stabilization", {}).get("learned", {}).get("runs", [])
+    if runs:
+        c["stabilization_learned_within_2cm_3deg"] = bool(all(
+            r["final_dist_m"] <= 0.02 and abs(r["final_yaw_deg"]) <= 3.0 for r in runs))
+
+
+def print_table(report: dict) -> None:
+    print()
+    print(f"{'metric':44s} {'nominal':>10s} {'learned':>10s} {'oracle':>10s}")
+    for kind in ("circle", "lemniscate"):
+        row = report.get("tracking", {}).get(kind, {})
+        vals = [row.get(k, {}).get("rmse_pos_m") for k in ("nominal", "learned", "oracle")]
+        print(f"{kind + ' position RMSE [cm]':44s} " + " ".join(f"{100 * v:10.2f}" if v is not None else f"{'-':>10s}" for v in vals))
+    st = report.get("stabilization", {})
+    for label_key, name in (("final_dist_m", "stabilisation worst final distance [cm]"),):
+        vals = [max((r[label_key] for r in st.get(k, {}).get("runs", [])), default=None) for k in ("nominal", "learned", "oracle")]
+        print(f"{name:44s} " + " ".join(f"{100 * v:10.2f}" if v is not None else f"{'-':>10s}" for v in vals))
+    lr = report.get("learning", {}).get("heldout_pos_err_2s_m", {})
+    print(f"{'held-out 2 s open-loop error [cm]':44s} " + " ".join(
+        f"{100 * v:10.2f}" if isinstance(v, (int, float)) else f"{'-':>10s}" for v in (lr.get("nominal"), lr.get("learned"), None)))
+    for k, v in report.get("checks", {}).items():
+        print(f"check {k}: {v}")
+    print("wall time [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in report.get("wall_s", {}).items()))

@@ -204,6 +204,18 @@ class SimCommand(Message):
     payload_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+class ControllerCommand(Message):
+    """An experiment command to the controller (``controller/command``).
+
+    ``activate``/``deactivate`` start and stop commanding the robot (an inactive controller
+    publishes nothing on ``cmd/wheels``); ``select_model`` switches to ``nominal``,
+    ``oracle`` (simulation only), ``latest`` (the newest pushed weights) or a file path.
+    """
+
+    action: Literal["activate", "deactivate", "select_model"]
+    model: str = ""
+
+
 class TrajectoryEvent(Message):
     """Marks the start or end of a data-collection trajectory (``collect/events``)."""
 
@@ -237,6 +249,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ServiceStatus,
         ControllerStatus,
         SimCommand,
+        ControllerCommand,
         TrajectoryEvent,
         Tick,
     )

@@ -164,6 +164,8 @@ class ControllerSection(_Section):
     #: Refuse pushed models whose architecture fingerprint differs from this (empty: any).
     expected_architecture: str = ""
     max_state_age_s: float = Field(default=0.2, gt=0)
+    #: Command the robot from start-up; otherwise wait for ``activate`` on ``controller/command``.
+    autostart: bool = True
     law: IdaPbcParams = Field(default_factory=lambda: IdaPbcParams(input_limit=10.0))
     reference: ReferenceSection = Field(default_factory=ReferenceSection)
 
@@ -173,4 +175,5 @@ class DemoSection(_Section):
 
     output_dir: str = "out"
     run_name: str = ""
-    quick: bool = True
+    #: Longest wait for the learner's model trained on all trajectories [s].
+    learn_timeout_s: float = Field(default=300.0, gt=0)

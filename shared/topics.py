@@ -47,6 +47,7 @@ DIAGNOSTICS = Topic("diagnostics", m.Diagnostic, "event")
 REFERENCE = Topic("reference/trajectory", m.ReferenceTrajectory, "event")
 CONTROLLER_STATUS = Topic("controller/status", m.ControllerStatus, "state")
 SIM_COMMAND = Topic("sim/command", m.SimCommand, "event")
+CONTROLLER_COMMAND = Topic("controller/command", m.ControllerCommand, "event")
 SIM_CLOCK = Topic("sim/clock", m.Tick, "state")
 COLLECT_EVENTS = Topic("collect/events", m.TrajectoryEvent, "event")
 
@@ -71,6 +72,7 @@ ALL_TOPICS: dict[str, Topic] = {
         REFERENCE,
         CONTROLLER_STATUS,
         SIM_COMMAND,
+        CONTROLLER_COMMAND,
         SIM_CLOCK,
         COLLECT_EVENTS,
     )

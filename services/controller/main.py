@@ -130,7 +130,10 @@ class ControllerService:
     def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
         self.bus, self.cfg, self.cc = bus, cfg, cfg.controller
         self.dt = 1.0 / self.cc.rate_hz
-        self.current = LoadedModel(self._initial_model(), -1)
+        self.active = self.cc.autostart
+        self.latest: LoadedModel | None = None  # newest verified push, kept while pinned
+        self.follow_pushes = self.cc.model == "latest"
+        self.current = LoadedModel(self._initial_model(self.cc.model), -1)
         self.law = IdaPbcController(self.current.model, self.cc.law)
         self.reference: Reference = reference_from_config(self.cc.reference)
         self.reference_kind = self.cc.reference.kind
@@ -146,16 +149,15 @@ class ControllerService:
         self.state_topic = src or Topic(self.cc.estimator_topic, m.RobotState, "state")
         bus.subscribe(self.state_topic, self._on_state)
         bus.subscribe(topics.REFERENCE, self._on_reference)
-        if self.cc.model == "latest":
-            bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
+        bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
+        bus.subscribe(topics.CONTROLLER_COMMAND, self._on_command)
         bus.info.update(model_version=self.version)
 
     @property
     def version(self) -> str:
         return self.current.model.version
 
-    def _initial_model(self) -> HamiltonianModelLike:
-        choice = self.cc.model
+    def _initial_model(self, choice: str) -> HamiltonianModelLike:
         if choice in ("nominal", "latest"):
             return nominal_jackal_model()
         if choice == "oracle":
@@ -168,9 +170,29 @@ class ControllerService:
         return _model_from_file(choice, self.dt)
 
     # -- inputs (subscriber threads) ------------------------------------------------------
+    def _on_command(self, cmd: m.ControllerCommand) -> None:
+        if cmd.action in ("activate", "deactivate"):
+            self.active = cmd.action == "activate"
+            with self._lock:
+                self.law.reset()
+                self.ref_t0_ns = None
+            return
+        try:
+            if cmd.model == "latest":
+                self.follow_pushes = True
+                chosen = self.latest or LoadedModel(nominal_jackal_model(), -1)
+            else:
+                self.follow_pushes = False
+                chosen = LoadedModel(self._initial_model(cmd.model), -1)
+        except (ModelRejected, OSError, ValueError) as exc:
+            self.bus.diagnostic("model_refused", f"select {cmd.model!r}: {exc}", key=topics.CONTROLLER_COMMAND.name)
+            return
+        with self._lock:
+            self._pending = chosen
+
     def _on_weights(self, msg: m.ModelWeights) -> None:
         with self._lock:
-            newest = max(self.current.version, self._pending.version if self._pending else -1)
+            newest = max(self.latest.version if self.latest else -1, self._pending.version if self._pending else -1)
         if msg.version <= newest:
             self.bus.diagnostic("model_not_newer", f"weights v{msg.version} are not newer than v{newest}",
                                 key=topics.MODEL_WEIGHTS.name)
@@ -181,9 +203,12 @@ class ControllerService:
         except ModelRejected as exc:
             self.bus.diagnostic("model_refused", str(exc), key=topics.MODEL_WEIGHTS.name, level="error")
             return
+        loaded = LoadedModel(model, msg.version)
         with self._lock:
-            self._pending = LoadedModel(model, msg.version)
-        log.info("model v%d verified; swapping at the next tick", msg.version)
+            self.latest = loaded
+            if self.follow_pushes:
+                self._pending = loaded
+        log.info("model v%d verified%s", msg.version, "; swapping at the next tick" if self.follow_pushes else "")
 
     def _on_reference(self, msg: m.ReferenceTrajectory) -> None:
         try:
@@ -221,7 +246,7 @@ class ControllerService:
         self._swap_if_pending()
         with self._lock:
             entry, ref = self._state, self.reference
-        if entry is None:
+        if entry is None or not self.active:
             return
         state, received = entry
         if time.monotonic() - received > self.cc.max_state_age_s:

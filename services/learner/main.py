@@ -46,12 +46,15 @@ class OnlineDataset:
         self.rec = Recording()
         self.max_trajectories = max_trajectories
         self.new_intervals = 0
+        self.last_pair_t = 0.0
+        self.ends_at_last_round = 0
         self.lock = threading.Lock()
 
     def add_pair(self, p: m.Correspondences) -> None:
         with self.lock:
             self.rec.pairs.append(p)
             self.new_intervals += 1
+            self.last_pair_t = time.monotonic()
 
     def add_command(self, c: m.WheelCommand) -> None:
         with self.lock:
@@ -81,6 +84,7 @@ class OnlineDataset:
             snap.commands = [c for c in self.rec.commands if c.stamp_ns >= t_min]
             snap.truth = [s for s in self.rec.truth if s.stamp_ns >= t_min]
             self.new_intervals = 0
+            self.ends_at_last_round = len(ends)
             self._trim(t_min)
         snap.sort()
         return snap
@@ -150,9 +154,14 @@ class Learner:
 
     # -- training rounds ----------------------------------------------------------------
     def ready(self) -> bool:
-        with self.data.lock:
-            ends = sum(1 for e in self.data.rec.events if e.event == "end")
-            return self.data.new_intervals >= self.lc.retrain_every_intervals and ends >= 2
+        """Enough new data, or a trajectory completed and its pairs have all arrived."""
+        d = self.data
+        with d.lock:
+            ends = sum(1 for e in d.rec.events if e.event == "end")
+            if ends < 2 or d.new_intervals == 0:
+                return False
+            settled = ends > d.ends_at_last_round and time.monotonic() - d.last_pair_t > 1.0
+            return d.new_intervals >= self.lc.retrain_every_intervals or settled
 
     def round(self) -> bool:
         """One training round; returns True when a new model was published."""
@@ -200,6 +209,12 @@ class Learner:
             flat["heldout_error_nominal_m"] = err_info["nominal"]
         self._save(blob, weights_sha256(blob), flat, window, error)
         self._publish(blob, flat, window)
+        try:
+            from dlfo.train import plot_training
+
+            plot_training(self.ckpt, outcome, test)
+        except Exception:  # noqa: BLE001 - plots never stop the learner
+            log.debug("plots failed", exc_info=True)
         return True
 
     def run(self, stop: threading.Event) -> None:

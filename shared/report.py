@@ -1,0 +1,126 @@
+"""The demo's report: ``report.json`` (every metric) and ``report.md`` with PNG plots."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+COLORS = {"nominal": "tab:red", "learned": "tab:blue", "oracle": "tab:green"}
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj
+
+
+def plot_tracking(run_dir: Path, report: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    for kind, rows in report.get("tracking", {}).items():
+        fig, ax = plt.subplots(figsize=(5.5, 5))
+        ref = next(iter(rows.values()))["ref_path"]
+        ax.plot(*np.asarray(ref).T, "k--", lw=1, label="reference")
+        for label, res in rows.items():
+            ax.plot(*np.asarray(res["path"]).T, color=COLORS.get(label), lw=1.2,
+                    label=f"{label} ({100 * res['rmse_pos_m']:.1f} cm RMSE)")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"{kind} tracking, same gains")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        name = f"tracking_{kind}.png"
+        fig.savefig(run_dir / name, dpi=110)
+        plt.close(fig)
+        files.append(name)
+    st = report.get("stabilization", {})
+    if st:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        labels = list(st)
+        width = 0.8 / max(len(labels), 1)
+        for i, label in enumerate(labels):
+            d = [100 * r["final_dist_m"] for r in st[label]["runs"]]
+            ax.bar(np.arange(len(d)) + i * width, d, width, color=COLORS.get(label), label=label)
+        ax.set_yscale("log")
+        ax.set_xticks(np.arange(5) + width, [str(tuple(int(v) for v in r["start"])) for r in st[labels[0]]["runs"]],
+                      fontsize=7)
+        ax.set_ylabel("final distance [cm]")
+        ax.set_title("pose stabilisation after 30 s")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(run_dir / "stabilization.png", dpi=110)
+        plt.close(fig)
+        files.append("stabilization.png")
+    return files
+
+
+def write_report(run_dir: str | Path, report: dict) -> None:
+    run_dir = Path(run_dir)
+    plots: list[str] = []
+    try:
+        plots = plot_tracking(run_dir, report)
+    except Exception:  # noqa: BLE001 - the numbers matter more than the pictures
+        log.exception("tracking plots failed")
+    learner_dir = run_dir / "learner"
+    for name in ("loss.png", "so3_drift.png", "terms.png"):
+        if (learner_dir / name).exists():
+            shutil.copy(learner_dir / name, run_dir / name)
+            plots.append(name)
+    (run_dir / "report.json").write_text(json.dumps(_json_safe(report), indent=2))
+    (run_dir / "report.md").write_text(markdown(report, plots))
+
+
+def markdown(report: dict, plots: list[str]) -> str:
+    lines = ["# dlfo demo report", ""]
+    if report.get("error"):
+        lines += [f"**The run stopped early:** {report['error']}", ""]
+    lr = report.get("learning", {}).get("heldout_pos_err_2s_m", {})
+    model = report.get("model", {})
+    if model:
+        lines += [f"Model v{model.get('version')} (sha256 `{model.get('sha256', '')[:16]}...`), "
+                  f"pushes seen: {model.get('pushes')}.", ""]
+    if lr:
+        n, le = lr.get("nominal"), lr.get("learned")
+        if n and le:
+            lines += [f"Held-out 2 s open-loop position error: nominal {100 * n:.1f} cm, learned "
+                      f"{100 * le:.2f} cm ({n / le:.0f}x better).", ""]
+    lines += ["## Tracking (position RMSE after the first period)", "", "| reference | nominal | learned | oracle |",
+              "| --- | --- | --- | --- |"]
+    for kind, rows in report.get("tracking", {}).items():
+        cells = [f"{100 * rows[k]['rmse_pos_m']:.2f} cm" if k in rows else "-" for k in ("nominal", "learned", "oracle")]
+        lines.append(f"| {kind} | " + " | ".join(cells) + " |")
+    lines += ["", "## Pose stabilisation (after 30 s)", "", "| start (x, y, yaw deg) | model | final distance | final yaw | t < 5 cm | t < 2 cm |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    for label, st in report.get("stabilization", {}).items():
+        for r in st["runs"]:
+            t5 = "-" if r["time_to_5cm_s"] is None else f"{r['time_to_5cm_s']:.1f} s"
+            t2 = "-" if r["time_to_2cm_s"] is None else f"{r['time_to_2cm_s']:.1f} s"
+            lines.append(f"| {tuple(r['start'])} | {label} | {100 * r['final_dist_m']:.2f} cm | "
+                         f"{r['final_yaw_deg']:.2f} deg | {t5} | {t2} |")
+    if report.get("adaptation"):
+        lines += ["", "## Adaptation to a payload change (lemniscate RMSE)", ""]
+        for phase, res in report["adaptation"].items():
+            lines.append(f"- {phase}: {100 * res['rmse_pos_m']:.2f} cm (model {res['model_version']})")
+    lines += ["", "## Checks", ""] + [f"- {k}: {v}" for k, v in report.get("checks", {}).items()]
+    lines += ["", "## Wall time", ""] + [f"- {k}: {v:.1f} s" for k, v in report.get("wall_s", {}).items()]
+    lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
+    lines += ["", "Recording: `run.mcap` (open it in Foxglove). Effective configuration: `config.yaml`.", ""]
+    return "\n".join(lines)
