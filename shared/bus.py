@@ -52,7 +52,12 @@ _QOS: dict[str, dict[str, Any]] = {
     "state": dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_HIGH),
     "event": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA),
     "artifact": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA_LOW),
+    "journal": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA),
 }
+#: Samples a journal publisher keeps for recovery and late joiners.
+JOURNAL_DEPTH = 256
+#: Heartbeat period of journal publishers [s]: the longest a lost last sample goes unnoticed.
+JOURNAL_HEARTBEAT_S = 0.5
 
 
 def zenoh_config(cfg: BusSection, mode: str | None = None) -> zenoh.Config:
@@ -117,12 +122,17 @@ class TypedPublisher(Generic[M]):
             # Data collection: wait for slow subscribers instead of dropping their samples.
             qos["congestion_control"] = zenoh.CongestionControl.BLOCK
         enc = zenoh.Encoding(codec.encoding_for(topic.message))
-        if topic.delivery == "artifact":
+        if topic.delivery in ("artifact", "journal"):
+            journal = topic.delivery == "journal"
             self._pub = zenoh.ext.declare_advanced_publisher(
                 bus.session,
                 self.key,
                 encoding=enc,
-                cache=zenoh.ext.CacheConfig(max_samples=1),
+                cache=zenoh.ext.CacheConfig(max_samples=JOURNAL_DEPTH if journal else 1),
+                sample_miss_detection=(
+                    zenoh.ext.MissDetectionConfig(heartbeat=JOURNAL_HEARTBEAT_S, sporadic_heartbeat=None)
+                    if journal else None
+                ),
                 publisher_detection=True,
                 **qos,
             )
@@ -178,12 +188,14 @@ class TypedSubscriber(Generic[M]):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         newest_only = topic.delivery == "sensor" if newest_only is None else newest_only
-        if topic.delivery == "artifact":
+        if topic.delivery in ("artifact", "journal"):
+            journal = topic.delivery == "journal"
             self._sub = zenoh.ext.declare_advanced_subscriber(
                 bus.session,
                 self.key,
                 self._on_sample,
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True) if journal else None,
                 subscriber_detection=True,
             )
         elif newest_only:

@@ -33,7 +33,8 @@ BENCHES: dict[str, str] = {
     "sim": "dlfo.sim.bench",
     "registration": "dlfo.registration.bench",
     "learner": "dlfo.model.bench",
-    "controller": "dlfo.control.bench",
+    "controller": "dlfo.bench_system:run_controller_bench",
+    "e2e": "dlfo.bench_system:run_e2e_bench",
 }
 
 
@@ -49,7 +50,8 @@ def _cfg(args: argparse.Namespace) -> DlfoConfig:
 
 def _available(mapping: dict[str, str], name: str, what: str) -> Any:
     if name not in mapping:
-        raise SystemExit(f"dlfo: unknown {what} {name!r}; choose from: {', '.join(sorted(mapping))}")
+        known = BENCHES if what == "benchmark" else mapping
+        raise SystemExit(f"dlfo: unknown {what} {name!r}; choose from: {', '.join(sorted(known))}")
     try:
         return importlib.import_module(mapping[name])
     except ModuleNotFoundError as exc:
@@ -137,12 +139,14 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    module = _available(BENCHES, args.name, "benchmark")
+    target = BENCHES.get(args.name, "")
+    module_name, _, func = target.partition(":")
+    module = _available({args.name: module_name} if target else {}, args.name, "benchmark")
     kwargs: dict[str, Any] = {}
     for item in args.param:
         key, _, value = item.partition("=")
         kwargs[key] = json.loads(value) if value else True
-    result = module.run_bench(**kwargs)
+    result = getattr(module, func or "run_bench")(**kwargs)
     if not args.json:
         for key, value in result.items():
             print(f"{key:32s} {value}")

@@ -96,12 +96,26 @@ class TrajectorySet:
         from dlfo.model import CorrespondenceData
 
         t = getattr(torch, dtype)
+        states = self.states
+        if states is not None and np.isnan(states).any():
+            states = None  # incomplete truth: see :meth:`complete_truth`
         return CorrespondenceData(
             u=torch.as_tensor(self.u, dtype=t), src=torch.as_tensor(self.src, dtype=t),
             tgt=torch.as_tensor(self.tgt, dtype=t), dt=self.dt, mask=torch.as_tensor(self.mask),
             normals=torch.as_tensor(self.normals, dtype=t), x0=torch.as_tensor(self.x0, dtype=t),
-            states=None if self.states is None else torch.as_tensor(self.states, dtype=t),
+            states=None if states is None else torch.as_tensor(states, dtype=t),
         )
+
+    def complete_truth(self) -> "TrajectorySet | None":
+        """The trajectories whose true states are all known (for evaluation), or None."""
+        if self.states is None:
+            return None
+        keep = np.isfinite(self.states).all(axis=(1, 2))
+        if not keep.any():
+            return None
+        return TrajectorySet(u=self.u[keep], src=self.src[keep], tgt=self.tgt[keep], normals=self.normals[keep],
+                             mask=self.mask[keep], x0=self.x0[keep], dt=self.dt, stamps=self.stamps[keep],
+                             states=self.states[keep], info=dict(self.info))
 
 
 class Recording:
@@ -218,8 +232,8 @@ def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | N
             i = np.searchsorted(cmd_stamps, t + tol, side="right") - 1
             if i >= 0:
                 u[d, k] = rec.commands[i].as_array()
-    if states is not None and np.isnan(states).any():
-        states = None
+    if states is not None and np.isnan(states).all():
+        states = None  # no truth at all (a real robot); partial truth keeps its NaN gaps
     info = {"trajectories": D, "steps": n, "pairs_used": int(mask.any(-1).sum()),
             "intervals": D * n, "correspondences": int(mask.sum())}
     log.info("data set: %(trajectories)d trajectories x %(steps)d steps, %(pairs_used)d/%(intervals)d intervals with pairs", info)

@@ -116,6 +116,8 @@ class Experiment:
         self.weights: list[m.ModelWeights] = []
         self.ctl_status: list[m.ControllerStatus] = []
         self.pairs = 0
+        self.learner: m.ServiceStatus | None = None
+        bus.subscribe(topics.status_topic("learner"), self._on_learner)
         bus.subscribe(topics.STATE_TRUTH, self.states.put)
         bus.subscribe(topics.MODEL_WEIGHTS, self.weights.append)
         bus.subscribe(topics.CONTROLLER_STATUS, self._on_status)
@@ -129,6 +131,9 @@ class Experiment:
         if len(self.ctl_status) > 5000:
             del self.ctl_status[:2500]
         self.ctl_status.append(s)
+
+    def _on_learner(self, s: m.ServiceStatus) -> None:
+        self.learner = s
 
     def _on_pair(self, _p: m.Correspondences) -> None:
         self.pairs += 1
@@ -244,12 +249,16 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _wait_final_model(ex: Experiment, n_traj: int, timeout_s: float, stop: threading.Event) -> m.ModelWeights | None:
+def _wait_final_model(ex: Experiment, n_traj: int, n_pairs: int, timeout_s: float,
+                      stop: threading.Event) -> m.ModelWeights | None:
+    """The newest pushed model once the learner has finished a round on all trajectories."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not stop.is_set():
-        done = [w for w in ex.weights if w.metrics.get("trajectories", 0) >= n_traj]
-        if done:
-            return done[-1]
+        info = ex.learner.info if ex.learner is not None else {}
+        if info.get("last_round_trajectories", 0) >= n_traj and info.get("last_round_pairs", 0) >= n_pairs \
+                and info.get("last_round_full") and ex.weights:
+            time.sleep(1.0)  # a push from that round may still be in flight
+            return ex.weights[-1]
         time.sleep(0.5)
     return ex.weights[-1] if ex.weights else None
 
@@ -311,7 +320,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             while ex.last_pair_t and time.monotonic() - ex.last_pair_t < 2.0 and not stop.is_set():
                 time.sleep(0.2)
             say(f"phase 3/5 learn: registration done ({ex.pairs} pairs); waiting for the final model")
-            final = _wait_final_model(ex, len(plans) - 1, cfg.demo.learn_timeout_s, stop)
+            expected_pairs = int(0.9 * steps)
+            final = _wait_final_model(ex, len(plans), expected_pairs, cfg.demo.learn_timeout_s, stop)
             if final is None:
                 raise DemoError("the learner published no model")
             report["wall_s"]["learn"] = time.monotonic() - t0
@@ -326,7 +336,12 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             model_path.write_bytes(final.blob.tobytes())
 
             t0 = time.monotonic()
-            models = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
+            # Evaluate on an open floor: the references cross where the collection world
+            # has obstacles, and the controller uses the true state, not the LiDAR.
+            ex.sim.put(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world))
+            time.sleep(0.5)
+            choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
+            models = {k: choices[k] for k in cfg.demo.models}
             evaluate_models(ex, cfg, models, stop, report, lambda s: say("phase 4/5 evaluate: " + s))
             report["wall_s"]["evaluate"] = time.monotonic() - t0
             if args.scenario == "payload-change":

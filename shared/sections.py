@@ -175,5 +175,9 @@ class DemoSection(_Section):
 
     output_dir: str = "out"
     run_name: str = ""
+    #: Models compared in the evaluation (``nominal``, ``learned``, ``oracle``).
+    models: list[Literal["nominal", "learned", "oracle"]] = Field(default_factory=lambda: ["nominal", "learned", "oracle"])
+    #: World of the closed-loop evaluation (the collection uses ``sim.world``).
+    evaluation_world: str = "empty"
     #: Longest wait for the learner's model trained on all trajectories [s].
     learn_timeout_s: float = Field(default=300.0, gt=0)

@@ -11,6 +11,10 @@ robots and two robots never collide. The delivery class picks Zenoh QoS in
 - ``artifact``: BLOCK at low priority with a one-sample publisher cache, so a late joiner
   (a restarted controller) receives the current value. Used for model weights, which are
   multi-fragment messages that DROP would discard under back-pressure.
+- ``journal``: BLOCK with a publisher cache of the last samples, heartbeats and
+  subscriber-side recovery: a subscriber that misses a sample (a link that closed under
+  back-pressure, a restart) gets it again. Used for trajectory boundaries, which the
+  learner cannot do without.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from dlfo import messages as m
 
 KEY_ROOT = "dlfo"
 
-DeliveryClass = Literal["command", "sensor", "state", "event", "artifact"]
+DeliveryClass = Literal["command", "sensor", "state", "event", "artifact", "journal"]
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,7 @@ CONTROLLER_STATUS = Topic("controller/status", m.ControllerStatus, "state")
 SIM_COMMAND = Topic("sim/command", m.SimCommand, "event")
 CONTROLLER_COMMAND = Topic("controller/command", m.ControllerCommand, "event")
 SIM_CLOCK = Topic("sim/clock", m.Tick, "state")
-COLLECT_EVENTS = Topic("collect/events", m.TrajectoryEvent, "event")
+COLLECT_EVENTS = Topic("collect/events", m.TrajectoryEvent, "journal")
 
 
 def status_topic(service: str) -> Topic:

@@ -106,7 +106,8 @@ def fit(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iter
     else:
         train_set, test_set = trajectories, trajectories
     dtype = cfg.learner.dtype
-    d_train, d_test = train_set.to_training_data(dtype), test_set.to_training_data(dtype)
+    d_train = train_set.to_training_data(dtype)
+    d_test = (test_set.complete_truth() or test_set).to_training_data(dtype)
     model = model if model is not None else build_model(cfg)
     t0 = time.perf_counter()
     result = train(model, d_train, train_params(cfg, iterations))

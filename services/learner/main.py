@@ -48,13 +48,17 @@ class OnlineDataset:
         self.new_intervals = 0
         self.last_pair_t = 0.0
         self.ends_at_last_round = 0
+        self._event_ids: set[tuple[str, int, int]] = set()
         self.lock = threading.Lock()
 
     def add_pair(self, p: m.Correspondences) -> None:
         with self.lock:
             self.rec.pairs.append(p)
-            self.new_intervals += 1
-            self.last_pair_t = time.monotonic()
+            last = self.rec.events[-1] if self.rec.events else None
+            if last is None or last.event == "start" or p.scan_stamps_ns[0] <= last.stamp_ns:
+                # inside a trajectory (or no trajectory marks at all, as on a real robot)
+                self.new_intervals += 1
+                self.last_pair_t = time.monotonic()
 
     def add_command(self, c: m.WheelCommand) -> None:
         with self.lock:
@@ -62,7 +66,10 @@ class OnlineDataset:
 
     def add_event(self, e: m.TrajectoryEvent) -> None:
         with self.lock:
-            self.rec.events.append(e)
+            ident = (e.event, e.index, e.stamp_ns)
+            if ident not in self._event_ids:  # recovered or replayed twice
+                self._event_ids.add(ident)
+                self.rec.events.append(e)
 
     def add_truth(self, s: m.RobotState) -> None:
         with self.lock:
@@ -105,6 +112,11 @@ class Learner:
         self.model = build_model(cfg)
         self.version = 0
         self.best_error = float("inf")
+        self.rounds = 0
+        self._round_trajectories = 0
+        self._round_pairs = 0
+        self._round_full = False
+        self._settled = False
         self.published = None  # the model last pushed (the bar a new one must beat)
         self.ckpt = Path(self.lc.checkpoint_dir)
         self.pub = bus.publisher(topics.MODEL_WEIGHTS)
@@ -160,11 +172,15 @@ class Learner:
             ends = sum(1 for e in d.rec.events if e.event == "end")
             if ends < 2 or d.new_intervals == 0:
                 return False
-            settled = ends > d.ends_at_last_round and time.monotonic() - d.last_pair_t > 1.0
-            return d.new_intervals >= self.lc.retrain_every_intervals or settled
+            self._settled = time.monotonic() - d.last_pair_t > 1.0
+            return d.new_intervals >= self.lc.retrain_every_intervals or self._settled
 
     def round(self) -> bool:
         """One training round; returns True when a new model was published."""
+        published = self._round()
+        return published
+
+    def _round(self) -> bool:
         import copy
 
         from dlfo.model import check_stability, save_weights, weights_sha256
@@ -178,12 +194,18 @@ class Learner:
             return False
         if ts.u.shape[0] < 2:
             return False
+        self._round_trajectories = int(ts.u.shape[0])
+        self._round_pairs = int(ts.info["pairs_used"])
         candidate = copy.deepcopy(self.model)
-        outcome = fit(self.cfg, ts, model=candidate, iterations=self.lc.online_iterations, held_out=1)
+        # A round on data that has stopped growing gets the full iteration budget.
+        iterations = self.lc.iterations if self._settled else self.lc.online_iterations
+        self._round_full = self._settled
+        outcome = fit(self.cfg, ts, model=candidate, iterations=iterations, held_out=1)
         metrics = outcome.metrics
         err_info = metrics.get("heldout_pos_err_m")
         # The bar: the last published model (or the nominal one) on the same held-out data.
-        test = ts.split(1)[1].to_training_data(self.lc.dtype)
+        held = ts.split(1)[1]
+        test = (held.complete_truth() or held).to_training_data(self.lc.dtype)
         error = heldout_score(candidate, test, self.cfg)
         self.best_error = heldout_score(self.published if self.published is not None else build_model(self.cfg),
                                         test, self.cfg)
@@ -221,12 +243,18 @@ class Learner:
         while not stop.wait(0.2):
             if self.ready():
                 t0 = time.monotonic()
+                self._round_trajectories = self._round_pairs = 0
+                self._round_full = False
                 try:
                     self.round()
                 except Exception as exc:  # noqa: BLE001 - the learner keeps serving its last model
                     log.exception("training round failed")
                     self.bus.diagnostic("training_error", repr(exc), level="error")
-                self.bus.info.update(last_round_s=time.monotonic() - t0)
+                self.rounds += 1
+                # reported once the round (and any push from it) is complete
+                self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds,
+                                     last_round_trajectories=self._round_trajectories,
+                                     last_round_pairs=self._round_pairs, last_round_full=self._round_full)
 
 
 def main(cfg: DlfoConfig) -> int:
