@@ -159,6 +159,56 @@ class Recording:
         return rec
 
 
+def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_topic: str,
+                   command_field: str = "data", extrinsic: np.ndarray | None = None,
+                   command_mode: str = "torque") -> Recording:
+    """A :class:`Recording` from a ROS 2 bag (MCAP): PointCloud2 sweeps and wheel commands.
+
+    Commands are read from ``command_field`` of each message on ``command_topic``:
+    ``data`` (``std_msgs/msg/Float64MultiArray``: the first two values, left then right),
+    or ``effort`` / ``velocity`` (``sensor_msgs/msg/JointState``: the first two joints).
+    Stamps come from the message headers when present, else from the log time.
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from dlfo.registration.errors import PointCloud2Error
+    from dlfo.registration.pointcloud2 import decode_pointcloud2
+
+    T = np.eye(4) if extrinsic is None else np.asarray(extrinsic, dtype=float)
+    rec = Recording()
+    for path in paths:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _s, channel, message, ros in reader.iter_decoded_messages(topics=[cloud_topic, command_topic]):
+                stamp = _ros_header_stamp(ros, message.log_time)
+                if channel.topic == cloud_topic:
+                    try:
+                        xyz = decode_pointcloud2(ros).xyz
+                    except PointCloud2Error:
+                        rec.skipped += 1
+                        continue
+                    rec.clouds.append(m.PointCloud(stamp_ns=stamp, points=xyz, extrinsic=T))
+                else:
+                    values = list(getattr(ros, command_field, []) or [])
+                    if len(values) < 2 or not np.all(np.isfinite(values[:2])):
+                        rec.skipped += 1
+                        continue
+                    rec.commands.append(m.WheelCommand(stamp_ns=stamp, mode=command_mode, left=float(values[0]),
+                                                       right=float(values[1])))
+    rec.sort()
+    return rec
+
+
+def _ros_header_stamp(ros: object, fallback: int) -> int:
+    header = getattr(ros, "header", None)
+    st = getattr(header, "stamp", None)
+    if st is None:
+        return int(fallback)
+    ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+    return ns if ns > 0 else int(fallback)
+
+
 def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
     """(start stamp, N, x0) per trajectory."""
     starts = [e for e in rec.events if e.event == "start"]

@@ -136,6 +136,12 @@ class LearnerSection(_Section):
     #: Iterations of each online training round (warm-started from the last model).
     online_iterations: int = Field(default=60, ge=1)
     checkpoint_dir: str = "out/learner"
+    # -- training from ROS 2 bags (dlfo train --mcap bag.mcap) -------------------------
+    #: PointCloud2 topic; when set, --mcap files are read as ROS 2 bags.
+    ros2_cloud_topic: str = ""
+    #: Wheel command topic and the field holding (left, right).
+    ros2_command_topic: str = "/cmd_wheels"
+    ros2_command_field: Literal["data", "effort", "velocity"] = "data"
 
 
 class ReferenceSection(_Section):

@@ -231,7 +231,17 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     out = args.output or "out/train"
     if args.paper:
         cfg = cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"iterations": 400})})
-    rec = Recording.from_mcap(args.mcap, robot_id=None)
+    lc = cfg.learner
+    if lc.ros2_cloud_topic:
+        from dlfo.dataset import read_ros2_mcap
+        from dlfo.services.lidar_ingest.main import configured_extrinsic
+
+        rec = read_ros2_mcap(args.mcap, cloud_topic=lc.ros2_cloud_topic, command_topic=lc.ros2_command_topic,
+                             command_field=lc.ros2_command_field, extrinsic=configured_extrinsic(cfg),
+                             command_mode=cfg.sim.input.mode)
+        print(f"read {len(rec.clouds)} clouds and {len(rec.commands)} commands from the ROS 2 bag")
+    else:
+        rec = Recording.from_mcap(args.mcap, robot_id=None)
     ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences)
     print(f"data: {ts.info}")
     from tqdm import tqdm
