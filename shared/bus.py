@@ -323,6 +323,11 @@ class Bus:
         except Exception:  # noqa: BLE001 - diagnostics must never raise into callers
             log.exception("could not publish diagnostic")
 
+    def count(self, name: str, n: int = 1) -> None:
+        """Add to a counter reported in this service's status."""
+        with self._lock:
+            self.counters[name] += n
+
     def report_bad_sample(self, key: str, code: str, detail: str) -> None:
         self.diagnostic(code, detail, key=key)
 

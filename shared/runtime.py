@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -52,6 +53,26 @@ def save_effective_config(cfg: DlfoConfig, directory: str | os.PathLike, name: s
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(dump_config(cfg))
     return path
+
+
+def run_periodic(period_s: float, tick: Callable[[], None], stop: threading.Event,
+                 on_late: Callable[[], None] | None = None) -> None:
+    """Call ``tick`` every ``period_s`` seconds until ``stop`` is set.
+
+    Ticks keep a fixed schedule; a tick that overruns its slot restarts the schedule from
+    now (no burst of catch-up ticks) and calls ``on_late``.
+    """
+    next_t = time.monotonic()
+    while not stop.is_set():
+        next_t += period_s
+        tick()
+        delay = next_t - time.monotonic()
+        if delay > 0:
+            stop.wait(delay)
+        else:
+            if on_late is not None:
+                on_late()
+            next_t = time.monotonic()
 
 
 def run_service(name: str, cfg: DlfoConfig, body: ServiceBody) -> int:

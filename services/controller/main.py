@@ -41,7 +41,7 @@ from dlfo.control.models import nominal_jackal_model
 from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal, Reference, WaypointTrajectory
 from dlfo.geometry import quat_to_matrix
 from dlfo.hamiltonian_api import HamiltonianModelLike
-from dlfo.runtime import run_service
+from dlfo.runtime import run_periodic, run_service
 from dlfo.topics import Topic
 
 log = logging.getLogger("dlfo.controller")
@@ -149,6 +149,8 @@ class ControllerService:
         self.state_topic = src or Topic(self.cc.estimator_topic, m.RobotState, "state")
         bus.subscribe(self.state_topic, self._on_state)
         bus.subscribe(topics.REFERENCE, self._on_reference)
+        if self.follow_pushes:
+            import dlfo.model.checkpoint  # noqa: F401 - import torch now, not on the first push
         bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
         bus.subscribe(topics.CONTROLLER_COMMAND, self._on_command)
         bus.info.update(model_version=self.version)
@@ -281,16 +283,7 @@ class ControllerService:
         if self.cc.trigger == "state":
             stop.wait()
             return
-        next_t = time.monotonic()
-        while not stop.is_set():
-            next_t += self.dt
-            self.tick()
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                stop.wait(delay)
-            else:
-                self.bus.counters["late_ticks"] += 1
-                next_t = time.monotonic()
+        run_periodic(self.dt, self.tick, stop, on_late=lambda: self.bus.count("late_ticks"))
 
 
 def main(cfg: DlfoConfig) -> int:

@@ -28,7 +28,7 @@ from dlfo import messages as m
 from dlfo import topics
 from dlfo.bus import Bus
 from dlfo.config import DlfoConfig
-from dlfo.runtime import run_service
+from dlfo.runtime import run_periodic, run_service
 from dlfo.sim import SimError, SimParams, SimRobot, nominal_sim_params
 from dlfo.sim.params import PayloadParams, WorldParams
 
@@ -183,17 +183,8 @@ class SimService:
             self._run_realtime(stop)
 
     def _run_realtime(self, stop: threading.Event) -> None:
-        period = self.dt / self.sc.speedup
-        next_t = time.monotonic()
-        while not stop.is_set():
-            next_t += period
-            self.step(self._take_command(None))
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                stop.wait(delay)
-            else:
-                self.bus.counters["late_ticks"] += 1
-                next_t = time.monotonic()
+        run_periodic(self.dt / self.sc.speedup, lambda: self.step(self._take_command(None)), stop,
+                     on_late=lambda: self.bus.count("late_ticks"))
 
     def _run_lockstep(self, stop: threading.Event) -> None:
         timeout = self.sc.lockstep_timeout_s

@@ -105,7 +105,10 @@ def load_weights(blob: bytes, expected_sha256: str | None = None,
         raise CheckpointError("checkpoint sha256 does not match the expected digest")
     meta = _header(blob)
     tensors = st_load(blob)
-    dtype = next(iter(tensors.values())).dtype
+    floats = [t.dtype for t in tensors.values() if t.is_floating_point()]
+    if not floats:
+        raise CheckpointError("checkpoint holds no floating-point tensors")
+    dtype = floats[0]
     model = into if into is not None else _build(json.loads(meta["config"]), dtype)
     if fingerprint(model) != meta.get("fingerprint"):
         raise CheckpointError("architecture fingerprint mismatch: the checkpoint is for a "

@@ -154,7 +154,7 @@ def test_weights_push_swaps_without_a_missed_tick_and_corrupt_pushes_are_refused
             weights.put(_weights_message(2, tamper="garbage"))
             wait_for(lambda: sum(d.code == "model_refused" for d in ex.diags) >= 1, 20, what="refusal")
             weights.put(_weights_message(5))
-            wait_for(lambda: any(s.model_version == "v5" for s in ex.status), 30, what="swap to v5")
+            wait_for(lambda: any(s.model_version == "v5" for s in ex.status), 90, what="swap to v5")
             n = len(ex.cmds)
             wait_for(lambda: len(ex.cmds) > n + 40, 30, what="commands after the swap")
             weights.put(_weights_message(4))  # older than the one in use

@@ -42,6 +42,14 @@ def _launch(tmp_path, sets, services):
     return proc, load_config(None, sets)
 
 
+def _stop_launcher(launcher) -> None:
+    launcher.send_signal(signal.SIGTERM)
+    try:
+        launcher.wait(15)
+    except subprocess.TimeoutExpired:
+        os.killpg(launcher.pid, signal.SIGKILL)
+
+
 def _pids(cfg) -> dict[str, int]:
     _alive, status = collect_status(cfg, 1.2)
     return {k.split("/", 1)[1]: s.pid for k, s in status.items()}
@@ -119,11 +127,7 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             assert {"sim_robot", "lidar_ingest", "registration", "controller", "recorder"} <= set(alive)
             assert any(d.code == "decode_error" for d in diags)
     finally:
-        launcher.send_signal(signal.SIGTERM)
-        try:
-            launcher.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(launcher.pid, signal.SIGKILL)
+        _stop_launcher(launcher)
     # -- the recording holds every topic that flowed, and it replays
     recorded = {k.split("/", 2)[2] for k in mcaplog.summary(tmp_path / "run.mcap") if k.startswith("dlfo/")}
     expected = {"lidar/points", "lidar/scan", "registration/pairs", "cmd/wheels", "state/truth", "state/lidar_odom",
@@ -156,9 +160,5 @@ def test_watchdog_stops_the_robot_when_the_controller_dies(tmp_path):
             speed = np.linalg.norm(states[-1].linear_velocity)
             os.kill(ctl_pid, signal.SIGKILL)
     finally:
-        launcher.send_signal(signal.SIGTERM)
-        try:
-            launcher.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(launcher.pid, signal.SIGKILL)
+        _stop_launcher(launcher)
     assert speed < 0.05
