@@ -200,16 +200,24 @@ def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float) ->
             "path": xy[::4].tolist(), "ref_path": ref_xy[::4].tolist()}
 
 
+def _path_samples(ref_obj: Any, period: float, step_s: float = 0.25) -> np.ndarray:
+    """(K, 4) rows (t, x, y, yaw) of one period: the path Foxglove draws from the recording."""
+    rows = []
+    for t in np.arange(0.0, period + 1e-9, step_s):
+        s = ref_obj.sample(float(t))
+        rows.append([t, s.p[0], s.p[1], s.yaw])
+    return np.asarray(rows)
+
+
 def _references(cfg: DlfoConfig) -> dict[str, tuple[Any, m.ReferenceTrajectory, float]]:
     from dlfo.control.references import CircleReference, LemniscateReference
 
+    circle, lemniscate = CircleReference(radius_m=2.0, period_s=20.0), LemniscateReference(a_m=2.0, period_s=30.0)
     return {
-        "circle": (CircleReference(radius_m=2.0, period_s=20.0),
-                   m.ReferenceTrajectory(kind="circle", samples=np.zeros((0, 4)), params={"radius_m": 2.0, "period_s": 20.0}),
-                   20.0),
-        "lemniscate": (LemniscateReference(a_m=2.0, period_s=30.0),
-                       m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)), params={"a_m": 2.0, "period_s": 30.0}),
-                       30.0),
+        "circle": (circle, m.ReferenceTrajectory(kind="circle", samples=_path_samples(circle, 20.0),
+                                                 params={"radius_m": 2.0, "period_s": 20.0}), 20.0),
+        "lemniscate": (lemniscate, m.ReferenceTrajectory(kind="lemniscate", samples=_path_samples(lemniscate, 30.0),
+                                                         params={"a_m": 2.0, "period_s": 30.0}), 30.0),
     }
 
 

@@ -178,6 +178,10 @@ class ControllerService:
             with self._lock:
                 self.law.reset()
                 self.ref_t0_ns = None
+            if self.active and self.cc.trigger == "state":
+                # A lockstep simulator waits for a command before its next state: answer
+                # at once (a stale state gives a zero command, which starts the loop).
+                self.tick()
             return
         try:
             if cmd.model == "latest":

@@ -78,6 +78,10 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             bus.subscribe(topics.CONTROLLER_STATUS, ctl_status.append)
             bus.subscribe(topics.DIAGNOSTICS, diags.append)
             bus.subscribe(topics.CMD_WHEELS, cmds.append)
+            # publishers declared early, so the services have matched them before first use
+            pub_ref = bus.publisher(topics.REFERENCE)
+            ctl = bus.publisher(topics.CONTROLLER_COMMAND)
+            wpub = bus.publisher(topics.MODEL_WEIGHTS)
             wait_for(lambda: seen.get("state/truth"), 90, what="simulator up")
             wait_for(lambda: set(SERVICES) <= set(_pids(cfg)), 60, what="all services reporting")
 
@@ -95,8 +99,6 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             wait_for(lambda: weights, 120, what="a pushed model")
 
             # -- the controller takes the push and drives with it
-            pub_ref = bus.publisher(topics.REFERENCE)
-            ctl = bus.publisher(topics.CONTROLLER_COMMAND)
             pub_ref.put(m.ReferenceTrajectory(kind="pose", samples=[[0, 0, 1.0, 0]]))
             ctl.put(m.ControllerCommand(action="activate"))
             wait_for(lambda: any(s.model_version.startswith("v") for s in ctl_status), 30, what="controller uses the push")
@@ -110,7 +112,6 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             assert {c.model_version for c in cmds[n + 20:]} <= {version} | {s.model_version for s in ctl_status[-5:]}
 
             # -- fault: a corrupted weights message is refused
-            wpub = bus.publisher(topics.MODEL_WEIGHTS)
             blob = np.frombuffer(b"\x00" * 512, np.uint8)
             wpub.put(m.ModelWeights(version=999, sha256=hashlib.sha256(b"other").hexdigest(), architecture="x", blob=blob))
             wait_for(lambda: any(d.code == "model_refused" and d.source == "controller" for d in diags), 20,
@@ -134,9 +135,14 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
                 "wheels/odom", "model/weights", "diagnostics", "reference/trajectory", "controller/status",
                 "sim/command", "sim/clock", "collect/events", "controller/command"}
     assert expected <= recorded, expected - recorded
-    decoded = [codec.decode(s.payload) for s in mcaplog.iter_samples(tmp_path / "run.mcap")
-               if s.key.endswith("collect/events")]
-    assert len(decoded) == 6
+    events, garbage = [], 0
+    for s in mcaplog.iter_samples(tmp_path / "run.mcap"):
+        if s.key.endswith("collect/events"):
+            try:
+                events.append(codec.decode(s.payload))
+            except codec.DecodeError:
+                garbage += 1  # the garbage sent above is recorded too: nothing received is lost
+    assert len(events) == 6 and garbage == 3
 
 
 @pytest.mark.timeout(120)
