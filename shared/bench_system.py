@@ -116,6 +116,11 @@ def run_controller_bench(duration_s: float = 8.0) -> dict[str, Any]:
                                  version="state-dependent")
     result = dict(core_bench(learned_model=learned))
     result["learned_model"] = "dlfo.model state-dependent M and D networks"
+    # The learner's default architecture (constant residual terms) costs what nominal does.
+    default = HamiltonianAdapter(PortHamiltonianSE3(make_nominal()), version="default")
+    plain = core_bench(learned_model=default)
+    result["step_ms_p50_learned_default"] = plain["step_ms_p50_learned"]
+    result["step_ms_p99_learned_default"] = plain["step_ms_p99_learned"]
     sets = ["sim.world=empty", "controller.reference.kind=circle", "controller.model=nominal", "controller.trigger=state"]
     with _Stack(["sim_robot", "controller"], sets) as stack:
         lat = _latencies(stack.cfg, duration_s, pushes=0)["cmd_latency_ms"]

@@ -74,6 +74,9 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
     # which is not a loss of state.
     tree["learner"]["threads"] = 1
     tree["collect"]["state_timeout_s"] = max(tree["collect"]["state_timeout_s"], 10.0)
+    if getattr(args, "scenario", "default") == "payload-change":
+        # The sliding window forgets the robot as it was once the new data fill it.
+        tree["learner"]["max_trajectories"] = tree["collect"]["trajectories"]
     if getattr(args, "paper", False):
         tree["collect"].update(PAPER_SHAPE)
         tree["learner"].update(iterations=400, online_iterations=400, correspondences=40)
@@ -384,8 +387,10 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     time.sleep(0.5)
     states, v = ex.episode(start, msg, steps, "latest")
     out["after_change"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
-    say(f"adaptation: payload added; re-collecting and waiting for a new model")
+    say("adaptation: payload added; re-collecting and waiting for a new model")
     n_before = len(ex.weights)
+    ex.sim.put(m.SimCommand(action="set_world", world=cfg.sim.world))  # LiDAR needs structure
+    time.sleep(0.5)
     collector = Collector(bus, cfg)
     plans = make_plans(cfg.model_copy(update={"seed": cfg.seed + 1000}))
     for i, plan in enumerate(plans):
@@ -396,6 +401,9 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     deadline = time.monotonic() + cfg.demo.learn_timeout_s
     while len(ex.weights) == n_before and time.monotonic() < deadline and not stop.is_set():
         time.sleep(0.5)
+    out["pushes_after_change"] = [w.version for w in ex.weights[n_before:]]
+    ex.sim.put(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world))
+    time.sleep(0.5)
     states, v = ex.episode(start, msg, steps, "latest")
     out["new_model"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
     return out

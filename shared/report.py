@@ -118,6 +118,9 @@ def markdown(report: dict, plots: list[str]) -> str:
     if report.get("adaptation"):
         lines += ["", "## Adaptation to a payload change (lemniscate RMSE)", ""]
         for phase, res in report["adaptation"].items():
+            if not isinstance(res, dict):
+                lines.append(f"- {phase}: {res}")
+                continue
             lines.append(f"- {phase}: {100 * res['rmse_pos_m']:.2f} cm (model {res['model_version']})")
     lines += ["", "## Checks", ""] + [f"- {k}: {v}" for k, v in report.get("checks", {}).items()]
     lines += ["", "## Wall time", ""] + [f"- {k}: {v:.1f} s" for k, v in report.get("wall_s", {}).items()]
