@@ -119,6 +119,7 @@ class Experiment:
         self.weights: list[m.ModelWeights] = []
         self.ctl_status: list[m.ControllerStatus] = []
         self.pairs = 0
+        self.episode_versions: list[str] = []
         self.learner: m.ServiceStatus | None = None
         bus.subscribe(topics.status_topic("learner"), self._on_learner)
         bus.subscribe(topics.STATE_TRUTH, self.states.put)
@@ -134,6 +135,7 @@ class Experiment:
         if len(self.ctl_status) > 5000:
             del self.ctl_status[:2500]
         self.ctl_status.append(s)
+        self.episode_versions.append(s.model_version)
 
     def _on_learner(self, s: m.ServiceStatus) -> None:
         self.learner = s
@@ -158,7 +160,7 @@ class Experiment:
         self.ctl.put(m.ControllerCommand(action="activate"))
         time.sleep(0.3)
         self.drain()
-        n_status = len(self.ctl_status)
+        self.episode_versions = []
         self.sim.put(m.SimCommand(action="resume"))
         out = []
         while len(out) < steps:
@@ -167,7 +169,7 @@ class Experiment:
             except queue.Empty:
                 raise DemoError("the closed loop stopped (no state for 20 s)") from None
         self.ctl.put(m.ControllerCommand(action="deactivate"))
-        versions = [s.model_version for s in self.ctl_status[n_status:]]
+        versions = list(self.episode_versions)
         return out, (max(set(versions), key=versions.count) if versions else "")
 
 
