@@ -274,6 +274,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:
+        if type(exc).__name__ != "ZError":
+            raise
+        # Zenoh's own error: most often no router where bus.connect points.
+        print(f"dlfo: the bus is not reachable: {str(exc).split(' at ')[0]}; is a router running "
+              "where bus.connect points?", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

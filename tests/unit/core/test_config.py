@@ -60,3 +60,11 @@ def test_cli_config_show_prints_effective_yaml():
 def test_cli_refuses_unknown_key_with_exit_code_2():
     out = subprocess.run(dlfo_argv("config", "show", "--set", "bus.nope=1"), capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "unknown key 'bus.nope'" in out.stderr
+
+
+def test_cli_tools_say_when_no_router_answers():
+    from tests.conftest import free_port
+
+    out = subprocess.run(dlfo_argv("status", "--set", f"bus.connect=[tcp/127.0.0.1:{free_port()}]"),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 3 and "bus is not reachable" in out.stderr and "Traceback" not in out.stderr
