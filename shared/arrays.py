@@ -9,6 +9,7 @@ right dtype are not copied, so the codec's zero-copy ``numpy.frombuffer`` views 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Annotated, Any
 
@@ -114,8 +115,11 @@ def _array_from_jsonable(obj: dict[str, Any]) -> np.ndarray:
         raise ValueError(f"malformed array object: {exc}") from exc
 
 
+@functools.cache
 def array_specs(model_cls: type) -> dict[str, ArraySpec]:
-    """The array fields of a pydantic model class, by field name, in declaration order."""
+    """The array fields of a pydantic model class, by field name, in declaration order.
+
+    Cached per class (the codec asks on every message); do not mutate the result."""
     specs: dict[str, ArraySpec] = {}
     for name, field in model_cls.model_fields.items():
         for meta in field.metadata:

@@ -24,6 +24,7 @@ Example::
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
@@ -115,8 +116,7 @@ class TypedPublisher(Generic[M]):
         self.key = topic.key(robot_id)
         self._bus = bus
         self._robot_id = robot_id
-        self._seq = 0
-        self._lock = threading.Lock()
+        self._seq = itertools.count(1)  # next() is atomic under the GIL
         qos = dict(_QOS[topic.delivery])
         if lossless:
             # Data collection: wait for slow subscribers instead of dropping their samples.
@@ -143,9 +143,7 @@ class TypedPublisher(Generic[M]):
         """Stamp ``seq`` and ``robot_id``, encode and publish; returns the message sent."""
         if not isinstance(msg, self.topic.message):
             raise TypeError(f"{self.key} carries {self.topic.message.__name__}, not {type(msg).__name__}")
-        with self._lock:
-            self._seq += 1
-            msg.seq = self._seq
+        msg.seq = next(self._seq)
         msg.robot_id = self._robot_id
         self._pub.put(codec.encode(msg))
         self._bus.meter.tick("pub:" + self.topic.name)

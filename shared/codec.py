@@ -81,6 +81,9 @@ def encode(msg: Message) -> bytes:
     # arrays out after a header sized with placeholder offsets, then fix the real ones.
     table = [[name, arr.dtype.str, list(arr.shape), 0, arr.nbytes] for name, arr in arrays]
     header = {"t": type(msg).type_name(), "v": type(msg).schema_version, "f": fields, "a": table}
+    if not table:  # no arrays: nothing to lay out
+        hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+        return _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
     for _ in range(3):
         hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
         offset = _PREFIX.size + len(hbytes)
