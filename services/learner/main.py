@@ -177,10 +177,6 @@ class Learner:
 
     def round(self) -> bool:
         """One training round; returns True when a new model was published."""
-        published = self._round()
-        return published
-
-    def _round(self) -> bool:
         import copy
 
         from dlfo.model import check_stability, save_weights, weights_sha256
@@ -206,7 +202,7 @@ class Learner:
         # The bar: the last published model (or the nominal one) on the same held-out data.
         held = ts.split(1)[1]
         test = (held.complete_truth() or held).to_training_data(self.lc.dtype)
-        error = heldout_score(candidate, test, self.cfg)
+        error = err_info["learned"] if err_info else heldout_score(candidate, test, self.cfg)
         self.best_error = heldout_score(self.published if self.published is not None else build_model(self.cfg),
                                         test, self.cfg)
         if metrics["diverged"] or not np.isfinite(error):
