@@ -13,8 +13,8 @@ robots and two robots never collide. The delivery class picks Zenoh QoS in
   multi-fragment messages that DROP would discard under back-pressure.
 - ``journal``: BLOCK with a publisher cache of the last samples, heartbeats and
   subscriber-side recovery: a subscriber that misses a sample (a link that closed under
-  back-pressure, a restart) gets it again. Used for trajectory boundaries, which the
-  learner cannot do without.
+  back-pressure, a restart) gets it again. Used for trajectory boundaries and
+  correspondences: the learner's training data.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class Topic:
 
 LIDAR_POINTS = Topic("lidar/points", m.PointCloud, "sensor")
 LIDAR_SCAN = Topic("lidar/scan", m.Scan, "sensor")
-REGISTRATION_PAIRS = Topic("registration/pairs", m.Correspondences, "event")
+REGISTRATION_PAIRS = Topic("registration/pairs", m.Correspondences, "journal")
 CMD_WHEELS = Topic("cmd/wheels", m.WheelCommand, "command")
 STATE_TRUTH = Topic("state/truth", m.RobotState, "state")
 STATE_LIDAR_ODOM = Topic("state/lidar_odom", m.RobotState, "state")

@@ -116,6 +116,7 @@ class Learner:
         self._round_trajectories = 0
         self._round_pairs = 0
         self._round_full = False
+        self._full_round_done = False
         self._settled = False
         self.published = None  # the model last pushed (the bar a new one must beat)
         self.ckpt = Path(self.lc.checkpoint_dir)
@@ -170,10 +171,14 @@ class Learner:
         d = self.data
         with d.lock:
             ends = sum(1 for e in d.rec.events if e.event == "end")
-            if ends < 2 or d.new_intervals == 0:
+            if ends < 2 or d.last_pair_t == 0.0:
                 return False
+            if d.new_intervals >= self.lc.retrain_every_intervals:
+                self._settled = False
+                return True
+            # Once data stops arriving: one full-budget round on everything there is.
             self._settled = time.monotonic() - d.last_pair_t > 1.0
-            return d.new_intervals >= self.lc.retrain_every_intervals or self._settled
+            return self._settled and (d.new_intervals > 0 or not self._full_round_done)
 
     def round(self) -> bool:
         """One training round; returns True when a new model was published."""
@@ -182,6 +187,7 @@ class Learner:
         from dlfo.model import check_stability, save_weights, weights_sha256
         from dlfo.train import build_model, fit, heldout_score
 
+        self._full_round_done = self._settled  # also when this round finds nothing to train on
         rec = self.data.snapshot()
         try:
             ts = build_trajectories(rec, dt=self.cfg.collect.dt_s, m_corr=self.lc.correspondences)
