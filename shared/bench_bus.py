@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import socket
 import statistics
 import struct
 import threading
@@ -26,16 +25,11 @@ from dlfo import codec, topics
 from dlfo.bus import _QOS, Bus
 from dlfo.config import BusSection
 from dlfo.messages import PointCloud, WheelCommand
+from dlfo.netutil import free_port
 
 ROBOT = "bench"
 RAW_CLOUD_KEY = "bench/raw/cloud"
 RAW_CMD_KEY = "bench/raw/cmd"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _cloud(n_points: int, seed: int = 0) -> PointCloud:
@@ -108,7 +102,7 @@ def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10, newest_
     """Measure; returns one flat dict (see module docstring)."""
     result: dict[str, Any] = {"n_points": n_points}
     result.update(_codec_times(n_points))
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     rconf = zenoh.Config()
     rconf.insert_json5("mode", '"router"')

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,13 +22,8 @@ from dlfo import messages as m
 from dlfo import topics
 from dlfo.bus import Bus
 from dlfo.config import DlfoConfig, load_config
+from dlfo.netutil import free_port, wait_endpoint
 from dlfo.launcher import Launcher, Profile, RouterSpec, ServiceSpec
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -40,7 +34,7 @@ class _Stack:
     """A router and some services in a background launcher."""
 
     def __init__(self, services: list[str], sets: list[str]) -> None:
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.cfg: DlfoConfig = load_config(None, [f"bus.connect=[{endpoint}]", "bus.robot_id=bench", *sets])
         profile = Profile(router=RouterSpec(listen=[endpoint]), services=[ServiceSpec(name=s, service=s) for s in services])
         self._log = tempfile.TemporaryFile("w+")
@@ -49,14 +43,7 @@ class _Stack:
 
     def __enter__(self) -> "_Stack":
         self.thread.start()
-        host, port = self.cfg.bus.connect[0].split("/", 1)[1].rsplit(":", 1)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                socket.create_connection((host, int(port)), timeout=0.2).close()
-                break
-            except OSError:
-                time.sleep(0.1)
+        wait_endpoint(self.cfg.bus.connect[0], 30.0)
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -26,7 +26,6 @@ import json
 import logging
 import platform
 import queue
-import socket
 import threading
 import time
 from datetime import datetime, timezone
@@ -43,6 +42,7 @@ from dlfo.collect import PAPER_SHAPE, Collector, make_plans
 from dlfo.config import DlfoConfig, dump_config, validate_tree
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from dlfo.launcher import Launcher, Profile, RouterSpec, ServiceSpec
+from dlfo.netutil import free_port, wait_endpoint
 from dlfo.runtime import install_stop_handlers, setup_logging
 
 log = logging.getLogger("dlfo.demo")
@@ -53,12 +53,6 @@ SERVICES = ["recorder", "sim_robot", "lidar_ingest", "registration", "learner", 
 
 class DemoError(RuntimeError):
     """A phase of the demo could not complete."""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_dir: Path) -> DlfoConfig:
@@ -98,16 +92,8 @@ def _profile(run_dir: Path, endpoint: str) -> Profile:
 
 
 def _wait_router(endpoint: str, timeout_s: float) -> None:
-    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            socket.create_connection((host, int(port)), timeout=0.2).close()
-            return
-        except OSError:
-            if time.monotonic() > deadline:
-                raise DemoError("the router did not come up") from None
-            time.sleep(0.1)
+    if not wait_endpoint(endpoint, timeout_s):
+        raise DemoError("the router did not come up")
 
 
 class Experiment:
@@ -280,7 +266,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     setup_logging("demo", level="WARNING")
     stop = threading.Event()
     install_stop_handlers(stop)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_dir = _run_dir(cfg)
     cfg = demo_config(cfg, args, endpoint, run_dir)
     (run_dir / "config.yaml").write_text(dump_config(cfg))

@@ -30,7 +30,6 @@ import ctypes
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -42,6 +41,7 @@ from typing import IO, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from dlfo.netutil import wait_endpoint
 from dlfo.config import ConfigError, DlfoConfig, dump_config, load_config
 
 log = logging.getLogger("dlfo.launch")
@@ -221,13 +221,7 @@ class Launcher:
         endpoints = endpoints or self._router_listen_from_bus()
         deadline = time.monotonic() + timeout_s
         for ep in endpoints:
-            host, _, port = ep.split("/", 1)[1].rpartition(":")
-            while time.monotonic() < deadline:
-                try:
-                    with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
-                        break
-                except OSError:
-                    time.sleep(0.05)
+            wait_endpoint(ep, max(deadline - time.monotonic(), 0.0))
 
     def _supervise(self) -> None:
         now = time.monotonic()

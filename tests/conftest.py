@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,24 +13,14 @@ from pathlib import Path
 
 import pytest
 
+from dlfo.netutil import free_port, wait_endpoint  # noqa: F401 - re-exported for tests
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def wait_port(port: int, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
+    if not wait_endpoint(f"tcp/127.0.0.1:{port}", timeout_s):
+        raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
 
 
 def dlfo_argv(*args: str) -> list[str]:

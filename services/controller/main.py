@@ -245,7 +245,7 @@ class ControllerService:
 
     def _zero(self, reason: str) -> None:
         self.pub_cmd.put(m.WheelCommand(mode=self.mode, left=0.0, right=0.0, model_version=self.version))
-        self.bus.counters[reason] += 1
+        self.bus.count(reason)
 
     def tick(self) -> None:
         t_start = time.perf_counter()

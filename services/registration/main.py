@@ -92,7 +92,7 @@ class RegistrationService:
         except queue.Full:
             self.scans.get_nowait()
             self.scans.put_nowait(scan)
-            self.bus.counters["dropped_pairs"] += 1
+            self.bus.count("dropped_pairs")
 
     def _on_event(self, ev: m.TrajectoryEvent) -> None:
         if ev.event == "start":

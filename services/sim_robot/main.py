@@ -85,7 +85,7 @@ class SimService:
         try:
             self.commands.put_nowait(cmd)
         except queue.Full:
-            self.bus.counters["commands_dropped"] += 1
+            self.bus.count("commands_dropped")
 
     def _take_command(self, block_s: float | None) -> m.WheelCommand | None:
         """Newest queued command (waits up to ``block_s`` for one when given)."""
