@@ -10,7 +10,7 @@ right dtype are not copied, so the codec's zero-copy ``numpy.frombuffer`` views 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any
 
 import numpy as np
@@ -30,36 +30,37 @@ class ArraySpec:
     dtype: str
     shape: tuple[int | None, ...]
     allow_nonfinite: bool = False
+    #: ``numpy.dtype(dtype)``, built once (validation runs on every received message).
+    np_dtype: np.dtype = field(init=False, repr=False, compare=False)
 
-    @property
-    def np_dtype(self) -> np.dtype:
-        return np.dtype(self.dtype)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "np_dtype", np.dtype(self.dtype))
 
     def check(self, value: Any) -> np.ndarray:
         """Return ``value`` as an array meeting this spec, or raise ``ValueError``."""
-        if isinstance(value, dict):
-            value = _array_from_jsonable(value)
-        if isinstance(value, (bytes, bytearray, memoryview)) and self.np_dtype == np.uint8:
-            arr = np.frombuffer(value, dtype=np.uint8)
+        want = self.np_dtype
+        if type(value) is np.ndarray and value.dtype == want:
+            arr = value  # the decoder's zero-copy views take this path: nothing to convert
         else:
-            arr = np.asarray(value)
-        if arr.dtype != self.np_dtype:
-            if arr.size and arr.dtype.kind not in _COMPATIBLE_KINDS[self.np_dtype.kind]:
-                raise ValueError(f"dtype {arr.dtype} cannot hold {self.dtype} data")
-            arr = arr.astype(self.np_dtype)
+            if isinstance(value, dict):
+                value = _array_from_jsonable(value)
+            if isinstance(value, (bytes, bytearray, memoryview)) and want == np.uint8:
+                arr = np.frombuffer(value, dtype=np.uint8)
+            else:
+                arr = np.asarray(value)
+            if arr.dtype != want:
+                if arr.size and arr.dtype.kind not in _COMPATIBLE_KINDS[want.kind]:
+                    raise ValueError(f"dtype {arr.dtype} cannot hold {self.dtype} data")
+                arr = arr.astype(want)
         if arr.size == 0 and arr.ndim != len(self.shape):
             arr = arr.reshape(tuple(0 if d is None else d for d in self.shape))
-        if arr.ndim != len(self.shape):
-            raise ValueError(f"expected {len(self.shape)} dimensions {self.shape_str}, got {arr.shape}")
-        for axis, (want, got) in enumerate(zip(self.shape, arr.shape)):
-            if want is not None and want != got:
-                raise ValueError(f"axis {axis} must have length {want} {self.shape_str}, got {arr.shape}")
-        if (
-            not self.allow_nonfinite
-            and self.np_dtype.kind == "f"
-            and arr.size
-            and not np.isfinite(arr).all()
-        ):
+        shape = arr.shape
+        if len(shape) != len(self.shape):
+            raise ValueError(f"expected {len(self.shape)} dimensions {self.shape_str}, got {shape}")
+        for axis, (expect, got) in enumerate(zip(self.shape, shape)):
+            if expect is not None and expect != got:
+                raise ValueError(f"axis {axis} must have length {expect} {self.shape_str}, got {shape}")
+        if not self.allow_nonfinite and want.kind == "f" and arr.size and not np.isfinite(arr).all():
             raise ValueError("contains NaN or infinity")
         return arr
 

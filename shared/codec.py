@@ -12,6 +12,10 @@ Wire layout of one payload (all integers little-endian)::
     ... zero padding to an 8-byte boundary, then each array's raw bytes at its offset
         (offsets from the start of the payload, 8-byte aligned).
 
+The header is written and parsed with orjson. JSON has no NaN: a non-finite float in a
+scalar field is written as ``null`` (pydantic's JSON convention), which the receiver then
+refuses by field name unless the field is optional.
+
 Decoding views the arrays with ``numpy.frombuffer`` (no copy; the arrays are read-only)
 and validates every field with the message's pydantic model, so a NaN where NaN is not
 allowed, a wrong shape or a missing field is refused. Every failure raises
@@ -23,11 +27,13 @@ The Zenoh encoding of a sample names the type and schema version:
 
 from __future__ import annotations
 
-import json
+import functools
+import math
 import struct
 from typing import Any, TypeVar
 
 import numpy as np
+import orjson
 from pydantic import ValidationError
 
 from dlfo.arrays import array_specs
@@ -69,39 +75,64 @@ def _pad(n: int) -> int:
     return (-n) % _ALIGN
 
 
+#: Types a scalar field may hold to be written to the header as is (anything else, such as
+#: a nested message or a dict, goes through pydantic's JSON serialisation).
+_PLAIN = (int, float, str, bool, type(None))
+#: Digits an array's offset may add to the header once the placeholder 0 is replaced.
+_OFFSET_DIGITS = 15
+
+
+def _scalar_fields(msg: Message, specs: dict) -> dict[str, Any]:
+    names = _scalar_names(type(msg))
+    values = {name: getattr(msg, name) for name in names}
+    for value in values.values():
+        if type(value) not in _PLAIN:
+            return msg.model_dump(mode="json", exclude=set(specs))
+        if type(value) is float and not math.isfinite(value):
+            return msg.model_dump(mode="json", exclude=set(specs))  # NaN/inf -> null, as pydantic does
+    return values
+
+
+@functools.cache
+def _scalar_names(cls: type[Message]) -> tuple[str, ...]:
+    specs = array_specs(cls)
+    return tuple(name for name in cls.model_fields if name not in specs)
+
+
+def _dumps(header: dict[str, Any]) -> bytes:
+    try:
+        return orjson.dumps(header)
+    except TypeError as exc:
+        raise ValueError(f"cannot encode {header['t']} header: {exc}") from None
+
+
 def encode(msg: Message) -> bytes:
     """Serialise a message to one ``bytes`` payload (one copy of each array)."""
-    specs = array_specs(type(msg))
-    fields = msg.model_dump(mode="json", exclude=set(specs))
-    arrays = []
-    for name in specs:
-        arr = getattr(msg, name)
-        arrays.append((name, np.ascontiguousarray(arr)))
-    # Offsets depend on the header length, which depends on the offsets' digits: lay the
-    # arrays out after a header sized with placeholder offsets, then fix the real ones.
-    table = [[name, arr.dtype.str, list(arr.shape), 0, arr.nbytes] for name, arr in arrays]
-    header = {"t": type(msg).type_name(), "v": type(msg).schema_version, "f": fields, "a": table}
-    if not table:  # no arrays: nothing to lay out
-        hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    cls = type(msg)
+    specs = array_specs(cls)
+    header = {"t": cls.type_name(), "v": cls.schema_version, "f": _scalar_fields(msg, specs), "a": []}
+    if not specs:  # no arrays: nothing to lay out
+        hbytes = _dumps(header)
         return _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
-    for _ in range(3):
-        hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
-        offset = _PREFIX.size + len(hbytes)
-        offset += _pad(offset)
-        changed = False
-        for row in table:
-            if row[3] != offset:
-                row[3], changed = offset, True
-            offset += row[4] + _pad(row[4])
-        if not changed:
-            break
-    hbytes = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
-    parts: list[Any] = [_PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)), hbytes]
-    pos = _PREFIX.size + len(hbytes)
-    for (_, arr), row in zip(arrays, table):
-        parts.append(b"\0" * (row[3] - pos))
+    arrays = [np.ascontiguousarray(getattr(msg, name)) for name in specs]
+    table = [[name, arr.dtype.str, list(arr.shape), 0, arr.nbytes] for name, arr in zip(specs, arrays)]
+    header["a"] = table
+    # Lay the arrays out after room for the header with its offsets filled in: the header
+    # with placeholder offsets plus the most digits the offsets can add.
+    room = len(_dumps(header)) + _OFFSET_DIGITS * len(table)
+    offset = _PREFIX.size + room
+    offset += _pad(offset)
+    parts: list[Any] = [b"", b""]
+    for row, arr in zip(table, arrays):
+        row[3] = offset
         parts.append(memoryview(arr).cast("B") if arr.size else b"")
-        pos = row[3] + row[4]
+        pad = _pad(arr.nbytes)
+        if pad:
+            parts.append(b"\0" * pad)
+        offset += arr.nbytes + pad
+    hbytes = _dumps(header)
+    parts[0] = _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
+    parts[1] = bytes(table[0][3] - _PREFIX.size - len(hbytes))  # zeros up to the first array
     return b"".join(parts)
 
 
@@ -121,8 +152,8 @@ def _read_header(buf: memoryview) -> tuple[dict[str, Any], int]:
     if hlen > MAX_HEADER_BYTES or _PREFIX.size + hlen > len(buf):
         raise DecodeError(f"header length {hlen} exceeds the payload ({len(buf)} bytes): truncated")
     try:
-        header = json.loads(bytes(buf[_PREFIX.size : _PREFIX.size + hlen]))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        header = orjson.loads(buf[_PREFIX.size : _PREFIX.size + hlen])
+    except orjson.JSONDecodeError as exc:
         raise DecodeError(f"header is not valid JSON: {exc}") from None
     if not isinstance(header, dict) or not {"t", "v", "f", "a"} <= header.keys():
         raise DecodeError("header lacks one of the keys t, v, f, a")
@@ -150,41 +181,40 @@ def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
         raise DecodeError(f"expected a {expected.type_name()} message, got {name}")
     if version != cls.schema_version:
         raise DecodeError(f"{name} schema version {version} != supported {cls.schema_version}")
-    fields = header["f"]
-    if not isinstance(fields, dict):
+    values = header["f"]
+    if not isinstance(values, dict):
         raise DecodeError("header field 'f' is not an object")
     specs = array_specs(cls)
-    values = dict(fields)
     table = header["a"]
     if not isinstance(table, list) or len(table) != len(specs):
         raise DecodeError(f"{name} carries {len(specs)} arrays, header lists {table!r:.80}")
     for row in table:
-        values.update(_view_array(cls, specs, row, buf, data_start))
+        _view_array(cls, specs, row, buf, data_start, values)
     try:
         return cls.model_validate(values)  # type: ignore[return-value]
     except ValidationError as exc:
         raise DecodeError(f"invalid {name}: {_summarise(exc)}") from None
 
 
-def _view_array(cls: type[Message], specs: dict, row: Any, buf: memoryview, data_start: int) -> dict:
+def _view_array(cls: type[Message], specs: dict, row: Any, buf: memoryview, data_start: int, out: dict) -> None:
+    """Check one array table entry against the payload and put its zero-copy view in ``out``."""
     try:
         aname, dtype_str, shape, offset, nbytes = row
         spec = specs[aname]
-        dtype = np.dtype(dtype_str)
+        dtype = spec.np_dtype if dtype_str == spec.dtype else np.dtype(dtype_str)
         shape = tuple(int(d) for d in shape)
     except (KeyError, TypeError, ValueError) as exc:
         raise DecodeError(f"{cls.type_name()}: malformed array entry {row!r:.80} ({exc})") from None
     if dtype != spec.np_dtype:
         raise DecodeError(f"{cls.type_name()}.{aname}: dtype {dtype.str}, expected {spec.dtype}")
-    if any(d < 0 for d in shape) or int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != nbytes:
+    if any(d < 0 for d in shape) or math.prod(shape) * dtype.itemsize != nbytes:
         raise DecodeError(f"{cls.type_name()}.{aname}: shape {shape} does not match {nbytes} bytes")
     if not isinstance(offset, int) or offset < data_start or offset + nbytes > len(buf):
         raise DecodeError(
             f"{cls.type_name()}.{aname}: bytes [{offset}, {offset}+{nbytes}) lie outside the "
             f"payload of {len(buf)} bytes: truncated"
         )
-    arr = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=offset)
-    return {aname: arr.reshape(shape)}
+    out[aname] = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=offset).reshape(shape)
 
 
 def _summarise(exc: ValidationError) -> str:

@@ -112,13 +112,31 @@ def test_raw_clouds_may_carry_nan_rows():
     assert np.isnan(out.points[2]).all() and np.isfinite(out.points[[0, 1, 3, 4]]).all()
 
 
-def test_nan_in_scalar_command_is_refused():
+@pytest.mark.parametrize("literal", [b"NaN", b"Infinity", b"1e400"])
+def test_nonfinite_scalar_in_header_is_refused(literal):
     payload = codec.encode(m.WheelCommand(left=1.0, right=2.0))
-    header, _ = _header(payload)
-    text = payload.replace(b'"left":1.0', b'"left":NaN')
+    text = payload.replace(b'"left":1.0', b'"left":' + literal)
     assert text != payload
-    with pytest.raises(codec.DecodeError, match="left"):
+    with pytest.raises(codec.DecodeError, match="not valid JSON"):
         codec.decode(text, m.WheelCommand)
+
+
+def test_out_of_range_scalar_names_the_field():
+    payload = codec.encode(m.PointCloud(points=np.ones((3, 3), "<f4"), scan_index=17))
+    edited = payload.replace(b'"scan_index":17', b'"scan_index":-7')
+    assert edited != payload
+    with pytest.raises(codec.DecodeError, match="scan_index"):
+        codec.decode(edited, m.PointCloud)
+
+
+def test_nonfinite_scalar_is_sent_as_null_and_refused_by_name():
+    # JSON has no NaN: like pydantic's JSON mode the encoder writes null, and the receiver
+    # refuses the message naming the field instead of reading a wrong number.
+    state = m.RobotState(position=[0, 0, 0], orientation=[1, 0, 0, 0], sim_time_s=float("nan"))
+    payload = codec.encode(state)
+    assert b'"sim_time_s":null' in payload
+    with pytest.raises(codec.DecodeError, match="sim_time_s"):
+        codec.decode(payload, m.RobotState)
 
 
 def test_inconsistent_shape_is_refused():
