@@ -10,6 +10,7 @@ right dtype are not copied, so the codec's zero-copy ``numpy.frombuffer`` views 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
@@ -60,13 +61,24 @@ class ArraySpec:
         for axis, (expect, got) in enumerate(zip(self.shape, shape)):
             if expect is not None and expect != got:
                 raise ValueError(f"axis {axis} must have length {expect} {self.shape_str}, got {shape}")
-        if not self.allow_nonfinite and want.kind == "f" and arr.size and not np.isfinite(arr).all():
+        if not self.allow_nonfinite and want.kind == "f" and arr.size and not _all_finite(arr):
             raise ValueError("contains NaN or infinity")
         return arr
 
     @property
     def shape_str(self) -> str:
         return "(" + ", ".join("N" if d is None else str(d) for d in self.shape) + ")"
+
+
+#: Up to this many elements a Python loop checks finiteness faster than numpy's ufunc
+#: machinery, whose first call after a large copy costs ~20 us (cold caches).
+_SMALL = 64
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    if arr.size <= _SMALL:
+        return all(map(math.isfinite, arr.ravel().tolist()))
+    return bool(np.isfinite(arr).all())
 
 
 _COMPATIBLE_KINDS = {"f": "fiub", "i": "iub", "u": "ub", "b": "b"}

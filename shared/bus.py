@@ -30,7 +30,7 @@ import logging
 import os
 import threading
 import time
-from collections import defaultdict, deque
+from collections import defaultdict
 from typing import Any, Callable, Generic, TypeVar
 
 import zenoh
@@ -82,29 +82,29 @@ def zenoh_config(cfg: BusSection, mode: str | None = None) -> zenoh.Config:
 
 
 class RateMeter:
-    """Counts events per key and reports rates over a sliding window."""
+    """Counts events per key; :meth:`rates` reports each key's rate since the previous call.
 
-    def __init__(self, window_s: float = 2.0) -> None:
-        self._window = window_s
-        self._times: dict[str, deque[float]] = defaultdict(deque)
+    Counting is one dict update under a lock (it runs for every sample on the hot path);
+    the status loop turns the counts into rates once per period.
+    """
+
+    def __init__(self) -> None:
+        self._counts: dict[str, int] = {}
+        self._last_counts: dict[str, int] = {}
+        self._last_t = time.monotonic()
         self._lock = threading.Lock()
 
     def tick(self, key: str) -> None:
-        now = time.monotonic()
         with self._lock:
-            q = self._times[key]
-            q.append(now)
-            while q and now - q[0] > self._window:
-                q.popleft()
+            self._counts[key] = self._counts.get(key, 0) + 1
 
     def rates(self) -> dict[str, float]:
         now = time.monotonic()
-        out = {}
         with self._lock:
-            for key, q in self._times.items():
-                while q and now - q[0] > self._window:
-                    q.popleft()
-                out[key] = len(q) / self._window
+            counts = dict(self._counts)
+        dt = max(now - self._last_t, 1e-6)
+        out = {key: (n - self._last_counts.get(key, 0)) / dt for key, n in counts.items()}
+        self._last_counts, self._last_t = counts, now
         return out
 
 
@@ -117,6 +117,7 @@ class TypedPublisher(Generic[M]):
         self._bus = bus
         self._robot_id = robot_id
         self._seq = itertools.count(1)  # next() is atomic under the GIL
+        self._meter_key = "pub:" + topic.name
         qos = dict(_QOS[topic.delivery])
         if lossless:
             # Data collection: wait for slow subscribers instead of dropping their samples.
@@ -146,13 +147,13 @@ class TypedPublisher(Generic[M]):
         msg.seq = next(self._seq)
         msg.robot_id = self._robot_id
         self._pub.put(codec.encode(msg))
-        self._bus.meter.tick("pub:" + self.topic.name)
+        self._bus.meter.tick(self._meter_key)
         return msg
 
     def put_raw(self, payload: bytes) -> None:
         """Publish already-encoded bytes unchanged (replay)."""
         self._pub.put(payload)
-        self._bus.meter.tick("pub:" + self.topic.name)
+        self._bus.meter.tick(self._meter_key)
 
     def undeclare(self) -> None:
         try:
@@ -181,6 +182,7 @@ class TypedSubscriber(Generic[M]):
         self.key = topic.key(robot_id)
         self.received = 0
         self.rejected = 0
+        self._meter_key = "sub:" + topic.name
         self._bus = bus
         self._callback = callback
         self._stop = threading.Event()
@@ -219,7 +221,7 @@ class TypedSubscriber(Generic[M]):
             self._bus.report_bad_sample(str(sample.key_expr), "decode_error", str(exc))
             return
         self.received += 1
-        self._bus.meter.tick("sub:" + self.topic.name)
+        self._bus.meter.tick(self._meter_key)
         try:
             self._callback(msg)
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop delivery

@@ -3,14 +3,18 @@
 Wire layout of one payload (all integers little-endian)::
 
     0   4 bytes  magic b"DLFO"
-    4   u16      codec format version (1)
+    4   u16      codec format version (2)
     6   u16      reserved, 0
     8   u32      header length H
     12  H bytes  header, UTF-8 JSON:
                  {"t": type name, "v": schema version, "f": scalar fields,
                   "a": [[name, dtype, shape, offset, nbytes], ...]}
-    ... zero padding to an 8-byte boundary, then each array's raw bytes at its offset
-        (offsets from the start of the payload, 8-byte aligned).
+    ... zero padding to the next 8-byte boundary D (the data start), then each array's
+        raw bytes at D + offset (offsets 8-byte aligned).
+
+Offsets count from the data start, so the array table depends only on the arrays' dtypes
+and shapes and is computed once per layout. Format 1 (offsets from the start of the
+payload) is still read, so older recordings replay.
 
 The header is written and parsed with orjson. JSON has no NaN: a non-finite float in a
 scalar field is written as ``null`` (pydantic's JSON convention), which the receiver then
@@ -40,7 +44,9 @@ from dlfo.arrays import array_specs
 from dlfo.messages import MESSAGE_TYPES, Message
 
 MAGIC = b"DLFO"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Formats this build reads: 1 had absolute array offsets, 2 has offsets from the data start.
+READ_FORMATS = (1, 2)
 MIME = "application/vnd.dlfo"
 _PREFIX = struct.Struct("<4sHHI")  # magic, format, reserved, header length
 _ALIGN = 8
@@ -78,8 +84,6 @@ def _pad(n: int) -> int:
 #: Types a scalar field may hold to be written to the header as is (anything else, such as
 #: a nested message or a dict, goes through pydantic's JSON serialisation).
 _PLAIN = (int, float, str, bool, type(None))
-#: Digits an array's offset may add to the header once the placeholder 0 is replaced.
-_OFFSET_DIGITS = 15
 
 
 def _scalar_fields(msg: Message, specs: dict) -> dict[str, Any]:
@@ -99,6 +103,19 @@ def _scalar_names(cls: type[Message]) -> tuple[str, ...]:
     return tuple(name for name in cls.model_fields if name not in specs)
 
 
+@functools.lru_cache(maxsize=1024)
+def _layout(names: tuple[str, ...], arrays: tuple[tuple[np.dtype, tuple[int, ...]], ...]) -> tuple:
+    """Array table rows ``(name, dtype, shape, offset, nbytes)`` and the zero padding after
+    each array, for arrays of these dtypes and shapes."""
+    rows, pads, offset = [], [], 0
+    for name, (dtype, shape) in zip(names, arrays):
+        nbytes = math.prod(shape) * dtype.itemsize
+        rows.append((name, dtype.str, shape, offset, nbytes))
+        pads.append(bytes(_pad(nbytes)))
+        offset += nbytes + len(pads[-1])
+    return tuple(rows), tuple(pads)
+
+
 def _dumps(header: dict[str, Any]) -> bytes:
     try:
         return orjson.dumps(header)
@@ -110,30 +127,23 @@ def encode(msg: Message) -> bytes:
     """Serialise a message to one ``bytes`` payload (one copy of each array)."""
     cls = type(msg)
     specs = array_specs(cls)
-    header = {"t": cls.type_name(), "v": cls.schema_version, "f": _scalar_fields(msg, specs), "a": []}
+    header = {"t": cls.type_name(), "v": cls.schema_version, "f": _scalar_fields(msg, specs), "a": ()}
     if not specs:  # no arrays: nothing to lay out
         hbytes = _dumps(header)
         return _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
-    arrays = [np.ascontiguousarray(getattr(msg, name)) for name in specs]
-    table = [[name, arr.dtype.str, list(arr.shape), 0, arr.nbytes] for name, arr in zip(specs, arrays)]
+    arrays = [getattr(msg, name) for name in specs]
+    table, pads = _layout(tuple(specs), tuple((a.dtype, a.shape) for a in arrays))
     header["a"] = table
-    # Lay the arrays out after room for the header with its offsets filled in: the header
-    # with placeholder offsets plus the most digits the offsets can add.
-    room = len(_dumps(header)) + _OFFSET_DIGITS * len(table)
-    offset = _PREFIX.size + room
-    offset += _pad(offset)
-    parts: list[Any] = [b"", b""]
-    for row, arr in zip(table, arrays):
-        row[3] = offset
-        parts.append(memoryview(arr).cast("B") if arr.size else b"")
-        pad = _pad(arr.nbytes)
-        if pad:
-            parts.append(b"\0" * pad)
-        offset += arr.nbytes + pad
     hbytes = _dumps(header)
-    parts[0] = _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
-    parts[1] = bytes(table[0][3] - _PREFIX.size - len(hbytes))  # zeros up to the first array
-    return b"".join(parts)
+    head = _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
+    parts: list[Any] = [head, bytes(_pad(len(head)))]
+    for arr, pad in zip(arrays, pads):
+        parts.append(arr)
+        parts.append(pad)
+    try:
+        return b"".join(parts)  # numpy arrays are buffers: one copy, straight into the payload
+    except TypeError:  # a non-contiguous array (a slice, a transpose) has to be packed first
+        return b"".join(np.ascontiguousarray(p) if isinstance(p, np.ndarray) else p for p in parts)
 
 
 def peek_type(payload: bytes | memoryview) -> str:
@@ -147,8 +157,8 @@ def _read_header(buf: memoryview) -> tuple[dict[str, Any], int]:
     magic, fmt, _, hlen = _PREFIX.unpack_from(buf, 0)
     if magic != MAGIC:
         raise DecodeError(f"bad magic {bytes(magic)!r}: not a dlfo payload")
-    if fmt != FORMAT_VERSION:
-        raise DecodeError(f"codec format {fmt} is not supported (this build reads {FORMAT_VERSION})")
+    if fmt not in READ_FORMATS:
+        raise DecodeError(f"codec format {fmt} is not supported (this build reads {READ_FORMATS})")
     if hlen > MAX_HEADER_BYTES or _PREFIX.size + hlen > len(buf):
         raise DecodeError(f"header length {hlen} exceeds the payload ({len(buf)} bytes): truncated")
     try:
@@ -157,7 +167,7 @@ def _read_header(buf: memoryview) -> tuple[dict[str, Any], int]:
         raise DecodeError(f"header is not valid JSON: {exc}") from None
     if not isinstance(header, dict) or not {"t", "v", "f", "a"} <= header.keys():
         raise DecodeError("header lacks one of the keys t, v, f, a")
-    return header, _PREFIX.size + hlen
+    return header, _PREFIX.size + hlen, fmt
 
 
 def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
@@ -172,7 +182,8 @@ def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
             field that fails validation (NaN where not allowed, out-of-range values).
     """
     buf = memoryview(payload)
-    header, data_start = _read_header(buf)
+    header, header_end, fmt = _read_header(buf)
+    base = header_end + _pad(header_end) if fmt >= 2 else 0  # what array offsets count from
     name, version = header["t"], header["v"]
     cls = MESSAGE_TYPES.get(name) if isinstance(name, str) else None
     if cls is None:
@@ -189,32 +200,37 @@ def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
     if not isinstance(table, list) or len(table) != len(specs):
         raise DecodeError(f"{name} carries {len(specs)} arrays, header lists {table!r:.80}")
     for row in table:
-        _view_array(cls, specs, row, buf, data_start, values)
+        _view_array(cls, specs, row, buf, base, header_end, values)
     try:
         return cls.model_validate(values)  # type: ignore[return-value]
     except ValidationError as exc:
         raise DecodeError(f"invalid {name}: {_summarise(exc)}") from None
 
 
-def _view_array(cls: type[Message], specs: dict, row: Any, buf: memoryview, data_start: int, out: dict) -> None:
-    """Check one array table entry against the payload and put its zero-copy view in ``out``."""
+def _view_array(
+    cls: type[Message], specs: dict, row: Any, buf: memoryview, base: int, header_end: int, out: dict
+) -> None:
+    """Check one array table entry against the payload and put its zero-copy view in ``out``.
+
+    The array's bytes start at ``base + offset`` and must lie after the header."""
     try:
         aname, dtype_str, shape, offset, nbytes = row
         spec = specs[aname]
         dtype = spec.np_dtype if dtype_str == spec.dtype else np.dtype(dtype_str)
-        shape = tuple(int(d) for d in shape)
+        shape = tuple(map(int, shape))
     except (KeyError, TypeError, ValueError) as exc:
         raise DecodeError(f"{cls.type_name()}: malformed array entry {row!r:.80} ({exc})") from None
     if dtype != spec.np_dtype:
         raise DecodeError(f"{cls.type_name()}.{aname}: dtype {dtype.str}, expected {spec.dtype}")
-    if any(d < 0 for d in shape) or math.prod(shape) * dtype.itemsize != nbytes:
+    if min(shape, default=0) < 0 or math.prod(shape) * dtype.itemsize != nbytes:
         raise DecodeError(f"{cls.type_name()}.{aname}: shape {shape} does not match {nbytes} bytes")
-    if not isinstance(offset, int) or offset < data_start or offset + nbytes > len(buf):
+    start = base + offset if type(offset) is int else -1
+    if start < header_end or start + nbytes > len(buf):
         raise DecodeError(
-            f"{cls.type_name()}.{aname}: bytes [{offset}, {offset}+{nbytes}) lie outside the "
+            f"{cls.type_name()}.{aname}: bytes [{base}+{offset}, +{nbytes}) lie outside the "
             f"payload of {len(buf)} bytes: truncated"
         )
-    out[aname] = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=offset).reshape(shape)
+    out[aname] = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=start).reshape(shape)
 
 
 def _summarise(exc: ValidationError) -> str:

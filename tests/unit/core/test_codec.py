@@ -72,8 +72,53 @@ def _cloud_payload() -> bytes:
 
 
 def _header(payload: bytes) -> tuple[dict, int]:
+    """The header and the data start (where array offsets count from)."""
     (hlen,) = struct.unpack_from("<I", payload, 8)
-    return json.loads(payload[12 : 12 + hlen]), 12 + hlen
+    end = 12 + hlen
+    return json.loads(payload[12:end]), end + (-end) % 8
+
+
+def _format1(msg: m.Message) -> bytes:
+    """A payload as the first codec format wrote it: array offsets from the payload start."""
+    arrays = {name: np.ascontiguousarray(getattr(msg, name)) for name in codec.array_specs(type(msg))}
+    fields = msg.model_dump(mode="json", exclude=set(arrays))
+    table = [[name, a.dtype.str, list(a.shape), 0, a.nbytes] for name, a in arrays.items()]
+    header = {"t": type(msg).__name__, "v": 1, "f": fields, "a": table}
+    for _ in range(3):  # offsets change the header's length: iterate to a fixed point
+        start = 12 + len(json.dumps(header, separators=(",", ":")))
+        offset = start + (-start) % 8
+        for row in table:
+            row[3] = offset
+            offset += row[4] + (-row[4]) % 8
+    hbytes = json.dumps(header, separators=(",", ":")).encode()
+    out = bytearray(struct.pack("<4sHHI", b"DLFO", 1, 0, len(hbytes)) + hbytes)
+    for row, a in zip(table, arrays.values()):
+        out += bytes(row[3] - len(out)) + a.tobytes()
+    return bytes(out)
+
+
+def test_format1_payloads_still_decode():
+    msg = m.PointCloud(points=np.arange(30, dtype="<f4").reshape(10, 3), intensity=np.ones(10, "<f4"))
+    payload = _format1(msg)
+    assert payload[4] == 1
+    assert codec.roundtrip_equal(codec.decode(payload, m.PointCloud), msg)
+
+
+def test_noncontiguous_arrays_are_packed():
+    pts = np.arange(60, dtype="<f4").reshape(10, 6)[:, ::2]
+    assert not pts.flags.c_contiguous
+    out = codec.decode(codec.encode(m.Scan(points=pts)), m.Scan)
+    assert np.array_equal(out.points, pts)
+
+
+def test_negative_offset_is_refused():
+    payload = _cloud_payload()
+    edited = payload.replace(b'[50,3],0,600]', b'[50,3],-8,600]')
+    assert edited != payload
+    fixed = bytearray(edited)
+    struct.pack_into("<I", fixed, 8, struct.unpack_from("<I", payload, 8)[0] + 1)
+    with pytest.raises(codec.DecodeError, match="outside the payload"):
+        codec.decode(bytes(fixed))
 
 
 
@@ -98,8 +143,8 @@ def test_wrong_type_is_refused():
 
 def test_nan_in_points_is_refused():
     payload = bytearray(codec.encode(m.Scan(points=np.ones((50, 3), "<f4"))))
-    header, _ = _header(bytes(payload))
-    offset = next(row[3] for row in header["a"] if row[0] == "points")
+    header, base = _header(bytes(payload))
+    offset = base + next(row[3] for row in header["a"] if row[0] == "points")
     struct.pack_into("<f", payload, offset + 4 * 7, float("nan"))
     with pytest.raises(codec.DecodeError, match="points.*NaN"):
         codec.decode(bytes(payload), m.Scan)
