@@ -98,7 +98,19 @@ def _codec_times(n_points: int, repeats: int = 50) -> dict[str, float]:
     }
 
 
-def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10, newest_only: bool = True) -> dict[str, Any]:
+def _ratio_interval(typed: list[float], raw: list[float], seed: int = 0, n: int = 2000) -> tuple[float, float]:
+    """90 % bootstrap interval of median(typed) / median(raw)."""
+    rng = np.random.default_rng(seed)
+    a, b = np.asarray(typed), np.asarray(raw)
+    if not len(a) or not len(b):
+        return float("nan"), float("nan")
+    ia = rng.integers(0, len(a), (n, len(a)))
+    ib = rng.integers(0, len(b), (n, len(b)))
+    ratios = np.median(a[ia], axis=1) / np.median(b[ib], axis=1)
+    return float(np.percentile(ratios, 5)), float(np.percentile(ratios, 95))
+
+
+def run_bench(n_points: int = 100_000, rounds: int = 20, block: int = 10, newest_only: bool = True) -> dict[str, Any]:
     """Measure; returns one flat dict (see module docstring)."""
     result: dict[str, Any] = {"n_points": n_points}
     result.update(_codec_times(n_points))
@@ -145,6 +157,9 @@ def run_bench(n_points: int = 100_000, rounds: int = 6, block: int = 10, newest_
     result["cloud_raw_latency_p50_us"] = result.pop("cloud_raw_latency_p50_us")
     result["cloud_latency_ratio_vs_raw"] = result["cloud_latency_p50_us"] / result["cloud_raw_latency_p50_us"]
     result["cmd_latency_ratio_vs_raw"] = result["cmd_latency_p50_us"] / result["cmd_raw_latency_p50_us"]
+    for kind in ("cloud", "cmd"):
+        lo, hi = _ratio_interval(lat[kind], lat[kind + "_raw"])
+        result[f"{kind}_latency_ratio_ci90_lo"], result[f"{kind}_latency_ratio_ci90_hi"] = lo, hi
     return result
 
 

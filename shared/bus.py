@@ -55,6 +55,8 @@ _QOS: dict[str, dict[str, Any]] = {
     "artifact": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA_LOW),
     "journal": dict(congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA),
 }
+#: Fields every publisher stamps on the messages it sends.
+_STAMPED = ("seq", "robot_id")
 #: Samples a journal publisher keeps for recovery and late joiners.
 JOURNAL_DEPTH = 256
 #: Heartbeat period of journal publishers [s]: the longest a lost last sample goes unnoticed.
@@ -82,29 +84,23 @@ def zenoh_config(cfg: BusSection, mode: str | None = None) -> zenoh.Config:
 
 
 class RateMeter:
-    """Counts events per key; :meth:`rates` reports each key's rate since the previous call.
+    """Turns monotonically growing event counts into rates.
 
-    Counting is one dict update under a lock (it runs for every sample on the hot path);
-    the status loop turns the counts into rates once per period.
+    Publishers and subscribers count their own samples (one attribute increment on the hot
+    path); :meth:`rates` reports, per key, the rate since its previous call.
     """
 
     def __init__(self) -> None:
-        self._counts: dict[str, int] = {}
         self._last_counts: dict[str, int] = {}
         self._last_t = time.monotonic()
         self._lock = threading.Lock()
 
-    def tick(self, key: str) -> None:
-        with self._lock:
-            self._counts[key] = self._counts.get(key, 0) + 1
-
-    def rates(self) -> dict[str, float]:
+    def rates(self, counts: dict[str, int]) -> dict[str, float]:
         now = time.monotonic()
         with self._lock:
-            counts = dict(self._counts)
-        dt = max(now - self._last_t, 1e-6)
-        out = {key: (n - self._last_counts.get(key, 0)) / dt for key, n in counts.items()}
-        self._last_counts, self._last_t = counts, now
+            dt = max(now - self._last_t, 1e-6)
+            out = {key: max(n - self._last_counts.get(key, 0), 0) / dt for key, n in counts.items()}
+            self._last_counts, self._last_t = dict(counts), now
         return out
 
 
@@ -117,7 +113,8 @@ class TypedPublisher(Generic[M]):
         self._bus = bus
         self._robot_id = robot_id
         self._seq = itertools.count(1)  # next() is atomic under the GIL
-        self._meter_key = "pub:" + topic.name
+        self.meter_key = "pub:" + topic.name
+        self.sent = 0
         qos = dict(_QOS[topic.delivery])
         if lossless:
             # Data collection: wait for slow subscribers instead of dropping their samples.
@@ -144,16 +141,18 @@ class TypedPublisher(Generic[M]):
         """Stamp ``seq`` and ``robot_id``, encode and publish; returns the message sent."""
         if not isinstance(msg, self.topic.message):
             raise TypeError(f"{self.key} carries {self.topic.message.__name__}, not {type(msg).__name__}")
-        msg.seq = next(self._seq)
-        msg.robot_id = self._robot_id
+        # Plain attribute writes: the model does not validate assignments, and pydantic's
+        # __setattr__ costs several microseconds on this hot path.
+        msg.__dict__.update(seq=next(self._seq), robot_id=self._robot_id)
+        msg.__pydantic_fields_set__.update(_STAMPED)
         self._pub.put(codec.encode(msg))
-        self._bus.meter.tick(self._meter_key)
+        self.sent += 1
         return msg
 
     def put_raw(self, payload: bytes) -> None:
         """Publish already-encoded bytes unchanged (replay)."""
         self._pub.put(payload)
-        self._bus.meter.tick(self._meter_key)
+        self.sent += 1
 
     def undeclare(self) -> None:
         try:
@@ -182,7 +181,7 @@ class TypedSubscriber(Generic[M]):
         self.key = topic.key(robot_id)
         self.received = 0
         self.rejected = 0
-        self._meter_key = "sub:" + topic.name
+        self.meter_key = "sub:" + topic.name
         self._bus = bus
         self._callback = callback
         self._stop = threading.Event()
@@ -212,6 +211,9 @@ class TypedSubscriber(Generic[M]):
             except Exception:  # noqa: BLE001 - raised when the subscriber is undeclared
                 return
             self._on_sample(sample)
+            # Let go of the sample before blocking again: holding it pins its buffer (in
+            # the shared-memory pool on one host) until the next one arrives.
+            del sample
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -221,7 +223,6 @@ class TypedSubscriber(Generic[M]):
             self._bus.report_bad_sample(str(sample.key_expr), "decode_error", str(exc))
             return
         self.received += 1
-        self._bus.meter.tick(self._meter_key)
         try:
             self._callback(msg)
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop delivery
@@ -340,10 +341,20 @@ class Bus:
             state=self.state,  # type: ignore[arg-type]
             pid=os.getpid(),
             uptime_s=time.monotonic() - self._started,
-            rates_hz=self.meter.rates(),
+            rates_hz=self.meter.rates(self.sample_counts()),
             counters=counters,
             info=dict(self.info),
         )
+
+    def sample_counts(self) -> dict[str, int]:
+        """Samples sent (``pub:<topic>``) and delivered (``sub:<topic>``) so far, per topic."""
+        counts: dict[str, int] = defaultdict(int)
+        for ent in [self._diag_pub, *self._entities]:
+            if isinstance(ent, TypedPublisher):
+                counts[ent.meter_key] += ent.sent
+            elif isinstance(ent, TypedSubscriber):
+                counts[ent.meter_key] += ent.received
+        return dict(counts)
 
     def _status_loop(self) -> None:
         while not self._closed.wait(self.cfg.status_period_s):

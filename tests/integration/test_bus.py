@@ -102,3 +102,24 @@ def test_liveliness_token_disappears_when_a_service_is_killed(bus_cfg, bus_sets)
     finally:
         proc.kill()
         proc.wait(5)
+
+
+def test_status_reports_sample_counts_as_rates(bus_cfg):
+    got = []
+    with Bus(bus_cfg.bus, "rates", status=False) as bus:
+        bus.subscribe(topics.CMD_WHEELS, got.append)
+        pub = bus.publisher(topics.CMD_WHEELS)
+        time.sleep(0.3)
+        bus.status_message()  # starts the rate window
+        t0 = time.monotonic()
+        for i in range(20):
+            pub.put(m.WheelCommand(left=float(i), right=0.0))
+        wait_for(lambda: len(got) == 20, 5, what="20 commands")
+        counts = bus.sample_counts()
+        time.sleep(0.2)
+        status = bus.status_message()
+        elapsed = time.monotonic() - t0
+    assert counts["pub:cmd/wheels"] == 20 and counts["sub:cmd/wheels"] == 20
+    # 20 samples in the window since the previous status: the rate is 20 / window length.
+    assert status.rates_hz["pub:cmd/wheels"] == pytest.approx(20 / elapsed, rel=0.3)
+    assert [c.seq for c in got] == list(range(1, 21)) and got[0].robot_id == bus_cfg.bus.robot_id
