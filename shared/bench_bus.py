@@ -48,21 +48,27 @@ def _publisher_process(endpoint: str, n_points: int, rounds: int, block: int, go
     cmd = WheelCommand(left=0.1, right=0.2)
     raw_cmd_payload = bytearray(len(codec.encode(cmd)))
     go.wait(30)
+
+    def send_typed(pub: Any, msg: Any) -> None:
+        msg.stamp_ns = time.time_ns()
+        pub.put(msg)
+
+    def send_raw(pub: Any, buf: bytearray) -> None:
+        struct.pack_into("<q", buf, 0, time.time_ns())
+        pub.put(bytes(buf))  # the raw user's serialisation: one copy into a bytes object
+
     for _ in range(rounds):
-        for _ in range(block):
-            cloud.stamp_ns = time.time_ns()
-            typed_cloud.put(cloud)
-            time.sleep(0.02)
-            struct.pack_into("<q", raw_payload, 0, time.time_ns())
-            raw_cloud.put(bytes(raw_payload))
-            time.sleep(0.02)
-        for _ in range(block * 4):
-            cmd.stamp_ns = time.time_ns()
-            typed_cmd.put(cmd)
-            time.sleep(0.004)
-            struct.pack_into("<q", raw_cmd_payload, 0, time.time_ns())
-            raw_cmd.put(bytes(raw_cmd_payload))
-            time.sleep(0.004)
+        # Pairs alternate which stream goes first, so neither always follows the idle gap.
+        for i in range(block):
+            pair = [(send_typed, typed_cloud, cloud), (send_raw, raw_cloud, raw_payload)]
+            for send, pub, payload in pair if i % 2 == 0 else pair[::-1]:
+                send(pub, payload)
+                time.sleep(0.02)
+        for i in range(block * 4):
+            pair = [(send_typed, typed_cmd, cmd), (send_raw, raw_cmd, raw_cmd_payload)]
+            for send, pub, payload in pair if i % 2 == 0 else pair[::-1]:
+                send(pub, payload)
+                time.sleep(0.004)
     time.sleep(0.3)
     done.set()
     bus.close()

@@ -50,6 +50,7 @@ READ_FORMATS = (1, 2)
 MIME = "application/vnd.dlfo"
 _PREFIX = struct.Struct("<4sHHI")  # magic, format, reserved, header length
 _ALIGN = 8
+_HEADER_KEYS = frozenset("tvfa")
 #: Refuse headers larger than this (a corrupted length field must not allocate gigabytes).
 MAX_HEADER_BYTES = 1 << 20
 
@@ -165,7 +166,7 @@ def _read_header(buf: memoryview) -> tuple[dict[str, Any], int]:
         header = orjson.loads(buf[_PREFIX.size : _PREFIX.size + hlen])
     except orjson.JSONDecodeError as exc:
         raise DecodeError(f"header is not valid JSON: {exc}") from None
-    if not isinstance(header, dict) or not {"t", "v", "f", "a"} <= header.keys():
+    if type(header) is not dict or not header.keys() >= _HEADER_KEYS:
         raise DecodeError("header lacks one of the keys t, v, f, a")
     return header, _PREFIX.size + hlen, fmt
 
