@@ -2,10 +2,13 @@
 
 A router runs in this process; a second process publishes, alternately in small blocks,
 typed messages through :class:`dlfo.bus.Bus` and raw bytes of the same size through a
-plain zenoh-python publisher with the same QoS. This process receives both; latency is
-receive time minus the send time carried in the message (same host, same clock), so the
-typed figure includes encoding in the publisher and decoding plus validation in the
-subscriber. Ratios compare the two medians measured in the same run.
+plain zenoh-python publisher with the same QoS. This process receives both, each with the
+same delivery: clouds newest-only (a one-slot ring drained by a worker thread, the sensor
+class's policy), commands on Zenoh's callback thread. Latency is receive time minus the
+send time carried in the message (same host, same clock), so the typed figure adds
+encoding in the publisher and decoding plus validation in the subscriber to what raw
+bytes cost. Ratios compare the two medians measured in the same run; pairs alternate
+which stream is sent first.
 """
 
 from __future__ import annotations
@@ -74,6 +77,23 @@ def _publisher_process(endpoint: str, n_points: int, rounds: int, block: int, go
     bus.close()
 
 
+def _drain_raw_newest(bus: Bus, key: str, handler: Any) -> None:
+    """Raw newest-only delivery, as a zenoh-python user writes it: RingChannel(1) + a thread."""
+    sub = bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+    bus._entities.append(sub)
+
+    def drain() -> None:
+        while True:
+            try:
+                sample = sub.recv()
+            except Exception:  # noqa: BLE001 - the subscriber was undeclared
+                return
+            handler(sample)
+            del sample
+
+    threading.Thread(target=drain, daemon=True, name="raw-drain").start()
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
@@ -138,7 +158,10 @@ def run_bench(n_points: int = 100_000, rounds: int = 20, block: int = 10, newest
     bus.subscribe(topics.LIDAR_POINTS, lambda m: note("cloud", m.stamp_ns), newest_only=newest_only)
     bus.subscribe(topics.CMD_WHEELS, lambda m: note("cmd", m.stamp_ns))
     raw_handler = lambda kind: (lambda s: note(kind, struct.unpack_from("<q", s.payload.to_bytes(), 0)[0]))  # noqa: E731
-    bus.subscribe_raw(RAW_CLOUD_KEY, raw_handler("cloud_raw"))
+    if newest_only:
+        _drain_raw_newest(bus, RAW_CLOUD_KEY, raw_handler("cloud_raw"))
+    else:
+        bus.subscribe_raw(RAW_CLOUD_KEY, raw_handler("cloud_raw"))
     bus.subscribe_raw(RAW_CMD_KEY, raw_handler("cmd_raw"))
     ctx = mp.get_context("spawn")
     go, done = ctx.Event(), ctx.Event()

@@ -152,7 +152,7 @@ def peek_type(payload: bytes | memoryview) -> str:
     return _read_header(memoryview(payload))[0]["t"]
 
 
-def _read_header(buf: memoryview) -> tuple[dict[str, Any], int]:
+def _read_header(buf: bytes | memoryview) -> tuple[dict[str, Any], int, int]:
     if len(buf) < _PREFIX.size:
         raise DecodeError(f"payload of {len(buf)} bytes is shorter than the {_PREFIX.size}-byte prefix")
     magic, fmt, _, hlen = _PREFIX.unpack_from(buf, 0)
@@ -182,7 +182,7 @@ def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
         DecodeError: truncated, garbage, wrong type or version, inconsistent shapes, or a
             field that fails validation (NaN where not allowed, out-of-range values).
     """
-    buf = memoryview(payload)
+    buf = payload if type(payload) is bytes else memoryview(payload)  # bytes: no buffer export per array
     header, header_end, fmt = _read_header(buf)
     base = header_end + _pad(header_end) if fmt >= 2 else 0  # what array offsets count from
     name, version = header["t"], header["v"]
@@ -203,35 +203,52 @@ def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
     for row in table:
         _view_array(cls, specs, row, buf, base, header_end, values)
     try:
-        return cls.model_validate(values)  # type: ignore[return-value]
+        return cls.__pydantic_validator__.validate_python(values)  # type: ignore[return-value]
     except ValidationError as exc:
         raise DecodeError(f"invalid {name}: {_summarise(exc)}") from None
 
 
 def _view_array(
-    cls: type[Message], specs: dict, row: Any, buf: memoryview, base: int, header_end: int, out: dict
+    cls: type[Message], specs: dict, row: Any, buf: bytes | memoryview, base: int, header_end: int, out: dict
 ) -> None:
     """Check one array table entry against the payload and put its zero-copy view in ``out``.
 
-    The array's bytes start at ``base + offset`` and must lie after the header."""
+    The array's bytes start at ``base + offset`` and must lie after the header. Dtypes are
+    compared as the encoder writes them (``numpy.dtype.str``)."""
     try:
         aname, dtype_str, shape, offset, nbytes = row
         spec = specs[aname]
-        dtype = spec.np_dtype if dtype_str == spec.dtype else np.dtype(dtype_str)
-        shape = tuple(map(int, shape))
     except (KeyError, TypeError, ValueError) as exc:
         raise DecodeError(f"{cls.type_name()}: malformed array entry {row!r:.80} ({exc})") from None
-    if dtype != spec.np_dtype:
-        raise DecodeError(f"{cls.type_name()}.{aname}: dtype {dtype.str}, expected {spec.dtype}")
-    if min(shape, default=0) < 0 or math.prod(shape) * dtype.itemsize != nbytes:
-        raise DecodeError(f"{cls.type_name()}.{aname}: shape {shape} does not match {nbytes} bytes")
+    if dtype_str != spec.dtype:
+        raise DecodeError(f"{cls.type_name()}.{aname}: dtype {dtype_str!r}, expected {spec.dtype}")
+    count = 1
+    for dim in shape if type(shape) is list else ():
+        if type(dim) is not int or dim < 0:
+            count = -1
+            break
+        count *= dim
+    dtype = spec.np_dtype
+    if type(shape) is not list or count < 0 or count * dtype.itemsize != nbytes:
+        raise DecodeError(f"{cls.type_name()}.{aname}: shape {shape!r:.40} does not match {nbytes!r:.20} bytes")
     start = base + offset if type(offset) is int else -1
     if start < header_end or start + nbytes > len(buf):
         raise DecodeError(
             f"{cls.type_name()}.{aname}: bytes [{base}+{offset}, +{nbytes}) lie outside the "
             f"payload of {len(buf)} bytes: truncated"
         )
-    out[aname] = np.frombuffer(buf, dtype=dtype, count=nbytes // dtype.itemsize, offset=start).reshape(shape)
+    if nbytes:
+        out[aname] = np.frombuffer(buf, dtype, count, start).reshape(shape)
+    else:
+        out[aname] = _empty(dtype, tuple(shape))
+
+
+@functools.lru_cache(maxsize=256)
+def _empty(dtype: np.dtype, shape: tuple[int, ...]) -> np.ndarray:
+    """A shared, read-only array without elements (absent optional arrays are common)."""
+    arr = np.zeros(shape, dtype)
+    arr.flags.writeable = False
+    return arr
 
 
 def _summarise(exc: ValidationError) -> str:
