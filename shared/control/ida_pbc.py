@@ -37,6 +37,12 @@ K_dv = 25.6 N s/m, k_R2 = 3 J, k_R1 = 12 J, K_dw = 2.2 N m s at 16 kg / 0.4 kg m
 the 20 Hz hold. The paper's simulation gains (1.2, 7, 3, diag(1.2 I, I)) are in units of a
 model with M = I: at m = 16 kg they damp the translation at zeta ~ 0.14.
 
+Integral action (pose goals only, "corrected" default): within ``integral_radius_m`` of the
+goal the inputs get u += z, z' = k_I u_e with u_e = -g^+ e the input the shaped potential
+demands (clamped; reset outside the radius and on ``reset``). Wheel dry friction otherwise
+holds the robot where k_p |p_e| falls below the friction force (2.5 cm on the simulated
+22 kg Jackal with 0.02 N m per wheel); with k_I = 0.3 /s it ends within 1.4 cm in 30 s.
+
 Variants: "corrected" (default) uses the corrected gradient, the fade, the full
 desired-momentum rate and picks the potential by reference kind (parking for a pose goal,
 tracking for a trajectory). "paper" is the law as printed: the appendix gradient,
@@ -88,6 +94,13 @@ TRACKING_LATERAL_GAIN = 2.0
 DEFAULT_FADE_RADIUS_M = 0.3
 #: Wheel torque limit [N m] (units of u).
 DEFAULT_INPUT_LIMIT = 20.0
+#: Integral action at pose goals (see IdaPbcController): k_I [1/s], active radius [m] and
+#: clamp (fraction of the input limit). For m x'' + c x' + k x + k k_I int(x) = 0 the loop
+#: is stable for k_I < c / m = 2 zeta_p omega_p (1.6 /s with the parking defaults).
+DEFAULT_INTEGRAL_GAIN_PER_S = 0.3
+DEFAULT_INTEGRAL_RADIUS_M = 0.15
+DEFAULT_INTEGRAL_LIMIT_FRACTION = 0.02
+DEFAULT_INTEGRAL_MAX_SPEED_MPS = 0.01
 
 
 class GainParams(BaseModel):
@@ -150,6 +163,19 @@ class IdaPbcParams(BaseModel):
     input_limit: float = Field(DEFAULT_INPUT_LIMIT, gt=0.0)
     #: Largest change of each input per second (None: no rate limit).
     rate_limit_per_s: float | None = Field(None, gt=0.0)
+    #: Integral action at pose goals: rate k_I [1/s] at which the input the shaped potential
+    #: demands is accumulated (0: off; None: on for "corrected", off for "paper").
+    integral_gain_per_s: float | None = Field(None, ge=0.0)
+    #: The integrator runs only within this distance [m] of the goal (reset outside it).
+    integral_radius_m: float = Field(DEFAULT_INTEGRAL_RADIUS_M, gt=0.0)
+    #: ... and only while the robot is (nearly) stalled, |v_x| below this [m/s]: the
+    #: integrator then acts on what holds the robot (friction), not on the approach.
+    integral_max_speed_mps: float = Field(DEFAULT_INTEGRAL_MAX_SPEED_MPS, gt=0.0)
+    #: What is integrated: the potential's force only ("force": the channel where dry
+    #: friction stalls the robot; its yaw torque is stiff enough) or its whole wrench.
+    integral_channels: Literal["force", "wrench"] = "force"
+    #: Anti-windup: |integral| of each input stays below this fraction of ``input_limit``.
+    integral_limit_fraction: float = Field(DEFAULT_INTEGRAL_LIMIT_FRACTION, gt=0.0, le=1.0)
 
 
 @dataclass(frozen=True)
@@ -226,7 +252,8 @@ def _check_state(p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> tuple[np.nda
 
 
 class IdaPbcController:
-    """The IDA-PBC law on a model; stateful only through the rate limiter.
+    """The IDA-PBC law on a model; stateful only through the rate limiter and the integral
+    action at pose goals (both cleared by :meth:`reset`).
 
     Args:
         model: anything implementing HamiltonianModelLike (terms evaluated every step at
@@ -242,6 +269,8 @@ class IdaPbcController:
         self._printed = paper if printed is None else printed
         rate = self.params.momentum_rate
         self._rate = ("printed" if paper else "full") if rate is None else rate
+        k_i = self.params.integral_gain_per_s
+        self._k_int = (0.0 if paper else DEFAULT_INTEGRAL_GAIN_PER_S) if k_i is None else k_i
         self._gains: dict[str, ResolvedGains] = {}
         self._gains_version: str | None = None
         self.set_model(model)
@@ -268,9 +297,11 @@ class IdaPbcController:
         return self._gains[kind]
 
     def reset(self) -> None:
-        """Forget the last output (rate limiter)."""
+        """Forget the last output (rate limiter) and the integral action's state."""
         self._u_last: np.ndarray | None = None
         self._t_last: float | None = None
+        self._z: np.ndarray | None = None  # (m,) integral of the potential's input demand
+        self._t_int: float | None = None
 
     # -- the law ------------------------------------------------------------------------
     def potential_kind(self, reference: Reference) -> str:
@@ -314,7 +345,10 @@ class IdaPbcController:
         p_e = p - ref.p
         R_e = ref.R.T @ R
         pot = self.shaped_potential(kind, p_e, R_e, ref.R, gains)
-        b, dz = self._wrench(R, zeta, R_e, ref, terms, pot, gains)
+        b, dz, e = self._wrench(R, zeta, R_e, ref, terms, pot, gains)
+        if self._k_int > 0.0 and reference.kind == "pose":
+            b = b + terms.g @ self._integral(float(t), float(np.linalg.norm(p_e)), abs(float(zeta[0])),
+                                             terms.g, e)
         u_raw, u, residual = self._inputs(terms.g, b, float(t))
         H_d = pot.V + 0.5 * float(dz @ terms.M @ dz)
         return ControlResult(
@@ -327,8 +361,9 @@ class IdaPbcController:
 
     def _wrench(self, R: np.ndarray, zeta: np.ndarray, R_e: np.ndarray, ref: ReferenceSample,
                 terms: ModelTerms, pot: PotentialValue, gains: ResolvedGains
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Desired body wrench b (6,) and the twist error zeta - zeta_d (6,)."""
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Desired body wrench b (6,), the twist error zeta - zeta_d (6,) and the shaped
+        potential's wrench e (6,)."""
         M, D = terms.M, terms.D
         v, w = zeta[:3], zeta[3:]
         ReT = R_e.T
@@ -342,7 +377,30 @@ class IdaPbcController:
         dz = zeta - zeta_d
         Kd = np.array([gains.K_dv] * 3 + [gains.K_dw] * 3)
         b = pot_model - gyro + D @ zeta + rate - e - Kd * dz
-        return b, dz
+        return b, dz, e
+
+    def _integral(self, t: float, dist: float, speed: float, g: np.ndarray, e: np.ndarray
+                  ) -> np.ndarray:
+        """Integral action z (m,) at a pose goal, added to the inputs (u = g^+ b + z).
+
+        z accumulates k_I u_e dt, u_e = -g^+ e the input the shaped potential demands: a
+        constant matched disturbance (wheel dry friction, a slope) that holds the robot short
+        of the goal leaves u_e != 0 at rest, and z grows until it is overcome; at the goal
+        u_e = 0 and z holds. Only within ``integral_radius_m`` (reset outside: no windup on
+        the approach), clamped to ``integral_limit_fraction`` of the input limit.
+        """
+        m = g.shape[1]
+        if self._z is None or self._z.shape != (m,) or dist > self.params.integral_radius_m:
+            self._z, self._t_int = np.zeros(m), None
+        if self._t_int is not None and 0.0 < t - self._t_int <= 1.0 \
+                and speed <= self.params.integral_max_speed_mps:
+            if self.params.integral_channels == "force":
+                e = np.concatenate((e[:3], np.zeros(3)))
+            u_e = -np.linalg.solve(g.T @ g, g.T @ e)
+            lim = self.params.integral_limit_fraction * self.params.input_limit
+            self._z = np.clip(self._z + self._k_int * (t - self._t_int) * u_e, -lim, lim)
+        self._t_int = t
+        return self._z
 
     def desired_momentum_rate(self, w: np.ndarray, R_e: np.ndarray, ref: ReferenceSample,
                               M: np.ndarray) -> np.ndarray:

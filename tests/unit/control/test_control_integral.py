@@ -1,0 +1,107 @@
+"""Integral action at pose goals: exact accumulation, its gates and clamp, and the stalled
+robot it is for (MuJoCo wheels with dry friction)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dlfo.control.ida_pbc import IdaPbcController, IdaPbcParams
+from dlfo.control.models import heavy_jackal_model, nominal_jackal_model
+from dlfo.control.references import CircleReference, PoseGoal
+from dlfo.control.so3 import rot_z
+
+NOM = nominal_jackal_model()
+GOAL = PoseGoal()
+DT = 0.05
+
+
+def _at_rest(x, y, yaw):
+    return np.array([x, y, 0.0]), rot_z(yaw), np.zeros(6)
+
+
+def _force_demand(ctrl, p, R):
+    """u_e = -g^+ (R^T dV_d/dp_e, 0): the input the parking potential's force asks for."""
+    terms = NOM.terms(p, R, np.zeros(6))
+    gains = ctrl.gains_for(terms, "parking")
+    ref = GOAL.sample(0.0)
+    pot = ctrl.shaped_potential("parking", p - ref.p, ref.R.T @ R, ref.R, gains)
+    e = np.concatenate((R.T @ pot.dV_dpe, np.zeros(3)))
+    g = terms.g
+    return -np.linalg.solve(g.T @ g, g.T @ e)
+
+
+def test_integral_accumulates_the_force_demand_exactly():
+    p, R, z = _at_rest(0.06, 0.01, 0.05)
+    k_i = 0.3
+    ctrl = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=k_i))
+    plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0))
+    u_e = _force_demand(ctrl, p, R)
+    assert np.linalg.norm(u_e) > 1e-3
+    for n in range(6):
+        diff = ctrl.compute(n * DT, p, R, z, GOAL).u - plain.compute(n * DT, p, R, z, GOAL).u
+        # u = g^+ b + z and z_n = n dt k_I u_e (the first call only starts the clock)
+        np.testing.assert_allclose(diff, n * DT * k_i * u_e, rtol=1e-9, atol=1e-12)
+
+
+def test_integral_is_clamped_reset_and_gated():
+    p, R, z = _at_rest(0.06, 0.0, 0.0)
+    params = IdaPbcParams(integral_gain_per_s=5.0, integral_limit_fraction=0.001)
+    ctrl = IdaPbcController(NOM, params)
+    plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0))
+    lim = params.integral_limit_fraction * params.input_limit
+    for n in range(200):
+        ctrl.compute(n * DT, p, R, z, GOAL)
+    diff = ctrl.compute(200 * DT, p, R, z, GOAL).u - plain.compute(0.0, p, R, z, GOAL).u
+    assert np.max(np.abs(diff)) == pytest.approx(lim)          # anti-windup clamp
+    # Outside the radius the integrator resets; moving faster than the stall speed holds it.
+    far = _at_rest(1.0, 0.0, 0.0)
+    np.testing.assert_allclose(ctrl.compute(201 * DT, *far, GOAL).u, plain.compute(0.0, *far, GOAL).u)
+    moving = z.copy()
+    moving[0] = 0.05
+    for n in range(202, 210):
+        u = ctrl.compute(n * DT, p, R, moving, GOAL).u
+    np.testing.assert_allclose(u, plain.compute(0.0, p, R, moving, GOAL).u)
+    ctrl.compute(300 * DT, p, R, z, GOAL)
+    ctrl.reset()
+    np.testing.assert_allclose(ctrl.compute(301 * DT, p, R, z, GOAL).u, plain.compute(0.0, p, R, z, GOAL).u)
+
+
+def test_no_integral_for_the_printed_law_or_trajectories():
+    p, R, z = _at_rest(0.06, 0.0, 0.0)
+    paper = IdaPbcController(NOM, IdaPbcParams(variant="paper"))
+    u0 = paper.compute(0.0, p, R, z, GOAL).u
+    np.testing.assert_allclose(paper.compute(5.0, p, R, z, GOAL).u, u0)
+    circle = CircleReference()
+    s = circle.sample(0.0)
+    ctrl = IdaPbcController(NOM)
+    u_first = ctrl.compute(0.0, s.p + [0.05, 0, 0], s.R, np.zeros(6), circle).u
+    ctrl.reset()
+    ctrl.compute(-1.0, s.p, s.R, np.zeros(6), circle)
+    np.testing.assert_allclose(ctrl.compute(0.0, s.p + [0.05, 0, 0], s.R, np.zeros(6), circle).u, u_first)
+
+
+@pytest.mark.timeout(60)
+def test_integral_overcomes_wheel_dry_friction_in_mujoco():
+    """The simulated Jackal (22 kg, 0.02 N m dry friction per wheel) under its exact
+    viscous model: without integral action it stalls 2.4 cm short; with it, < 1 cm."""
+    from dlfo.sim.params import SimParams
+    from dlfo.sim.robot import SimRobot
+
+    prm = SimParams()
+    prm = prm.model_copy(update={"lidar": prm.lidar.model_copy(update={"n_threads": 1})})
+    assert prm.input.mode == "torque" and prm.robot.wheels.frictionloss_nm > 0
+    robot = SimRobot(prm, world="empty", seed=0)
+    dt = prm.physics.control_period_s
+    final = {}
+    try:
+        for k_i in (0.0, None):
+            st = robot.reset(6.0, 0.0, math.radians(90.0))
+            ctrl = IdaPbcController(heavy_jackal_model(), IdaPbcParams(integral_gain_per_s=k_i))
+            for _ in range(int(30.0 / dt)):
+                st = robot.step(ctrl.compute(st.t, st.p, st.R, st.twist, GOAL).u)
+            final[k_i] = (float(np.hypot(*st.p[:2])), abs(math.degrees(st.yaw)))
+    finally:
+        robot.close()
+    assert final[0.0][0] > 0.02, final
+    assert final[None][0] < 0.01 and final[None][1] < 3.0, final
