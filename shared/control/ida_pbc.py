@@ -38,10 +38,11 @@ the 20 Hz hold. The paper's simulation gains (1.2, 7, 3, diag(1.2 I, I)) are in 
 model with M = I: at m = 16 kg they damp the translation at zeta ~ 0.14.
 
 Integral action (pose goals only, "corrected" default): within ``integral_radius_m`` of the
-goal the inputs get u += z, z' = k_I u_e with u_e = -g^+ e the input the shaped potential
-demands (clamped; reset outside the radius and on ``reset``). Wheel dry friction otherwise
-holds the robot where k_p |p_e| falls below the friction force (2.5 cm on the simulated
-22 kg Jackal with 0.02 N m per wheel); with k_I = 0.3 /s it ends within 1.4 cm in 30 s.
+goal and while the robot is stalled, a body forward force f_I' = -k_I e_x (the forward
+force the shaped potential demands) is added to b (clamped; reset outside the radius and
+on ``reset``). Wheel dry friction otherwise holds the robot where k_p |p_e| falls below
+the friction force (2.5 cm on the simulated 22 kg Jackal with 0.02 N m per wheel); with
+k_I = 0.3 /s it ends within 1 cm in 30 s.
 
 Variants: "corrected" (default) uses the corrected gradient, the fade, the full
 desired-momentum rate and picks the potential by reference kind (parking for a pose goal,
@@ -171,10 +172,8 @@ class IdaPbcParams(BaseModel):
     #: ... and only while the robot is (nearly) stalled, |v_x| below this [m/s]: the
     #: integrator then acts on what holds the robot (friction), not on the approach.
     integral_max_speed_mps: float = Field(DEFAULT_INTEGRAL_MAX_SPEED_MPS, gt=0.0)
-    #: What is integrated: the potential's force only ("force": the channel where dry
-    #: friction stalls the robot; its yaw torque is stiff enough) or its whole wrench.
-    integral_channels: Literal["force", "wrench"] = "force"
-    #: Anti-windup: |integral| of each input stays below this fraction of ``input_limit``.
+    #: Anti-windup: the integral force stays below this fraction of the largest forward
+    #: force the inputs can produce (``input_limit`` on every input).
     integral_limit_fraction: float = Field(DEFAULT_INTEGRAL_LIMIT_FRACTION, gt=0.0, le=1.0)
 
 
@@ -300,7 +299,7 @@ class IdaPbcController:
         """Forget the last output (rate limiter) and the integral action's state."""
         self._u_last: np.ndarray | None = None
         self._t_last: float | None = None
-        self._z: np.ndarray | None = None  # (m,) integral of the potential's input demand
+        self._z: np.ndarray | None = None  # (6,) integral wrench at a pose goal
         self._t_int: float | None = None
 
     # -- the law ------------------------------------------------------------------------
@@ -347,8 +346,7 @@ class IdaPbcController:
         pot = self.shaped_potential(kind, p_e, R_e, ref.R, gains)
         b, dz, e = self._wrench(R, zeta, R_e, ref, terms, pot, gains)
         if self._k_int > 0.0 and reference.kind == "pose":
-            b = b + terms.g @ self._integral(float(t), float(np.linalg.norm(p_e)), abs(float(zeta[0])),
-                                             terms.g, e)
+            b = b + self._integral(float(t), float(np.linalg.norm(p_e)), zeta, terms.g, e)
         u_raw, u, residual = self._inputs(terms.g, b, float(t))
         H_d = pot.V + 0.5 * float(dz @ terms.M @ dz)
         return ControlResult(
@@ -379,26 +377,29 @@ class IdaPbcController:
         b = pot_model - gyro + D @ zeta + rate - e - Kd * dz
         return b, dz, e
 
-    def _integral(self, t: float, dist: float, speed: float, g: np.ndarray, e: np.ndarray
+    def _integral(self, t: float, dist: float, zeta: np.ndarray, g: np.ndarray, e: np.ndarray
                   ) -> np.ndarray:
-        """Integral action z (m,) at a pose goal, added to the inputs (u = g^+ b + z).
+        """Integral action at a pose goal: a body forward force f_I added to b, as (6,).
 
-        z accumulates k_I u_e dt, u_e = -g^+ e the input the shaped potential demands: a
-        constant matched disturbance (wheel dry friction, a slope) that holds the robot short
-        of the goal leaves u_e != 0 at rest, and z grows until it is overcome; at the goal
-        u_e = 0 and z holds. Only within ``integral_radius_m`` (reset outside: no windup on
-        the approach), clamped to ``integral_limit_fraction`` of the input limit.
+        f_I accumulates k_I f_e dt, f_e = -e_x the forward force the shaped potential
+        demands: a constant disturbance in the driving direction (wheel dry friction, a
+        slope) that holds the robot short of the goal leaves f_e != 0 at rest, and f_I grows
+        until it is overcome. It runs only within ``integral_radius_m`` of the goal (reset
+        outside: no windup on the approach) and while |v_x| <= ``integral_max_speed_mps``
+        (the robot stalled), clamped to ``integral_limit_fraction`` of the largest forward
+        force of the inputs. Acting in the wrench, it reaches the wheels through g^+ like
+        the rest of b, so a learned g with a left/right asymmetry does not turn it into a
+        yaw torque.
         """
-        m = g.shape[1]
-        if self._z is None or self._z.shape != (m,) or dist > self.params.integral_radius_m:
-            self._z, self._t_int = np.zeros(m), None
-        if self._t_int is not None and 0.0 < t - self._t_int <= 1.0 \
-                and speed <= self.params.integral_max_speed_mps:
-            if self.params.integral_channels == "force":
-                e = np.concatenate((e[:3], np.zeros(3)))
-            u_e = -np.linalg.solve(g.T @ g, g.T @ e)
-            lim = self.params.integral_limit_fraction * self.params.input_limit
-            self._z = np.clip(self._z + self._k_int * (t - self._t_int) * u_e, -lim, lim)
+        if dist > self.params.integral_radius_m:
+            self._z, self._t_int = None, None
+            return np.zeros(6)
+        if self._z is None:
+            self._z, self._t_int = np.zeros(6), t
+        dt = t - self._t_int if self._t_int is not None else 0.0
+        if 0.0 < dt <= 1.0 and abs(zeta[0]) <= self.params.integral_max_speed_mps:
+            reach = self.params.integral_limit_fraction * self.params.input_limit * float(np.abs(g[0]).sum())
+            self._z[0] = float(np.clip(self._z[0] - self._k_int * dt * float(e[0]), -reach, reach))
         self._t_int = t
         return self._z
 

@@ -20,28 +20,28 @@ def _at_rest(x, y, yaw):
     return np.array([x, y, 0.0]), rot_z(yaw), np.zeros(6)
 
 
-def _force_demand(ctrl, p, R):
-    """u_e = -g^+ (R^T dV_d/dp_e, 0): the input the parking potential's force asks for."""
+def _forward_force_demand(ctrl, p, R):
+    """f_e = -e_x: the body forward force the parking potential asks for, and g."""
     terms = NOM.terms(p, R, np.zeros(6))
     gains = ctrl.gains_for(terms, "parking")
     ref = GOAL.sample(0.0)
     pot = ctrl.shaped_potential("parking", p - ref.p, ref.R.T @ R, ref.R, gains)
-    e = np.concatenate((R.T @ pot.dV_dpe, np.zeros(3)))
-    g = terms.g
-    return -np.linalg.solve(g.T @ g, g.T @ e)
+    return -float((R.T @ pot.dV_dpe)[0]), terms.g
 
 
-def test_integral_accumulates_the_force_demand_exactly():
+def test_integral_accumulates_the_forward_force_demand_exactly():
     p, R, z = _at_rest(0.06, 0.01, 0.05)
     k_i = 0.3
     ctrl = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=k_i))
     plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0))
-    u_e = _force_demand(ctrl, p, R)
-    assert np.linalg.norm(u_e) > 1e-3
+    f_e, g = _forward_force_demand(ctrl, p, R)
+    assert abs(f_e) > 1e-2
+    g_pinv = np.linalg.solve(g.T @ g, g.T)
     for n in range(6):
         diff = ctrl.compute(n * DT, p, R, z, GOAL).u - plain.compute(n * DT, p, R, z, GOAL).u
-        # u = g^+ b + z and z_n = n dt k_I u_e (the first call only starts the clock)
-        np.testing.assert_allclose(diff, n * DT * k_i * u_e, rtol=1e-9, atol=1e-12)
+        # b gains (f_I, 0, ..., 0) with f_I = n dt k_I f_e (the first call starts the clock)
+        np.testing.assert_allclose(diff, g_pinv[:, 0] * n * DT * k_i * f_e, rtol=1e-9, atol=1e-12)
+    assert diff[0] == pytest.approx(diff[1])  # a pure force: equal torque on both wheels
 
 
 def test_integral_is_clamped_reset_and_gated():
@@ -49,11 +49,12 @@ def test_integral_is_clamped_reset_and_gated():
     params = IdaPbcParams(integral_gain_per_s=5.0, integral_limit_fraction=0.001)
     ctrl = IdaPbcController(NOM, params)
     plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0))
-    lim = params.integral_limit_fraction * params.input_limit
+    g = NOM.g
+    lim = params.integral_limit_fraction * params.input_limit * np.abs(g[0]).sum()
     for n in range(200):
         ctrl.compute(n * DT, p, R, z, GOAL)
     diff = ctrl.compute(200 * DT, p, R, z, GOAL).u - plain.compute(0.0, p, R, z, GOAL).u
-    assert np.max(np.abs(diff)) == pytest.approx(lim)          # anti-windup clamp
+    assert abs(float((g @ diff)[0])) == pytest.approx(lim)      # anti-windup clamp on the force
     # Outside the radius the integrator resets; moving faster than the stall speed holds it.
     far = _at_rest(1.0, 0.0, 0.0)
     np.testing.assert_allclose(ctrl.compute(201 * DT, *far, GOAL).u, plain.compute(0.0, *far, GOAL).u)
