@@ -7,8 +7,13 @@ same delivery: clouds newest-only (a one-slot ring drained by a worker thread, t
 class's policy), commands on Zenoh's callback thread. Latency is receive time minus the
 send time carried in the message (same host, same clock), so the typed figure adds
 encoding in the publisher and decoding plus validation in the subscriber to what raw
-bytes cost. Ratios compare the two medians measured in the same run; pairs alternate
-which stream is sent first.
+bytes cost. Ratios compare the two medians measured in the same run; the streams take
+turns at going first. The headline raw stream reads payloads with ``ZBytes.to_bytes``, as
+zenoh-python documents; the typed subscriber copies a same-host shared-memory payload out
+in one pass instead (:func:`dlfo.bus.payload_bytes`), so a third stream, raw bytes read
+that way, paired with typed clouds in a second, shorter phase (``cloud_vs_one_copy`` vs
+``cloud_raw_one_copy``), gives the cost of the codec and validation alone
+(``cloud_latency_ratio_vs_raw_one_copy``).
 """
 
 from __future__ import annotations
@@ -25,13 +30,14 @@ import numpy as np
 import zenoh
 
 from dlfo import codec, topics
-from dlfo.bus import _QOS, Bus
+from dlfo.bus import _QOS, Bus, payload_bytes
 from dlfo.config import BusSection
 from dlfo.messages import PointCloud, WheelCommand
 from dlfo.netutil import free_port
 
 ROBOT = "bench"
 RAW_CLOUD_KEY = "bench/raw/cloud"
+RAW_CLOUD_ONE_COPY_KEY = "bench/raw/cloud1"
 RAW_CMD_KEY = "bench/raw/cmd"
 
 
@@ -45,6 +51,7 @@ def _publisher_process(endpoint: str, n_points: int, rounds: int, block: int, go
     typed_cloud = bus.publisher(topics.LIDAR_POINTS)
     typed_cmd = bus.publisher(topics.CMD_WHEELS)
     raw_cloud = bus.session.declare_publisher(RAW_CLOUD_KEY, **_QOS["sensor"])
+    raw_cloud1 = bus.session.declare_publisher(RAW_CLOUD_ONE_COPY_KEY, **_QOS["sensor"])
     raw_cmd = bus.session.declare_publisher(RAW_CMD_KEY, **_QOS["command"])
     cloud = _cloud(n_points)
     raw_payload = bytearray(len(codec.encode(cloud)))
@@ -60,21 +67,29 @@ def _publisher_process(endpoint: str, n_points: int, rounds: int, block: int, go
         struct.pack_into("<q", buf, 0, time.time_ns())
         pub.put(bytes(buf))  # the raw user's serialisation: one copy into a bytes object
 
-    for _ in range(rounds):
-        # Pairs alternate which stream goes first, so neither always follows the idle gap.
-        for i in range(block):
-            pair = [(send_typed, typed_cloud, cloud), (send_raw, raw_cloud, raw_payload)]
-            for send, pub, payload in pair if i % 2 == 0 else pair[::-1]:
-                send(pub, payload)
-                time.sleep(0.02)
-        for i in range(block * 4):
-            pair = [(send_typed, typed_cmd, cmd), (send_raw, raw_cmd, raw_cmd_payload)]
-            for send, pub, payload in pair if i % 2 == 0 else pair[::-1]:
-                send(pub, payload)
-                time.sleep(0.004)
+    # Phase 0: typed vs raw (the headline); phase 1, shorter: typed vs raw read in one copy.
+    # The typed cloud's scan_index names the phase its latency belongs to.
+    for phase, n_rounds, raw_pub in ((0, rounds, raw_cloud), (1, max(rounds // 2, 1), raw_cloud1)):
+        cloud.scan_index = phase
+        _send_rounds(n_rounds, block, [(send_typed, typed_cloud, cloud), (send_raw, raw_pub, raw_payload)],
+                     [(send_typed, typed_cmd, cmd), (send_raw, raw_cmd, raw_cmd_payload)] if phase == 0 else [])
     time.sleep(0.3)
     done.set()
     bus.close()
+
+
+def _send_rounds(rounds: int, block: int, clouds: list, cmds: list) -> None:
+    """Blocks of cloud pairs (20 ms apart) then command pairs (4 ms apart); each pair
+    alternates which stream goes first, so neither always follows the idle gap."""
+    for _ in range(rounds):
+        for i in range(block):
+            for send, pub, payload in clouds if i % 2 == 0 else clouds[::-1]:
+                send(pub, payload)
+                time.sleep(0.02)
+        for i in range(block * 4 if cmds else 0):
+            for send, pub, payload in cmds if i % 2 == 0 else cmds[::-1]:
+                send(pub, payload)
+                time.sleep(0.004)
 
 
 def _drain_raw_newest(bus: Bus, key: str, handler: Any) -> None:
@@ -147,7 +162,8 @@ def run_bench(n_points: int = 100_000, rounds: int = 20, block: int = 10, newest
     rconf.insert_json5("listen/endpoints", json.dumps([endpoint]))
     rconf.insert_json5("scouting/multicast/enabled", "false")
     router = zenoh.open(rconf)
-    lat: dict[str, list[float]] = {"cloud": [], "cloud_raw": [], "cmd": [], "cmd_raw": []}
+    lat: dict[str, list[float]] = {"cloud": [], "cloud_raw": [], "cloud_vs_one_copy": [], "cloud_raw_one_copy": [],
+                                   "cmd": [], "cmd_raw": []}
     lock = threading.Lock()
 
     def note(kind: str, sent_ns: int) -> None:
@@ -155,13 +171,16 @@ def run_bench(n_points: int = 100_000, rounds: int = 20, block: int = 10, newest
             lat[kind].append((time.time_ns() - sent_ns) / 1e3)
 
     bus = Bus(BusSection(robot_id=ROBOT, connect=[endpoint]), "bench_sub", status=False)
-    bus.subscribe(topics.LIDAR_POINTS, lambda m: note("cloud", m.stamp_ns), newest_only=newest_only)
+    bus.subscribe(topics.LIDAR_POINTS, lambda m: note("cloud_vs_one_copy" if m.scan_index else "cloud", m.stamp_ns),
+                  newest_only=newest_only)
     bus.subscribe(topics.CMD_WHEELS, lambda m: note("cmd", m.stamp_ns))
     raw_handler = lambda kind: (lambda s: note(kind, struct.unpack_from("<q", s.payload.to_bytes(), 0)[0]))  # noqa: E731
-    if newest_only:
-        _drain_raw_newest(bus, RAW_CLOUD_KEY, raw_handler("cloud_raw"))
-    else:
-        bus.subscribe_raw(RAW_CLOUD_KEY, raw_handler("cloud_raw"))
+    one_copy = lambda s: note("cloud_raw_one_copy", struct.unpack_from("<q", payload_bytes(s.payload), 0)[0])  # noqa: E731
+    for key, handler in ((RAW_CLOUD_KEY, raw_handler("cloud_raw")), (RAW_CLOUD_ONE_COPY_KEY, one_copy)):
+        if newest_only:
+            _drain_raw_newest(bus, key, handler)
+        else:
+            bus.subscribe_raw(key, handler)
     bus.subscribe_raw(RAW_CMD_KEY, raw_handler("cmd_raw"))
     ctx = mp.get_context("spawn")
     go, done = ctx.Event(), ctx.Event()
@@ -186,6 +205,10 @@ def run_bench(n_points: int = 100_000, rounds: int = 20, block: int = 10, newest
     result["cloud_raw_latency_p50_us"] = result.pop("cloud_raw_latency_p50_us")
     result["cloud_latency_ratio_vs_raw"] = result["cloud_latency_p50_us"] / result["cloud_raw_latency_p50_us"]
     result["cmd_latency_ratio_vs_raw"] = result["cmd_latency_p50_us"] / result["cmd_raw_latency_p50_us"]
+    # The typed subscriber copies a shared-memory payload out in one pass (dlfo.bus.payload_bytes);
+    # raw bytes received the same way isolate what the codec and validation cost.
+    result["cloud_latency_ratio_vs_raw_one_copy"] = (
+        result["cloud_vs_one_copy_latency_p50_us"] / result["cloud_raw_one_copy_latency_p50_us"])
     for kind in ("cloud", "cmd"):
         lo, hi = _ratio_interval(lat[kind], lat[kind + "_raw"])
         result[f"{kind}_latency_ratio_ci90_lo"], result[f"{kind}_latency_ratio_ci90_hi"] = lo, hi

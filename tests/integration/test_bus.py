@@ -123,3 +123,40 @@ def test_status_reports_sample_counts_as_rates(bus_cfg):
     # 20 samples in the window since the previous status: the rate is 20 / window length.
     assert status.rates_hz["pub:cmd/wheels"] == pytest.approx(20 / elapsed, rel=0.3)
     assert [c.seq for c in got] == list(range(1, 21)) and got[0].robot_id == bus_cfg.bus.robot_id
+
+
+SHM_PUBLISHER = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from dlfo.bus import Bus
+    from dlfo.config import load_config
+    cfg = load_config(None, sys.argv[1:])
+    with Bus(cfg.bus, "shm_tx", status=False) as bus:
+        time.sleep(0.8)
+        for i in range(4):  # shared memory is set up lazily, on the first large sample
+            bus.session.put("dlfo/test/shm", np.random.default_rng(i).bytes(1_500_000))
+            time.sleep(0.1)
+        time.sleep(0.5)
+    """
+)
+
+
+def test_large_payload_from_another_process_is_copied_out_of_shared_memory(bus_cfg, bus_sets):
+    import numpy as np
+
+    from dlfo.bus import payload_bytes
+
+    got = []
+    with Bus(bus_cfg.bus, "shm_rx", status=False) as rx:
+        rx.subscribe_raw("dlfo/test/shm", lambda s: got.append((s.payload.as_shm() is not None,
+                                                                payload_bytes(s.payload), s.payload.to_bytes())))
+        proc = subprocess.run([sys.executable, "-c", SHM_PUBLISHER, *bus_sets], timeout=30, capture_output=True,
+                              text=True)
+        assert proc.returncode == 0, proc.stderr
+        wait_for(lambda: len(got) == 4, 5, what="four 1.5 MB samples")
+    # Same host, above Zenoh's shared-memory threshold: the payloads arrive in shared memory
+    # (once it is set up) and the one-copy path reads exactly the bytes to_bytes does.
+    assert any(via_shm for via_shm, _, _ in got)
+    for i, (_, one_copy, two_copies) in enumerate(got):
+        assert one_copy == two_copies == np.random.default_rng(i).bytes(1_500_000)
