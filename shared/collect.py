@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from dlfo import messages as m
 from dlfo import topics
-from dlfo.bus import Bus
+from dlfo.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig, dump_config
 from dlfo.mcaplog import McapRecorder
 from dlfo.runtime import setup_logging
@@ -143,7 +143,7 @@ def collect(cfg: DlfoConfig, output: str | Path, stop: threading.Event | None = 
         key = str(s.key_expr)
         if key.endswith("registration/pairs"):
             last_pair[0] = time.monotonic()
-        rec.write_sample(key, str(s.encoding), s.payload.to_bytes())
+        rec.write_sample(key, str(s.encoding), payload_bytes(s.payload))
 
     with Bus(cfg.bus, "collect") as bus:
         bus.subscribe_raw(f"dlfo/{cfg.bus.robot_id}/**", on_sample)

@@ -16,7 +16,7 @@ import logging
 import threading
 import time
 
-from dlfo.bus import Bus
+from dlfo.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig, dump_config
 from dlfo.mcaplog import McapRecorder
 from dlfo.runtime import run_service
@@ -39,7 +39,7 @@ def record(bus: Bus, cfg: DlfoConfig, stop: threading.Event, duration_s: float |
 
     def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
         try:
-            rec.write_sample(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes())
+            rec.write_sample(str(sample.key_expr), str(sample.encoding), payload_bytes(sample.payload))
         except Exception as exc:  # noqa: BLE001 - never lose the rest of the recording
             bus.diagnostic("record_error", repr(exc), key=str(sample.key_expr), level="error")
 
