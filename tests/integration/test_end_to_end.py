@@ -55,6 +55,13 @@ def _pids(cfg) -> dict[str, int]:
     return {k.split("/", 1)[1]: s.pid for k, s in status.items()}
 
 
+def _pid_of(cfg, service: str, timeout_s: float = 30.0) -> int:
+    """The pid a service reports; a service busy training may miss one status window."""
+    found: dict[str, int] = {}
+    wait_for(lambda: found.update(_pids(cfg)) or service in found, timeout_s, what=f"{service} status")
+    return found[service]
+
+
 @pytest.mark.timeout(400)
 def test_pipeline_flows_learns_and_survives_faults(tmp_path):
     robot = "e2e" + os.urandom(3).hex()
@@ -89,7 +96,7 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             plans = make_plans(cfg)
             collector.drive(0, plans[0])
             # -- fault: SIGKILL registration mid-run; it is restarted and pairs resume
-            before = _pids(cfg)["registration"]
+            before = _pid_of(cfg, "registration")
             os.kill(before, signal.SIGKILL)
             wait_for(lambda: _pids(cfg).get("registration", before) != before, 60, what="registration restarted")
             pairs_before = seen.get("registration/pairs", 0)
@@ -105,7 +112,7 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             version = [s.model_version for s in ctl_status if s.model_version.startswith("v")][-1]
 
             # -- fault: SIGKILL the learner; the controller keeps driving on its model
-            learner_pid = _pids(cfg)["learner"]
+            learner_pid = _pid_of(cfg, "learner")
             n = len(cmds)
             os.kill(learner_pid, signal.SIGKILL)
             wait_for(lambda: len(cmds) > n + 60, 30, what="commands after the learner died")
@@ -158,7 +165,7 @@ def test_watchdog_stops_the_robot_when_the_controller_dies(tmp_path):
             bus.subscribe(topics.DIAGNOSTICS, diags.append)
             wait_for(lambda: states and np.linalg.norm(states[-1].linear_velocity) > 0.3, 60, what="robot driving")
             wait_for(lambda: "controller" in _pids(cfg), 20, what="controller status")
-            ctl_pid = _pids(cfg)["controller"]
+            ctl_pid = _pid_of(cfg, "controller")
             # stop the launcher from restarting it, then kill it
             os.kill(ctl_pid, signal.SIGSTOP)
             wait_for(lambda: any(d.code == "watchdog" for d in diags), 10, what="watchdog diagnostic")
