@@ -15,7 +15,8 @@ class HamiltonianAdapter:
 
     Constant terms (M, D, g, and dV when V is the nominal gravity or zero) are evaluated once
     and returned as cached float64 arrays (copies), so ``terms`` costs microseconds. State-
-    dependent terms are evaluated per call under ``torch.no_grad`` (dV by one autograd call).
+    dependent terms are evaluated per call under ``torch.no_grad`` (dV by one autograd call;
+    the damping bound with the exact spectral radius).
     Call :meth:`refresh` after the model's weights change.
 
     Args:
@@ -65,8 +66,10 @@ class HamiltonianAdapter:
         with torch.no_grad():
             L = m.mass_factor(q) if not m.constant_mass else m.mass_factor()
             M = L @ L.T
+            # One state: the exact top eigenvalue (eigvalsh) costs less than 30 power
+            # iterations and is what they converge to.
             D = m.bound_damping(m.raw_damping(q, M @ z) if not m.constant_damping
-                                else m.raw_damping(), L)
+                                else m.raw_damping(), L, exact=True)
             g = m.gain(q) if not m.constant_gain else m.gain()
             dVdp, dVdR = m.potential_gradient(q, create_graph=False)
         out = lambda t: t.detach().double().cpu().numpy()  # noqa: E731

@@ -283,17 +283,18 @@ class PortHamiltonianSE3(nn.Module):
                 v = v / v.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(S.dtype).tiny)
         return (v * (S @ v.unsqueeze(-1)).squeeze(-1)).sum(-1)
 
-    def bound_damping(self, D: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
+    def bound_damping(self, D: torch.Tensor, L: torch.Tensor, exact: bool = False) -> torch.Tensor:
         """Scale D so that rho(M^-1 D) stays below ``max_damping_rate`` (smooth, C1).
 
         Unchanged while rho <= knee * bound; above, rho is mapped to
-        knee + (bound - knee) tanh((rho - knee) / (bound - knee)).
+        knee + (bound - knee) tanh((rho - knee) / (bound - knee)). ``exact`` as in
+        :meth:`damping_rate` (one state at a time: faster than the power iteration).
         """
         bound = self.options.max_damping_rate
         if bound is None:
             return D
         knee = self.options.damping_rate_knee * bound
-        rho = self.damping_rate(D, L)
+        rho = self.damping_rate(D, L, exact=exact)
         capped = knee + (bound - knee) * torch.tanh((rho - knee) / (bound - knee))
         scale = torch.where(rho > knee, capped / rho.clamp_min(knee), torch.ones_like(rho))
         return D * scale[..., None, None]

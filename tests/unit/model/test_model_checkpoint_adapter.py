@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -111,15 +110,36 @@ def test_adapter_satisfies_contract_and_matches_model() -> None:
         adapter.terms(np.zeros(2), np.eye(3), np.zeros(6))
 
 
-def test_adapter_is_fast_for_constant_terms() -> None:
-    adapter = HamiltonianAdapter(PortHamiltonianSE3(make_nominal()))
-    p, R, z = np.zeros(3), np.eye(3), np.zeros(6)
-    n = 2000
-    start = time.perf_counter()
-    for _ in range(n):
-        adapter.terms(p, R, z)
-    per_call_ms = (time.perf_counter() - start) / n * 1e3
-    assert per_call_ms < 0.3, per_call_ms
+def test_adapter_serves_constant_terms_without_evaluating_the_model(monkeypatch) -> None:
+    model = PortHamiltonianSE3(make_nominal())
+    adapter = HamiltonianAdapter(model)
+    expected = adapter.terms(np.zeros(3), np.eye(3), np.zeros(6))
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("constant terms must come from the cache")
+
+    for name in ("mass_factor", "raw_damping", "bound_damping", "gain", "potential_gradient"):
+        monkeypatch.setattr(model, name, forbidden)
+    t = adapter.terms(np.array([1.0, 2.0, 0.0]), np.eye(3), np.array([0.5, 0, 0, 0, 0, 0.2]))
+    np.testing.assert_array_equal(t.D, expected.D)
+    np.testing.assert_array_equal(t.g, expected.g)
+
+
+def test_adapter_bounds_damping_like_the_model_where_the_bound_acts() -> None:
+    model = PortHamiltonianSE3(make_nominal(), ModelOptions(damping="state"), dtype=torch.float64)
+    with torch.no_grad():
+        model.damping_raw[2].fill_(1.0)  # M^-1 D_vy = 20 e^2 = 148 1/s: far above the 50 1/s bound
+    adapter = HamiltonianAdapter(model)
+    x = random_states(1, seed=3)[0]
+    t = adapter.terms(x[:3].numpy(), x[3:12].reshape(3, 3).numpy(), x[12:].numpy())
+    with torch.no_grad():
+        L = model.mass_factor()
+        raw = model.raw_damping(x[:12], (L @ L.T) @ x[12:])
+        power = model.bound_damping(raw, L)              # what training uses (power iteration)
+        rho = model.damping_rate(torch.as_tensor(t.D), L, exact=True)
+    assert float(rho) < model.options.max_damping_rate
+    assert not np.allclose(t.D, raw.numpy())                 # the bound acted
+    np.testing.assert_allclose(t.D, power.numpy(), rtol=1e-6, atol=1e-9)
 
 
 def test_adapter_state_dependent_terms_match_model() -> None:
