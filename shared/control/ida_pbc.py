@@ -95,9 +95,10 @@ TRACKING_LATERAL_GAIN = 2.0
 DEFAULT_FADE_RADIUS_M = 0.3
 #: Wheel torque limit [N m] (units of u).
 DEFAULT_INPUT_LIMIT = 20.0
-#: Integral action at pose goals (see IdaPbcController): k_I [1/s], active radius [m] and
-#: clamp (fraction of the input limit). For m x'' + c x' + k x + k k_I int(x) = 0 the loop
-#: is stable for k_I < c / m = 2 zeta_p omega_p (1.6 /s with the parking defaults).
+#: Integral action at pose goals (see IdaPbcController._integral): k_I [1/s], active radius
+#: [m], clamp (fraction of the inputs' forward force) and stall speed [m/s]. For
+#: m x'' + c x' + k x + k k_I int(x) = 0 the loop is stable for k_I < c / m = 2 zeta_p omega_p
+#: (1.6 /s with the parking defaults).
 DEFAULT_INTEGRAL_GAIN_PER_S = 0.3
 DEFAULT_INTEGRAL_RADIUS_M = 0.15
 DEFAULT_INTEGRAL_LIMIT_FRACTION = 0.02
@@ -164,8 +165,8 @@ class IdaPbcParams(BaseModel):
     input_limit: float = Field(DEFAULT_INPUT_LIMIT, gt=0.0)
     #: Largest change of each input per second (None: no rate limit).
     rate_limit_per_s: float | None = Field(None, gt=0.0)
-    #: Integral action at pose goals: rate k_I [1/s] at which the input the shaped potential
-    #: demands is accumulated (0: off; None: on for "corrected", off for "paper").
+    #: Integral action at pose goals: rate k_I [1/s] at which the forward force the shaped
+    #: potential demands is accumulated (0: off; None: on for "corrected", off for "paper").
     integral_gain_per_s: float | None = Field(None, ge=0.0)
     #: The integrator runs only within this distance [m] of the goal (reset outside it).
     integral_radius_m: float = Field(DEFAULT_INTEGRAL_RADIUS_M, gt=0.0)
