@@ -55,11 +55,17 @@ def _pids(cfg) -> dict[str, int]:
     return {k.split("/", 1)[1]: s.pid for k, s in status.items()}
 
 
-def _pid_of(cfg, service: str, timeout_s: float = 30.0) -> int:
-    """The pid a service reports; a service busy training may miss one status window."""
+def _wait_reporting(cfg, services: set[str], timeout_s: float = 30.0) -> dict[str, int]:
+    """Pids of services seen reporting over a few status windows (a busy service, such as
+    a training learner, may miss one window); TimeoutError if one never reports."""
     found: dict[str, int] = {}
-    wait_for(lambda: found.update(_pids(cfg)) or service in found, timeout_s, what=f"{service} status")
-    return found[service]
+    wait_for(lambda: found.update(_pids(cfg)) or services <= set(found), timeout_s,
+             what=f"status of {sorted(services - set(found))}")
+    return found
+
+
+def _pid_of(cfg, service: str, timeout_s: float = 30.0) -> int:
+    return _wait_reporting(cfg, {service}, timeout_s)[service]
 
 
 @pytest.mark.timeout(400)
@@ -90,7 +96,7 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             ctl = bus.publisher(topics.CONTROLLER_COMMAND)
             wpub = bus.publisher(topics.MODEL_WEIGHTS)
             wait_for(lambda: seen.get("state/truth"), 90, what="simulator up")
-            wait_for(lambda: set(SERVICES) <= set(_pids(cfg)), 60, what="all services reporting")
+            _wait_reporting(cfg, set(SERVICES), 60)
 
             collector = Collector(bus, cfg)
             plans = make_plans(cfg)
@@ -131,8 +137,8 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             n = len(cmds)
             wait_for(lambda: len(cmds) > n + 40, 30, what="the loop still running after garbage")
             time.sleep(1.0)
-            alive = _pids(cfg)
-            assert {"sim_robot", "lidar_ingest", "registration", "controller", "recorder"} <= set(alive)
+            # every service still reports (a crashed one never would)
+            _wait_reporting(cfg, {"sim_robot", "lidar_ingest", "registration", "controller", "recorder"}, 15)
             assert any(d.code == "decode_error" for d in diags)
     finally:
         _stop_launcher(launcher)
