@@ -209,8 +209,8 @@ class Learner:
         held = ts.split(1)[1]
         test = (held.complete_truth() or held).to_training_data(self.lc.dtype)
         error = err_info["learned"] if err_info else heldout_score(candidate, test, self.cfg)
-        self.best_error = heldout_score(self.published if self.published is not None else build_model(self.cfg),
-                                        test, self.cfg)
+        nominal_score = heldout_score(build_model(self.cfg), test, self.cfg)
+        self.best_error = nominal_score if self.published is None else heldout_score(self.published, test, self.cfg)
         if metrics["diverged"] or not np.isfinite(error):
             self.bus.diagnostic("training_diverged", f"round on {ts.info} diverged; model kept", level="warn")
             return False
@@ -227,8 +227,10 @@ class Learner:
         self.version += 1
         blob = save_weights(candidate)
         window = (int(ts.stamps.min()), int(ts.stamps.max()))
-        flat = {"heldout_score": error, "final_loss": metrics["final_loss"], "train_wall_s": metrics["train_wall_s"],
-                "trajectories": float(ts.u.shape[0])}
+        # heldout_score_nominal: the nominal model's score on the same held-out data, in the
+        # same unit (metres with true states, else the observation loss).
+        flat = {"heldout_score": error, "heldout_score_nominal": nominal_score, "final_loss": metrics["final_loss"],
+                "train_wall_s": metrics["train_wall_s"], "trajectories": float(ts.u.shape[0])}
         if err_info:
             flat["heldout_error_nominal_m"] = err_info["nominal"]
         self._save(blob, weights_sha256(blob), flat, window, error)

@@ -91,7 +91,7 @@ def test_online_learner_pushes_improving_models(tmp_path, bus_sets):
             stop_process(p)
     versions = [w.version for w in pushed]
     assert versions == sorted(set(versions)) and versions[0] >= 1
-    for w in pushed:  # every pushed model beat the nominal one on held-out data
-        assert w.metrics["heldout_score"] < w.metrics["heldout_error_nominal_m"]
+    for w in pushed:  # every pushed model beat the nominal one on the same held-out data
+        assert w.metrics["heldout_score"] < w.metrics["heldout_score_nominal"]
     assert again[-1].version == pushed[-1].version and again[-1].sha256 == pushed[-1].sha256
     assert (tmp_path / "ckpt" / "latest.safetensors").exists()
