@@ -209,7 +209,7 @@ class Learner:
         held = ts.split(1)[1]
         test = (held.complete_truth() or held).to_training_data(self.lc.dtype)
         error = err_info["learned"] if err_info else heldout_score(candidate, test, self.cfg)
-        nominal_score = heldout_score(build_model(self.cfg), test, self.cfg)
+        nominal_score = err_info["nominal"] if err_info else heldout_score(build_model(self.cfg), test, self.cfg)
         self.best_error = nominal_score if self.published is None else heldout_score(self.published, test, self.cfg)
         if metrics["diverged"] or not np.isfinite(error):
             self.bus.diagnostic("training_diverged", f"round on {ts.info} diverged; model kept", level="warn")
