@@ -91,10 +91,9 @@ def _scalar_fields(msg: Message, specs: dict) -> dict[str, Any]:
     names = _scalar_names(type(msg))
     values = {name: getattr(msg, name) for name in names}
     for value in values.values():
-        if type(value) not in _PLAIN:
+        # anything but a plain finite scalar: pydantic's JSON form (NaN/inf become null)
+        if type(value) not in _PLAIN or (type(value) is float and not math.isfinite(value)):
             return msg.model_dump(mode="json", exclude=set(specs))
-        if type(value) is float and not math.isfinite(value):
-            return msg.model_dump(mode="json", exclude=set(specs))  # NaN/inf -> null, as pydantic does
     return values
 
 
