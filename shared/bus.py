@@ -271,6 +271,8 @@ class Bus:
         self.counters: dict[str, int] = defaultdict(int)
         self.info: dict[str, Any] = {}
         self.state = "running"
+        self.ready = False
+        self._ready_token: Any = None
         self._started = time.monotonic()
         self._last_diag: dict[tuple[str, str], float] = {}
         self._diag_pending: dict[tuple[str, str], int] = defaultdict(int)
@@ -315,6 +317,21 @@ class Bus:
         self._entities.append(sub)
         return sub
 
+    # -- readiness ------------------------------------------------------------------
+    def set_ready(self) -> None:
+        """Announce that this service is ready, as distinct from alive.
+
+        Call it once every subscription and queryable is declared and the service's model
+        or state is loaded: from then on it misses nothing that is sent to it. Declares the
+        liveliness token ``dlfo/<robot_id>/ready/<service>`` and sets ``ready`` in the
+        status. Drivers (``dlfo collect``, the demo) wait for it before they drive.
+        """
+        if self.ready or self._closed.is_set():
+            return
+        self.ready = True
+        self._ready_token = self.session.liveliness().declare_token(f"dlfo/{self.robot_id}/ready/{self.service}")
+        log.info("%s ready", self.service)
+
     # -- diagnostics ----------------------------------------------------------------
     def diagnostic(self, code: str, detail: str, *, key: str = "", level: str = "warn") -> None:
         """Publish a diagnostic, at most one per (key, code) per configured interval."""
@@ -353,6 +370,7 @@ class Bus:
         return ServiceStatus(
             service=self.service,
             state=self.state,  # type: ignore[arg-type]
+            ready=self.ready,
             pid=os.getpid(),
             uptime_s=time.monotonic() - self._started,
             rates_hz=self.meter.rates(self.sample_counts()),
@@ -387,9 +405,11 @@ class Bus:
                 ent.undeclare()
             except Exception:  # noqa: BLE001
                 pass
-        if self._token is not None:
+        for token in (self._ready_token, self._token):
+            if token is None:
+                continue
             try:
-                self._token.undeclare()
+                token.undeclare()
             except Exception:  # noqa: BLE001
                 pass
         self.session.close()

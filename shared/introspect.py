@@ -118,6 +118,42 @@ def live_services(bus: Bus, timeout_s: float = 1.0) -> list[str]:
     return sorted(found)
 
 
+def ready_services(bus: Bus, timeout_s: float = 1.0) -> list[str]:
+    """Readiness keys (``dlfo/<robot>/ready/<service>``) of the services ready right now."""
+    found = []
+    for reply in bus.session.liveliness().get(f"{KEY_ROOT}/*/ready/**", timeout=timeout_s):
+        if reply.ok is not None:
+            found.append(str(reply.ok.key_expr))
+    return sorted(found)
+
+
+def _names(keys: list[str], robot_id: str) -> set[str]:
+    return {k.split("/", 3)[3] for k in keys if k.count("/") >= 3 and k.split("/")[1] == robot_id}
+
+
+def wait_ready(bus: Bus, services: list[str] | None = None, timeout_s: float = 60.0,
+               poll_s: float = 0.3) -> set[str]:
+    """Wait until the named services (default: every live one) of this robot are ready.
+
+    Returns the set of ready services; raises :class:`TimeoutError` naming those that are
+    alive but not ready (or not up at all) when ``timeout_s`` passes.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ready = _names(ready_services(bus, 0.5), bus.robot_id)
+        wanted = set(services) if services is not None else _names(live_services(bus, 0.5), bus.robot_id)
+        missing = wanted - ready
+        if not missing and wanted:
+            return ready
+        if services is None and not wanted and time.monotonic() > deadline - timeout_s + 2.0:
+            return ready  # nothing alive to wait for
+        if time.monotonic() >= deadline:
+            alive = _names(live_services(bus, 0.5), bus.robot_id)
+            detail = ", ".join(f"{n} ({'alive, not ready' if n in alive else 'not up'})" for n in sorted(missing))
+            raise TimeoutError(f"services not ready after {timeout_s:g} s: {detail}")
+        time.sleep(poll_s)
+
+
 def collect_status(cfg: DlfoConfig, duration_s: float = 1.5) -> tuple[list[str], dict[str, ServiceStatus]]:
     latest: dict[str, ServiceStatus] = {}
 
@@ -131,7 +167,13 @@ def collect_status(cfg: DlfoConfig, duration_s: float = 1.5) -> tuple[list[str],
     with _tool_bus(cfg, "status") as bus:
         bus.subscribe_raw(f"{KEY_ROOT}/*/status/*", on_sample)
         alive = live_services(bus)
+        ready = set(ready_services(bus))
         time.sleep(duration_s)
+    for key in alive:
+        parts = key.split("/")
+        st = latest.get(f"{parts[1]}/{parts[3] if len(parts) > 3 else '?'}")
+        if st is not None:  # the token is the authority; the status may lag it
+            st.ready = key.replace("/alive/", "/ready/") in ready
     return alive, latest
 
 
@@ -140,14 +182,14 @@ def status(cfg: DlfoConfig, duration_s: float = 1.5) -> int:
     if not alive:
         print("no live dlfo services")
         return 1
-    print(f"{'robot/service':32s} {'pid':>7s} {'up_s':>8s}  rates (Hz)")
+    print(f"{'robot/service':32s} {'pid':>7s} {'up_s':>8s} {'ready':>5s}  rates (Hz)")
     for key in alive:
         parts = key.split("/")
         ident = f"{parts[1]}/{parts[3] if len(parts) > 3 else '?'}"
         st = latest.get(ident)
         if st is None:
-            print(f"{ident:32s} {'-':>7s} {'-':>8s}  (no status yet)")
+            print(f"{ident:32s} {'-':>7s} {'-':>8s} {'-':>5s}  (no status yet)")
             continue
         rates = ", ".join(f"{k}={v:.1f}" for k, v in sorted(st.rates_hz.items()) if v > 0) or "-"
-        print(f"{ident:32s} {st.pid:7d} {st.uptime_s:8.1f}  {rates}")
+        print(f"{ident:32s} {st.pid:7d} {st.uptime_s:8.1f} {'yes' if st.ready else 'no':>5s}  {rates}")
     return 0

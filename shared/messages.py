@@ -122,6 +122,32 @@ class RobotState(Message):
     sim_time_s: float = 0.0
 
 
+class AppliedInput(Message):
+    """The input the robot actually applied over one control interval (``robot/applied``).
+
+    Published by whatever drives the wheels (the simulator, a robot bridge), once per
+    interval, on the journal class: a trainer that misses one gets it again. ``stamp_ns``
+    is the interval's start t_k (the stamp of the state the input answers); the input is
+    held until t_k + ``dt_s``. ``source`` says where it came from: a command received for
+    this interval (``command``), the last command held because none arrived (``hold``), or
+    zero after the command watchdog tripped (``watchdog``). ``command_seq`` is the applied
+    command's sequence number (0 for ``watchdog``). In simulation ``state_after`` is the
+    true state at t_k + ``dt_s``.
+    """
+
+    mode: Literal["torque", "velocity"] = "torque"
+    left: float = Field(allow_inf_nan=False)
+    right: float = Field(allow_inf_nan=False)
+    dt_s: float = Field(default=0.05, gt=0)
+    source: Literal["command", "hold", "watchdog"] = "command"
+    command_seq: int = Field(default=0, ge=0)
+    model_version: str = ""
+    state_after: RobotState | None = None
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.left, self.right])
+
+
 class WheelOdometry(Message):
     """Measured wheel speeds (``wheels/odom``) [rad/s]."""
 
@@ -175,6 +201,9 @@ class ServiceStatus(Message):
 
     service: str
     state: Literal["starting", "running", "degraded", "stopping"] = "running"
+    #: Every subscription and queryable is declared and the service's model or state is
+    #: loaded: the service will not miss what is sent to it from now on.
+    ready: bool = False
     pid: int = 0
     uptime_s: float = 0.0
     rates_hz: dict[str, float] = Field(default_factory=dict)
@@ -243,6 +272,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         WheelCommand,
         RobotState,
         WheelOdometry,
+        AppliedInput,
         ModelWeights,
         Diagnostic,
         ReferenceTrajectory,

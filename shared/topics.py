@@ -13,8 +13,8 @@ robots and two robots never collide. The delivery class picks Zenoh QoS in
   multi-fragment messages that DROP would discard under back-pressure.
 - ``journal``: BLOCK with a publisher cache of the last samples, heartbeats and
   subscriber-side recovery: a subscriber that misses a sample (a link that closed under
-  back-pressure, a restart) gets it again. Used for trajectory boundaries and
-  correspondences: the learner's training data.
+  back-pressure, a restart) gets it again. Used for the learner's training data:
+  trajectory boundaries, correspondences and the inputs the robot applied.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ SIM_COMMAND = Topic("sim/command", m.SimCommand, "event")
 CONTROLLER_COMMAND = Topic("controller/command", m.ControllerCommand, "event")
 SIM_CLOCK = Topic("sim/clock", m.Tick, "state")
 COLLECT_EVENTS = Topic("collect/events", m.TrajectoryEvent, "journal")
+ROBOT_APPLIED = Topic("robot/applied", m.AppliedInput, "journal")
 
 
 def status_topic(service: str) -> Topic:
@@ -79,6 +80,7 @@ ALL_TOPICS: dict[str, Topic] = {
         CONTROLLER_COMMAND,
         SIM_CLOCK,
         COLLECT_EVENTS,
+        ROBOT_APPLIED,
     )
 }
 

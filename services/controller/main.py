@@ -284,6 +284,7 @@ class ControllerService:
         ))
 
     def run(self, stop: threading.Event) -> None:
+        self.bus.set_ready()
         if self.cc.trigger == "state":
             stop.wait()
             return

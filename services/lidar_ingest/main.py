@@ -130,8 +130,10 @@ def run_ingest(bus: Bus, cfg: DlfoConfig, stop: threading.Event) -> None:
     ingest = Ingest(bus, cfg)
     if ic.source == "bus":
         bus.subscribe(topics.LIDAR_POINTS, ingest.on_cloud, newest_only=not ic.lossless)
+        bus.set_ready()
         stop.wait()
         return
+    bus.set_ready()  # a file source publishes only: nothing to miss
     if ic.source == "mcap":
         for seq, (log_time, ros_msg) in enumerate(_paced(iter_mcap_pointcloud2(ic.path, ic.pointcloud2_topic),
                                                           ic.speed, stop)):

@@ -46,6 +46,7 @@ def record(bus: Bus, cfg: DlfoConfig, stop: threading.Event, duration_s: float |
     for key in rc.topics:
         bus.subscribe_raw(key, on_sample)
     log.info("recording %s into %s", ", ".join(rc.topics), rc.output)
+    bus.set_ready()
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
         while not stop.wait(0.25):

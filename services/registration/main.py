@@ -149,6 +149,7 @@ class RegistrationService:
         ))
 
     def run(self, stop: threading.Event) -> None:
+        self.bus.set_ready()
         while not stop.is_set():
             try:
                 scan = self.scans.get(timeout=0.1)

@@ -209,6 +209,7 @@ class SimService:
 def main(cfg: DlfoConfig) -> int:
     def body(bus: Bus, c: DlfoConfig, stop: threading.Event) -> None:
         svc = SimService(bus, c)
+        bus.set_ready()
         try:
             svc.run(stop)
         finally:
