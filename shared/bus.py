@@ -263,6 +263,7 @@ class Bus:
         liveliness: bool = True,
         status: bool = True,
         mode: str | None = None,
+        ready: bool = True,
     ) -> None:
         self.cfg = cfg
         self.service = service
@@ -286,6 +287,8 @@ class Bus:
             else None
         )
         self._diag_pub = TypedPublisher(self, DIAGNOSTICS, self.robot_id)
+        if ready and liveliness:  # a client: nothing waits for it (services announce it themselves)
+            self.set_ready()
         self._status_thread: threading.Thread | None = None
         if status:
             self._status_pub = TypedPublisher(self, status_topic(service), self.robot_id)
@@ -321,7 +324,8 @@ class Bus:
     def set_ready(self) -> None:
         """Announce that this service is ready, as distinct from alive.
 
-        Call it once every subscription and queryable is declared and the service's model
+        A bus opened with ``ready=False`` (every service, see :func:`dlfo.runtime.run_service`)
+        calls it once every subscription and queryable is declared and the service's model
         or state is loaded: from then on it misses nothing that is sent to it. Declares the
         liveliness token ``dlfo/<robot_id>/ready/<service>`` and sets ``ready`` in the
         status. Drivers (``dlfo collect``, the demo) wait for it before they drive.
@@ -367,13 +371,15 @@ class Bus:
     def status_message(self) -> ServiceStatus:
         with self._lock:
             counters = dict(self.counters)
+        samples = self.sample_counts()
+        counters.update(samples)  # totals since start: a lost sample shows as a count short
         return ServiceStatus(
             service=self.service,
             state=self.state,  # type: ignore[arg-type]
             ready=self.ready,
             pid=os.getpid(),
             uptime_s=time.monotonic() - self._started,
-            rates_hz=self.meter.rates(self.sample_counts()),
+            rates_hz=self.meter.rates(samples),
             counters=counters,
             info=dict(self.info),
         )

@@ -112,6 +112,19 @@ class Collector:
         return n
 
 
+def wait_until_ready(bus: Bus, timeout_s: float) -> None:
+    """Before driving: every live service of this robot must be ready (subscribed), so
+    none of them misses the start of the data. Raises :class:`CollectionError`."""
+    from dlfo.introspect import wait_ready
+
+    try:
+        ready = wait_ready(bus, None, timeout_s=timeout_s)
+    except TimeoutError as exc:
+        raise CollectionError(str(exc)) from None
+    log.info("services ready: %s", ", ".join(sorted(ready)) or "none")
+    time.sleep(0.2)  # this client's own subscriptions reach the router
+
+
 def make_plans(cfg: DlfoConfig) -> list:
     """Collision-free trajectory plans for the configured world and robot."""
     from dlfo.services.sim_robot.main import sim_params
@@ -148,7 +161,7 @@ def collect(cfg: DlfoConfig, output: str | Path, stop: threading.Event | None = 
     with Bus(cfg.bus, "collect") as bus:
         bus.subscribe_raw(f"dlfo/{cfg.bus.robot_id}/**", on_sample)
         collector = Collector(bus, cfg)
-        time.sleep(0.5)
+        wait_until_ready(bus, cfg.collect.ready_timeout_s)
         try:
             with tqdm(total=total, unit="step", desc="collect", dynamic_ncols=True) as bar:
                 for i, plan in enumerate(plans):

@@ -6,6 +6,13 @@ interval, up to M correspondences (y_n, y_n+1) with target normals, a validity m
 missing or failed registration leaves the whole interval masked, never zero-filled), the
 initial state x0, and, in simulation, the true states for evaluation.
 
+Where the inputs come from: ``robot/applied`` when the recording has it (what the robot
+applied over each interval, published on the recoverable journal class; in simulation it
+also carries the true state at the interval's end); otherwise the newest ``cmd/wheels``
+sent within the interval. An interval whose input is unknown (no applied record, or no
+command for longer than one interval) is flagged in ``u_mask`` and its pairs are masked:
+an input is never guessed, reused past its interval or filled with zeros.
+
 Where the trajectories come from:
 
 - ``collect/events`` (``dlfo collect``): each start event carries x0 and the length;
@@ -56,7 +63,8 @@ class TrajectorySet:
     """Arrays of a data set (numpy; see :meth:`to_training_data` for the model's type).
 
     Shapes: u (D, N, 2); src, tgt, normals (D, N, M, 3); mask (D, N, M) bool;
-    x0 (D, 18); states (D, N + 1, 18) or None; stamps (D, N + 1) int64 [ns].
+    x0 (D, 18); states (D, N + 1, 18) or None (NaN where unknown); stamps (D, N + 1)
+    int64 [ns]; u_mask (D, N) bool, False where the input is unknown (u is 0 there).
     """
 
     u: np.ndarray
@@ -69,6 +77,33 @@ class TrajectorySet:
     stamps: np.ndarray
     states: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+    u_mask: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.u_mask is None:
+            self.u_mask = np.ones(self.u.shape[:2], bool)
+
+    def select(self, index: slice | np.ndarray) -> "TrajectorySet":
+        """The trajectories picked by ``index`` (a slice or a boolean/integer array)."""
+        mask = self.mask[index]
+        with_pairs = mask.any(-1)
+        u_mask = self.u_mask[index]
+        info = dict(self.info, trajectories=int(mask.shape[0]), intervals=int(with_pairs.size),
+                    pairs_used=int(with_pairs.sum()), correspondences=int(mask.sum()),
+                    intervals_missing_input=int((~u_mask).sum()),
+                    pair_fraction=[round(float(f), 4) for f in with_pairs.mean(axis=1)] if with_pairs.size else [])
+        return TrajectorySet(
+            u=self.u[index], src=self.src[index], tgt=self.tgt[index], normals=self.normals[index],
+            mask=mask, x0=self.x0[index], dt=self.dt, stamps=self.stamps[index],
+            states=None if self.states is None else self.states[index], info=info, u_mask=u_mask,
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every array by name (states only when present): for saving and comparing."""
+        out = {k: getattr(self, k) for k in ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "u_mask")}
+        if self.states is not None:
+            out["states"] = self.states
+        return out
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -79,15 +114,7 @@ class TrajectorySet:
         if not 0 < held_out < self.u.shape[0]:
             raise ValueError(f"cannot hold out {held_out} of {self.u.shape[0]} trajectories")
         k = self.u.shape[0] - held_out
-
-        def part(sl: slice) -> TrajectorySet:
-            return TrajectorySet(
-                u=self.u[sl], src=self.src[sl], tgt=self.tgt[sl], normals=self.normals[sl],
-                mask=self.mask[sl], x0=self.x0[sl], dt=self.dt, stamps=self.stamps[sl],
-                states=None if self.states is None else self.states[sl], info=dict(self.info),
-            )
-
-        return part(slice(0, k)), part(slice(k, None))
+        return self.select(slice(0, k)), self.select(slice(k, None))
 
     def to_training_data(self, dtype: str = "float32"):  # type: ignore[no-untyped-def]
         """The model's :class:`dlfo.model.CorrespondenceData` (torch tensors)."""
@@ -104,18 +131,18 @@ class TrajectorySet:
             tgt=torch.as_tensor(self.tgt, dtype=t), dt=self.dt, mask=torch.as_tensor(self.mask),
             normals=torch.as_tensor(self.normals, dtype=t), x0=torch.as_tensor(self.x0, dtype=t),
             states=None if states is None else torch.as_tensor(states, dtype=t),
+            u_mask=None if self.u_mask.all() else torch.as_tensor(self.u_mask),
         )
 
     def complete_truth(self) -> "TrajectorySet | None":
-        """The trajectories whose true states are all known (for evaluation), or None."""
+        """The trajectories whose true states and inputs are all known (for an open-loop
+        evaluation in metres), or None."""
         if self.states is None:
             return None
-        keep = np.isfinite(self.states).all(axis=(1, 2))
+        keep = np.isfinite(self.states).all(axis=(1, 2)) & self.u_mask.all(axis=1)
         if not keep.any():
             return None
-        return TrajectorySet(u=self.u[keep], src=self.src[keep], tgt=self.tgt[keep], normals=self.normals[keep],
-                             mask=self.mask[keep], x0=self.x0[keep], dt=self.dt, stamps=self.stamps[keep],
-                             states=self.states[keep], info=dict(self.info))
+        return self.select(keep)
 
 
 class Recording:
@@ -126,12 +153,13 @@ class Recording:
         self.pairs: list[m.Correspondences] = []
         self.commands: list[m.WheelCommand] = []
         self.truth: list[m.RobotState] = []
+        self.applied: list[m.AppliedInput] = []
         self.clouds: list[m.PointCloud] = []
         self.skipped = 0
 
     def add(self, topic: str, payload: bytes) -> None:
         wanted = {"collect/events": self.events, "registration/pairs": self.pairs, "cmd/wheels": self.commands,
-                  "state/truth": self.truth, "lidar/points": self.clouds}
+                  "state/truth": self.truth, "robot/applied": self.applied, "lidar/points": self.clouds}
         target = wanted.get(topic)
         if target is None:
             return
@@ -141,7 +169,7 @@ class Recording:
             self.skipped += 1
 
     def sort(self) -> None:
-        for lst in (self.events, self.pairs, self.commands, self.truth, self.clouds):
+        for lst in (self.events, self.pairs, self.commands, self.truth, self.applied, self.clouds):
             lst.sort(key=lambda x: (x.stamp_ns, x.seq))
 
     @classmethod
@@ -248,29 +276,48 @@ def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | N
     segs = [s for s in segs if s[1] >= n]
     D = len(segs)
     u = np.zeros((D, n, 2))
+    u_mask = np.zeros((D, n), bool)
     src = np.zeros((D, n, m_corr, 3), np.float32)
     tgt = np.zeros_like(src)
     normals = np.zeros_like(src)
     mask = np.zeros((D, n, m_corr), bool)
     x0 = np.stack([s[2] for s in segs])
     stamps = np.zeros((D, n + 1), np.int64)
-    states = np.zeros((D, n + 1, 18)) if rec.truth else None
+    # Inputs and truth: the robot's own record of what it applied, when there is one.
+    applied = rec.applied
+    truth_src = [a.state_after for a in applied if a.state_after is not None] if applied else rec.truth
+    states = np.full((D, n + 1, 18), np.nan) if truth_src else None
     pair_by_start = {p.scan_stamps_ns[0]: p for p in rec.pairs}
     pair_starts = np.array(sorted(pair_by_start), dtype=np.int64)
     cmd_stamps = np.array([c.stamp_ns for c in rec.commands], dtype=np.int64)
-    truth_stamps = np.array([s.stamp_ns for s in rec.truth], dtype=np.int64)
+    applied_stamps = np.array([a.stamp_ns for a in applied], dtype=np.int64)
+    truth_stamps = np.array([s.stamp_ns for s in truth_src], dtype=np.int64)
     tol = int(STAMP_TOLERANCE * dt * 1e9)
+    interval_ns = int(round(dt * 1e9))
     for d, (t0, _, _) in enumerate(segs):
         for k in range(n + 1):
             t = t0 + int(round(k * dt * 1e9))
             stamps[d, k] = t
             if states is not None:
                 j = _nearest(truth_stamps, t, tol)
-                states[d, k] = x0[d] if k == 0 else (state_vector(rec.truth[j]) if j is not None else np.nan)
+                if k == 0:
+                    states[d, k] = x0[d]
+                elif j is not None:
+                    states[d, k] = state_vector(truth_src[j])
             if k == n:
                 break
+            if applied:
+                j = _nearest(applied_stamps, t, tol)
+                if j is not None:
+                    u[d, k], u_mask[d, k] = applied[j].as_array(), True
+            else:
+                # The newest command sent by the end of the interval's first quarter, if it
+                # was sent for this interval (not one held over from an earlier one).
+                i = np.searchsorted(cmd_stamps, t + tol, side="right") - 1
+                if i >= 0 and cmd_stamps[i] > t - interval_ns + tol:
+                    u[d, k], u_mask[d, k] = rec.commands[i].as_array(), True
             j = _nearest(pair_starts, t, tol)
-            if j is not None:
+            if j is not None and u_mask[d, k]:
                 p = pair_by_start[int(pair_starts[j])]
                 c = min(p.count, m_corr)
                 ok = p.quality != "poor" and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt
@@ -279,16 +326,21 @@ def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | N
                     if p.dst_normals.shape[0] >= c:
                         normals[d, k, :c] = p.dst_normals[:c]
                     mask[d, k, :c] = True
-            i = np.searchsorted(cmd_stamps, t + tol, side="right") - 1
-            if i >= 0:
-                u[d, k] = rec.commands[i].as_array()
-    if states is not None and np.isnan(states).all():
+    if states is not None and np.isnan(states[:, 1:]).all():
         states = None  # no truth at all (a real robot); partial truth keeps its NaN gaps
-    info = {"trajectories": D, "steps": n, "pairs_used": int(mask.any(-1).sum()),
-            "intervals": D * n, "correspondences": int(mask.sum())}
-    log.info("data set: %(trajectories)d trajectories x %(steps)d steps, %(pairs_used)d/%(intervals)d intervals with pairs", info)
+    with_pairs = mask.any(-1)
+    info = {"trajectories": D, "steps": n, "pairs_used": int(with_pairs.sum()),
+            "intervals": D * n, "correspondences": int(mask.sum()),
+            "intervals_missing_input": int((~u_mask).sum()),
+            "input_source": "robot/applied" if applied else "cmd/wheels",
+            "pair_fraction": [round(float(f), 4) for f in with_pairs.mean(axis=1)]}
+    log.info("data set: %(trajectories)d trajectories x %(steps)d steps, %(pairs_used)d/%(intervals)d intervals "
+             "with pairs, %(intervals_missing_input)d without a known input", info)
+    if info["intervals_missing_input"]:
+        log.warning("%d of %d intervals have no known input (%s): masked", info["intervals_missing_input"],
+                    D * n, info["input_source"])
     return TrajectorySet(u=u, src=src, tgt=tgt, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
-                         states=states, info=info)
+                         states=states, info=info, u_mask=u_mask)
 
 
 def _nearest(sorted_stamps: np.ndarray, t: int, tol: int) -> int | None:

@@ -141,7 +141,7 @@ def wait_ready(bus: Bus, services: list[str] | None = None, timeout_s: float = 6
     deadline = time.monotonic() + timeout_s
     while True:
         ready = _names(ready_services(bus, 0.5), bus.robot_id)
-        wanted = set(services) if services is not None else _names(live_services(bus, 0.5), bus.robot_id)
+        wanted = set(services) if services is not None else _names(live_services(bus, 0.5), bus.robot_id) - {bus.service}
         missing = wanted - ready
         if not missing and wanted:
             return ready

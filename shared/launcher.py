@@ -26,7 +26,6 @@ launcher itself dies (``PR_SET_PDEATHSIG``).
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import os
 import signal
@@ -43,10 +42,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from dlfo.netutil import wait_endpoint
 from dlfo.config import ConfigError, DlfoConfig, dump_config, load_config
+from dlfo.runtime import die_with_parent
 
 log = logging.getLogger("dlfo.launch")
 
-_PR_SET_PDEATHSIG = 1
 
 
 class RouterSpec(BaseModel):
@@ -95,13 +94,6 @@ def load_profile(path: str | os.PathLike) -> Profile:
         raise ConfigError(f"profile {p} is invalid: {exc}") from None
 
 
-def _set_pdeathsig() -> None:
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
-
 
 def _dlfo_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "dlfo.cli", *args]
@@ -130,7 +122,7 @@ class Child:
             bufsize=1,
             env=self.env,
             start_new_session=True,
-            preexec_fn=_set_pdeathsig,
+            preexec_fn=die_with_parent,
         )
         self.started_at = time.monotonic()
         self.reaped = False

@@ -7,6 +7,7 @@ is set, and closes the bus. A service module exposes ``main(cfg) -> int`` that c
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import signal
@@ -33,6 +34,15 @@ def setup_logging(name: str, level: str | None = None) -> None:
         stream=sys.stderr,
         force=True,
     )
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to send this process SIGTERM when its parent dies (Linux only):
+    for service processes under the launcher and worker processes under a service."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
@@ -80,7 +90,7 @@ def run_service(name: str, cfg: DlfoConfig, body: ServiceBody) -> int:
     setup_logging(name)
     stop = threading.Event()
     install_stop_handlers(stop)
-    bus = Bus(cfg.bus, name)
+    bus = Bus(cfg.bus, name, ready=False)  # the body announces readiness (Bus.set_ready)
     log.info("up (pid %d, robot %s)", os.getpid(), cfg.bus.robot_id)
     try:
         body(bus, cfg, stop)

@@ -60,6 +60,8 @@ class CollectSection(_Section):
     state_timeout_s: float = Field(default=0.5, gt=0)
     #: After the last trajectory, keep recording while registration pairs still arrive.
     drain_timeout_s: float = Field(default=120.0, ge=0)
+    #: How long to wait for every live service to announce readiness before driving [s].
+    ready_timeout_s: float = Field(default=60.0, gt=0)
 
 
 class IngestSection(_Section):
@@ -125,7 +127,8 @@ class LearnerSection(_Section):
     model_options: dict = Field(default_factory=dict)
     #: M, correspondences per interval (must match ``registration.correspondences``).
     correspondences: int = Field(default=40, ge=1)
-    #: Trajectories held out for evaluation (the last ones).
+    #: Trajectories held out for evaluation (the last ones). The online learner publishes
+    #: only models evaluated on at least two.
     held_out: int = Field(default=2, ge=1)
     eval_horizon_s: float = Field(default=2.0, gt=0)
     # -- online learner ---------------------------------------------------------------
@@ -135,6 +138,15 @@ class LearnerSection(_Section):
     max_trajectories: int = Field(default=64, ge=2)
     #: Iterations of each online training round (warm-started from the last model).
     online_iterations: int = Field(default=60, ge=1)
+    #: Minimum data for a round: trajectories to train on (besides the held-out ones) ...
+    min_train_trajectories: int = Field(default=3, ge=1)
+    #: ... each with at least this fraction of its intervals holding correspondences
+    #: (a trajectory whose registration lags is left for a later round).
+    min_pair_fraction: float = Field(default=0.8, ge=0, le=1)
+    #: Relative improvement a candidate needs over the nominal and the published model.
+    gate_margin: float = Field(default=0.0, ge=0, lt=1)
+    #: Save each round's data set (``<checkpoint_dir>/datasets/round_NNN.npz``).
+    dump_datasets: bool = False
     checkpoint_dir: str = "out/learner"
     # -- training from ROS 2 bags (dlfo train --mcap bag.mcap) -------------------------
     #: PointCloud2 topic; when set, --mcap files are read as ROS 2 bags.
@@ -187,3 +199,11 @@ class DemoSection(_Section):
     evaluation_world: str = "empty"
     #: Longest wait for the learner's model trained on all trajectories [s].
     learn_timeout_s: float = Field(default=300.0, gt=0)
+    # -- success checks (``dlfo demo`` exits 1 when one fails; recorded in report.json) --
+    #: Largest learned/nominal tracking position RMSE ratio, on each reference.
+    check_learned_over_nominal_max: float = Field(default=0.25, gt=0)
+    #: Largest final distance [m] and |yaw| [deg] of learned-model stabilisation, every start.
+    check_stabilization_dist_m: float = Field(default=0.02, gt=0)
+    check_stabilization_yaw_deg: float = Field(default=3.0, gt=0)
+    #: Largest held-out open-loop position error [m] of the published model (true states).
+    check_heldout_pos_err_m: float = Field(default=0.05, gt=0)

@@ -5,27 +5,49 @@ Run it::
     dlfo run learner
     dlfo run learner --set learner.online_iterations=100 --set learner.retrain_every_intervals=400
 
-Builds trajectories from ``registration/pairs``, ``cmd/wheels`` and each trajectory's x0
-(``collect/events``; without events, contiguous runs of pairs starting at rest), keeps a
-sliding window of the last ``learner.max_trajectories``, and retrains (warm start) each
-time ``learner.retrain_every_intervals`` new intervals with pairs have arrived. The last
-complete trajectory is held out. A model is published on ``model/weights`` (safetensors
-plus version, sha256, architecture fingerprint, metrics and the data window) only when
-its weights are finite, its held-out error beats the last published model's, and it
-passes the stability check (bounded M^-1 D, finite rollouts on probe states).
+Data. The learner's data set is built by the same function, from the same messages, as
+``build_trajectories`` of a recording (:mod:`dlfo.dataset`): trajectory boundaries and x0
+(``collect/events``), correspondences (``registration/pairs``) and the inputs the robot
+applied (``robot/applied``, with the true state after each interval in simulation) all
+travel on the recoverable journal class, so a sample lost on the way is fetched again;
+``cmd/wheels`` and ``state/truth`` are used only for robots that publish no applied
+inputs. An interval whose input never arrived is masked, never zero-filled. The service
+announces readiness only once all of these subscriptions are declared, and drivers wait
+for it.
+
+Rounds. Each time ``learner.retrain_every_intervals`` new intervals with pairs have
+arrived, or once data has stopped arriving (one round with the full iteration budget), a
+round trains a candidate (warm start) in a worker process (:mod:`.worker`), so that
+subscriptions, status and liveliness never starve while torch trains. A round needs
+``min_train_trajectories`` + ``held_out`` complete trajectories with at least
+``min_pair_fraction`` of their intervals holding pairs (a trajectory whose registration
+still lags waits for a later round).
+
+Gate. A candidate is published on ``model/weights`` (safetensors plus version, sha256,
+architecture fingerprint, metrics and the data window) only when it is finite and stable
+(bounded M^-1 D, finite rollouts on probe states), was evaluated on at least two held-out
+trajectories, and beats both the nominal model and the published model on those same
+trajectories. Held-out figures name their unit: ``heldout_pos_err_m`` (metres, open-loop
+position error, only from complete true states) or ``heldout_obs_loss`` (the observation
+loss, no unit).
 
 Every published model is also written to ``learner.checkpoint_dir`` (``latest.safetensors``
-and ``latest.json``); after a restart the learner reloads it, publishes it again for late
-joiners, and continues from it.
+and ``latest.json``); after a restart the learner verifies and reloads it, publishes it
+again for late joiners, and continues from it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
+import multiprocessing
 import threading
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,10 +55,14 @@ from dlfo import messages as m
 from dlfo import topics
 from dlfo.bus import Bus
 from dlfo.config import DlfoConfig
-from dlfo.dataset import Recording, build_trajectories
+from dlfo.dataset import Recording, TrajectorySet, build_trajectories
 from dlfo.runtime import run_service
+from dlfo.services.learner import worker
 
 log = logging.getLogger("dlfo.learner")
+
+#: Messages of each kind kept before old ones (outside the data window) are trimmed.
+TRIM_AT = 20000
 
 
 class OnlineDataset:
@@ -47,7 +73,6 @@ class OnlineDataset:
         self.max_trajectories = max_trajectories
         self.new_intervals = 0
         self.last_pair_t = 0.0
-        self.ends_at_last_round = 0
         self._event_ids: set[tuple[str, int, int]] = set()
         self.lock = threading.Lock()
 
@@ -64,6 +89,10 @@ class OnlineDataset:
         with self.lock:
             self.rec.commands.append(c)
 
+    def add_applied(self, a: m.AppliedInput) -> None:
+        with self.lock:
+            self.rec.applied.append(a)
+
     def add_event(self, e: m.TrajectoryEvent) -> None:
         with self.lock:
             ident = (e.event, e.index, e.stamp_ns)
@@ -75,8 +104,13 @@ class OnlineDataset:
         with self.lock:
             self.rec.truth.append(s)
 
+    def ends(self) -> int:
+        with self.lock:
+            return sum(1 for e in self.rec.events if e.event == "end")
+
     def snapshot(self) -> Recording:
-        """Complete trajectories only (an end event, or every run but the newest)."""
+        """Complete trajectories only (those with an end event), the newest
+        ``max_trajectories``, with every message from 1 s before the first of them."""
         with self.lock:
             ends = {e.index for e in self.rec.events if e.event == "end"}
             starts = [e for e in self.rec.events if e.event == "start" and e.index in ends]
@@ -87,92 +121,123 @@ class OnlineDataset:
             t0 = first.initial_state.stamp_ns if first is not None and first.initial_state is not None else (
                 first.stamp_ns if first is not None else 0)
             t_min = max(t0 - 10**9, 0)
-            snap.pairs = [p for p in self.rec.pairs if p.stamp_ns >= t_min]
-            snap.commands = [c for c in self.rec.commands if c.stamp_ns >= t_min]
-            snap.truth = [s for s in self.rec.truth if s.stamp_ns >= t_min]
+            for name in ("pairs", "commands", "truth", "applied"):
+                setattr(snap, name, [x for x in getattr(self.rec, name) if x.stamp_ns >= t_min])
             self.new_intervals = 0
-            self.ends_at_last_round = len(ends)
             self._trim(t_min)
         snap.sort()
         return snap
 
     def _trim(self, t_min: int) -> None:
-        for name in ("pairs", "commands", "truth"):
+        for name in ("pairs", "commands", "truth", "applied"):
             lst = getattr(self.rec, name)
-            if len(lst) > 20000:
+            if len(lst) > TRIM_AT:
                 setattr(self.rec, name, [x for x in lst if x.stamp_ns >= t_min])
+
+
+def usable_trajectories(ts: TrajectorySet, min_pair_fraction: float) -> np.ndarray:
+    """(D,) bool: trajectories with enough intervals holding correspondences."""
+    return ts.mask.any(-1).mean(axis=1) >= min_pair_fraction
 
 
 class Learner:
     def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
-        from dlfo.train import build_model
-
         self.bus, self.cfg, self.lc = bus, cfg, cfg.learner
         self.data = OnlineDataset(self.lc.max_trajectories)
-        self.model = build_model(cfg)
         self.version = 0
-        self.best_error = float("inf")
         self.rounds = 0
-        self._round_trajectories = 0
-        self._round_pairs = 0
-        self._round_full = False
-        self._full_round_done = False
         self._settled = False
-        self.published = None  # the model last pushed (the bar a new one must beat)
+        self._full_round_done = False
+        self.start_blob: bytes | None = None  # weights the next round warm-starts from
+        self.published_blob: bytes | None = None  # the model last pushed (a bar to beat)
+        self.architecture = ""
         self.ckpt = Path(self.lc.checkpoint_dir)
+        self._pool: ProcessPoolExecutor | None = None
         self.pub = bus.publisher(topics.MODEL_WEIGHTS)
         bus.subscribe(topics.REGISTRATION_PAIRS, self.data.add_pair)
-        bus.subscribe(topics.CMD_WHEELS, self.data.add_command)
+        bus.subscribe(topics.ROBOT_APPLIED, self.data.add_applied)
         bus.subscribe(topics.COLLECT_EVENTS, self.data.add_event)
+        bus.subscribe(topics.CMD_WHEELS, self.data.add_command)
         bus.subscribe(topics.STATE_TRUTH, self.data.add_truth)
+        self.bus.info.update(rounds=0, training=False, model_version=0)
         self._resume()
+
+    # -- the worker process ------------------------------------------------------------
+    def _worker(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=worker.init_worker)
+        return self._pool
+
+    def start_worker(self, stop: threading.Event) -> None:
+        """Start the worker and wait until it has imported torch and the model code."""
+        version = self._call(stop, worker.warm_up)
+        log.info("training worker up (torch %s)", version)
+
+    def _call(self, stop: threading.Event, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` in the worker; None when told to stop. A crashed worker is
+        replaced for the next call."""
+        fut: Future = self._worker().submit(fn, *args)
+        while not fut.done():
+            if stop.wait(0.1):
+                fut.cancel()
+                return None
+        try:
+            return fut.result()
+        except BrokenProcessPool:
+            self._pool = None
+            raise
+
+    def close(self) -> None:
+        if self._pool is not None:
+            procs = list((getattr(self._pool, "_processes", None) or {}).values())
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:  # a round in progress is abandoned
+                proc.terminate()
 
     # -- checkpoints -----------------------------------------------------------------
     def _resume(self) -> None:
-        from dlfo.model import CheckpointError, load_weights
-
         blob_path, meta_path = self.ckpt / "latest.safetensors", self.ckpt / "latest.json"
         if not blob_path.exists() or not meta_path.exists():
             return
         try:
             meta = json.loads(meta_path.read_text())
             blob = blob_path.read_bytes()
-            self.model = load_weights(blob, expected_sha256=meta["sha256"])
-            self.version, self.best_error = int(meta["version"]), float(meta.get("heldout_error_m", "inf"))
-            self.published = load_weights(blob)
+            sha = hashlib.sha256(blob).hexdigest()
+            if sha != meta["sha256"]:
+                raise ValueError(f"sha256 {sha[:12]} differs from the recorded {str(meta['sha256'])[:12]}")
+            architecture = self._call(threading.Event(), worker.verify_checkpoint, blob, sha)
+            self.version, self.architecture = int(meta["version"]), architecture
+            self.start_blob = self.published_blob = blob
             log.info("resumed from checkpoint v%d", self.version)
-            self._publish(blob, meta.get("metrics", {}), tuple(meta.get("data_window_ns", (0, 0))))
-        except (CheckpointError, OSError, ValueError, KeyError) as exc:
+            self._publish(blob, sha, meta.get("metrics", {}), tuple(meta.get("data_window_ns", (0, 0))))
+        except Exception as exc:  # noqa: BLE001 - a bad checkpoint is reported, the learner starts fresh
             self.bus.diagnostic("checkpoint_unreadable", f"{blob_path}: {exc}", level="error")
 
-    def _save(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int], error: float) -> None:
+    def _save(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int]) -> None:
         self.ckpt.mkdir(parents=True, exist_ok=True)
         tmp = self.ckpt / "latest.safetensors.tmp"
         tmp.write_bytes(blob)
         tmp.replace(self.ckpt / "latest.safetensors")
-        (self.ckpt / "latest.json").write_text(json.dumps({
-            "version": self.version, "sha256": sha, "metrics": metrics, "data_window_ns": list(window),
-            "heldout_error_m": error,
-        }))
+        meta_tmp = self.ckpt / "latest.json.tmp"
+        meta_tmp.write_text(json.dumps({"version": self.version, "sha256": sha, "architecture": self.architecture,
+                                        "metrics": metrics, "data_window_ns": list(window)}))
+        meta_tmp.replace(self.ckpt / "latest.json")
 
-    def _publish(self, blob: bytes, metrics: dict, window: tuple[int, int]) -> None:
-        from dlfo.model import fingerprint, weights_sha256
-
+    def _publish(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int]) -> None:
         flat = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and np.isfinite(v)}
-        self.pub.put(m.ModelWeights(version=self.version, sha256=weights_sha256(blob),
-                                    architecture=fingerprint(self.model), metrics=flat, data_window_ns=window,
-                                    blob=np.frombuffer(blob, np.uint8)))
+        self.pub.put(m.ModelWeights(version=self.version, sha256=sha, architecture=self.architecture, metrics=flat,
+                                    data_window_ns=window, blob=np.frombuffer(blob, np.uint8)))
         self.bus.info.update(model_version=self.version, **{f"metric_{k}": v for k, v in flat.items()})
         log.info("published model v%d %s", self.version, flat)
 
     # -- training rounds ----------------------------------------------------------------
-    def ready(self) -> bool:
-        """Enough new data, or a trajectory completed and its pairs have all arrived."""
+    def due(self) -> bool:
+        """Enough new data, or data has stopped arriving and the full-budget round is owed."""
         d = self.data
+        if self.data.ends() < self.lc.min_train_trajectories + self.lc.held_out or d.last_pair_t == 0.0:
+            return False
         with d.lock:
-            ends = sum(1 for e in d.rec.events if e.event == "end")
-            if ends < 2 or d.last_pair_t == 0.0:
-                return False
             if d.new_intervals >= self.lc.retrain_every_intervals:
                 self._settled = False
                 return True
@@ -180,85 +245,85 @@ class Learner:
             self._settled = time.monotonic() - d.last_pair_t > 1.0
             return self._settled and (d.new_intervals > 0 or not self._full_round_done)
 
-    def round(self) -> bool:
-        """One training round; returns True when a new model was published."""
-        import copy
-
-        from dlfo.model import check_stability, save_weights, weights_sha256
-        from dlfo.train import build_model, fit, heldout_score
-
-        self._full_round_done = self._settled  # also when this round finds nothing to train on
+    def dataset(self) -> TrajectorySet | None:
+        """This round's data set: the snapshot's trajectories with enough pairs."""
         rec = self.data.snapshot()
         try:
-            ts = build_trajectories(rec, dt=self.cfg.collect.dt_s, m_corr=self.lc.correspondences)
+            ts = build_trajectories(rec, dt=self._dt(rec), m_corr=self.lc.correspondences)
         except ValueError as exc:
             self.bus.diagnostic("no_training_data", str(exc))
-            return False
-        if ts.u.shape[0] < 2:
-            return False
-        self._round_trajectories = int(ts.u.shape[0])
-        self._round_pairs = int(ts.info["pairs_used"])
-        candidate = copy.deepcopy(self.model)
-        # A round on data that has stopped growing gets the full iteration budget.
-        iterations = self.lc.iterations if self._settled else self.lc.online_iterations
-        self._round_full = self._settled
-        outcome = fit(self.cfg, ts, model=candidate, iterations=iterations, held_out=1)
-        metrics = outcome.metrics
-        err_info = metrics.get("heldout_pos_err_m")
-        # The bar: the last published model (or the nominal one) on the same held-out data.
-        held = ts.split(1)[1]
-        test = (held.complete_truth() or held).to_training_data(self.lc.dtype)
-        error = err_info["learned"] if err_info else heldout_score(candidate, test, self.cfg)
-        nominal_score = err_info["nominal"] if err_info else heldout_score(build_model(self.cfg), test, self.cfg)
-        self.best_error = nominal_score if self.published is None else heldout_score(self.published, test, self.cfg)
-        if metrics["diverged"] or not np.isfinite(error):
-            self.bus.diagnostic("training_diverged", f"round on {ts.info} diverged; model kept", level="warn")
-            return False
-        report = check_stability(candidate, ts.dt)
-        if not report.ok:
-            self.bus.diagnostic("model_unstable", "; ".join(report.reasons), level="warn")
-            return False
-        if error >= self.best_error:
-            log.info("candidate held-out score %.4g does not beat v%d (%.4g)", error, self.version, self.best_error)
-            self.model = candidate  # keep training from it, but do not publish
-            return False
-        self.model, self.best_error = candidate, error
-        self.published = copy.deepcopy(candidate)
-        self.version += 1
-        blob = save_weights(candidate)
-        window = (int(ts.stamps.min()), int(ts.stamps.max()))
-        # heldout_score_nominal: the nominal model's score on the same held-out data, in the
-        # same unit (metres with true states, else the observation loss).
-        flat = {"heldout_score": error, "heldout_score_nominal": nominal_score, "final_loss": metrics["final_loss"],
-                "train_wall_s": metrics["train_wall_s"], "trajectories": float(ts.u.shape[0])}
-        if err_info:
-            flat["heldout_error_nominal_m"] = err_info["nominal"]
-        self._save(blob, weights_sha256(blob), flat, window, error)
-        self._publish(blob, flat, window)
-        try:
-            from dlfo.train import plot_training
+            return None
+        if self.lc.dump_datasets:
+            out = self.ckpt / "datasets"
+            out.mkdir(parents=True, exist_ok=True)
+            np.savez(out / f"round_{self.rounds + 1:03d}.npz", **ts.arrays())
+        keep = usable_trajectories(ts, self.lc.min_pair_fraction)
+        need = self.lc.min_train_trajectories + self.lc.held_out
+        if keep.sum() < need:
+            self.bus.diagnostic("not_enough_data", f"{int(keep.sum())} of {ts.u.shape[0]} complete trajectories have "
+                                f"pairs on >= {self.lc.min_pair_fraction:.0%} of their intervals; {need} needed",
+                                level="info")
+            return None
+        if not keep.all():
+            log.info("round leaves out %d trajectories whose pairs have not all arrived", int((~keep).sum()))
+        return ts.select(keep)
 
-            plot_training(self.ckpt, outcome, test)
-        except Exception:  # noqa: BLE001 - plots never stop the learner
-            log.debug("plots failed", exc_info=True)
+    def _dt(self, rec: Recording) -> float:
+        """The interval the trajectories were driven at (carried by their events)."""
+        dts = {round(e.dt_s, 9) for e in rec.events if e.event == "start"}
+        if len(dts) > 1:
+            self.bus.diagnostic("mixed_dt", f"trajectories driven at several intervals {sorted(dts)}; using the newest")
+        return rec.events[-1].dt_s if rec.events else self.cfg.collect.dt_s
+
+    def round(self, stop: threading.Event) -> bool:
+        """One training round; returns True when a new model was published."""
+        self._full_round_done = self._settled  # also when this round finds nothing to train on
+        full = self._settled
+        ts = self.dataset()
+        if ts is None:
+            return False
+        self.bus.info.update(training=True, last_round_full=False, last_round_trajectories=0, last_round_pairs=0)
+        req = {"config": self.cfg.model_dump(mode="json"), "arrays": ts.arrays(), "dt": ts.dt, "info": ts.info,
+               "start_blob": self.start_blob, "published_blob": self.published_blob,
+               "iterations": self.lc.iterations if full else self.lc.online_iterations,
+               "held_out": self.lc.held_out, "plot_dir": str(self.ckpt)}
+        res = self._call(stop, worker.train_round, req)
+        if res is None:
+            return False
+        self.bus.info.update(last_round_trajectories=int(ts.u.shape[0]), last_round_pairs=int(ts.info["pairs_used"]),
+                             last_round_full=full, last_round_unit=res["unit"])
+        if res["usable_for_warm_start"] and res["accept"]:
+            self.start_blob = res["blob"]
+        if not res["accept"]:
+            msg = f"candidate on {ts.u.shape[0]} trajectories not published: " + "; ".join(res["reasons"])
+            self.bus.diagnostic("model_not_published", msg, level="info")
+            return False
+        self.version += 1
+        self.architecture = res["architecture"]
+        self.published_blob = res["blob"]
+        window = (int(ts.stamps.min()), int(ts.stamps.max()))
+        self._save(res["blob"], res["sha256"], res["metrics"], window)
+        self._publish(res["blob"], res["sha256"], res["metrics"], window)
         return True
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.wait(0.2):
-            if self.ready():
+        try:
+            self.start_worker(stop)
+            self.bus.set_ready()
+            while not stop.wait(0.2):
+                if not self.due():
+                    continue
                 t0 = time.monotonic()
-                self._round_trajectories = self._round_pairs = 0
-                self._round_full = False
                 try:
-                    self.round()
+                    self.round(stop)
                 except Exception as exc:  # noqa: BLE001 - the learner keeps serving its last model
                     log.exception("training round failed")
                     self.bus.diagnostic("training_error", repr(exc), level="error")
                 self.rounds += 1
                 # reported once the round (and any push from it) is complete
-                self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds,
-                                     last_round_trajectories=self._round_trajectories,
-                                     last_round_pairs=self._round_pairs, last_round_full=self._round_full)
+                self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds, training=False)
+        finally:
+            self.close()
 
 
 def main(cfg: DlfoConfig) -> int:

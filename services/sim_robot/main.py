@@ -65,6 +65,10 @@ class SimService:
         self.pub_truth = bus.publisher(topics.STATE_TRUTH, lossless=lossless)
         self.pub_odom = bus.publisher(topics.WHEELS_ODOM, lossless=lossless)
         self.pub_clock = bus.publisher(topics.SIM_CLOCK)
+        # What was applied over each interval, recoverable: the trainer's inputs and truth.
+        self.pub_applied = bus.publisher(topics.ROBOT_APPLIED)
+        self.applied_source = "watchdog"
+        self.last_stamp = 0
         bus.subscribe(topics.CMD_WHEELS, self._on_command)
         bus.subscribe(topics.SIM_COMMAND, self.control.put)
         x, y, yaw = self.sc.start_pose
@@ -99,10 +103,13 @@ class SimService:
         return cmd
 
     def _input(self, cmd: m.WheelCommand | None) -> np.ndarray:
+        """The input applied over the next interval; sets ``applied_source``."""
+        self.applied_source = "command" if cmd is not None else "hold"
         if cmd is not None:
             self.last_cmd, self.last_cmd_clock = cmd, self.clock_s
             self.watchdog_tripped = False
         if self.last_cmd is None or self.clock_s - self.last_cmd_clock > self.sc.watchdog_s:
+            self.applied_source = "watchdog"
             if self.last_cmd is not None and not self.watchdog_tripped:
                 self.watchdog_tripped = True
                 self.bus.diagnostic("watchdog", f"no valid command for {self.sc.watchdog_s} s: zero input",
@@ -124,10 +131,12 @@ class SimService:
                     # A reset takes one control period of the service clock, so every
                     # published state has a unique, increasing stamp.
                     self.clock_s += self.dt
+                    self.last_stamp = self._stamp()
                 elif c.action == "set_world":
                     self.robot.set_world(c.world)
                     self.state = self.robot.reset(*c.pose)
                     self.clock_s += self.dt
+                    self.last_stamp = self._stamp()
                 elif c.action == "set_payload":
                     self._set_payload(c)
                 elif c.action in ("pause", "resume"):
@@ -151,10 +160,15 @@ class SimService:
     def _stamp(self) -> int:
         return int(round(self.clock_s * 1e9)) if self.sc.clock == "lockstep" else time.time_ns()
 
-    def publish(self) -> None:
-        s, stamp = self.state, self._stamp()
-        self.pub_truth.put(m.RobotState(stamp_ns=stamp, position=s.p, orientation=s.quat_wxyz,
-                                        linear_velocity=s.v, angular_velocity=s.omega, sim_time_s=self.clock_s))
+    def _truth(self, stamp: int) -> m.RobotState:
+        s = self.state
+        return m.RobotState(stamp_ns=stamp, position=s.p, orientation=s.quat_wxyz, linear_velocity=s.v,
+                            angular_velocity=s.omega, sim_time_s=self.clock_s)
+
+    def publish(self, stamp: int | None = None) -> None:
+        s, stamp = self.state, self._stamp() if stamp is None else stamp
+        self.last_stamp = stamp  # the stamp of the state the next input starts from
+        self.pub_truth.put(self._truth(stamp))
         self.pub_odom.put(m.WheelOdometry(stamp_ns=stamp, left=float(s.wheel_speeds[0]), right=float(s.wheel_speeds[1])))
         scan = self.robot.scan()
         self.pub_points.put(m.PointCloud(stamp_ns=stamp, points=scan.points, extrinsic=scan.T_body_sensor))
@@ -165,13 +179,21 @@ class SimService:
         if self.paused:
             return
         u = self._input(cmd)
+        t_k = self.last_stamp
         try:
             self.state = self.robot.step(u)
         except SimError as exc:
             self.bus.diagnostic("sim_diverged", str(exc), level="error")
             self.state = self.robot.reset(*self.sc.start_pose)
         self.clock_s += self.dt
-        self.publish()
+        applied = self.last_cmd if self.applied_source != "watchdog" else None
+        stamp = self._stamp()
+        self.pub_applied.put(m.AppliedInput(
+            stamp_ns=t_k, mode=self.params.input.mode, left=float(u[0]), right=float(u[1]), dt_s=self.dt,
+            source=self.applied_source, command_seq=applied.seq if applied is not None else 0,
+            model_version=applied.model_version if applied is not None else "",
+            state_after=self._truth(stamp)))
+        self.publish(stamp)
 
     # -- loops ----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:

@@ -45,6 +45,9 @@ class CorrespondenceData:
         normals: (D, N, P, 3) unit normals at the targets (point-to-plane), or None.
         x0: (D, 18) initial states (needed by the rollout scheme), or None.
         states: (D, N + 1, 18) true states (state-supervised baseline, evaluation), or None.
+        u_mask: (D, N) bool, False where the input of an interval is unknown (lost on the
+            way and not recovered), or None: all known. A rollout through an unknown input
+            is meaningless, so no training window contains one.
     """
 
     u: torch.Tensor
@@ -55,6 +58,7 @@ class CorrespondenceData:
     normals: torch.Tensor | None = None
     x0: torch.Tensor | None = None
     states: torch.Tensor | None = None
+    u_mask: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.u.dim() != 3:
@@ -74,6 +78,8 @@ class CorrespondenceData:
             raise ValueError(f"x0 must be (D, 18), got {tuple(self.x0.shape)}")
         if self.states is not None and self.states.shape != (D, N + 1, 18):
             raise ValueError(f"states must be (D, N + 1, 18), got {tuple(self.states.shape)}")
+        if self.u_mask is not None and tuple(self.u_mask.shape) != (D, N):
+            raise ValueError(f"u_mask must be (D, N) = {(D, N)}, got {tuple(self.u_mask.shape)}")
         if not self.dt > 0.0:
             raise ValueError("dt must be positive")
 
@@ -90,7 +96,7 @@ class CorrespondenceData:
         pick = lambda t: None if t is None else t[index]  # noqa: E731
         return CorrespondenceData(u=self.u[index], src=self.src[index], tgt=self.tgt[index],
                                   dt=self.dt, mask=pick(self.mask), normals=pick(self.normals),
-                                  x0=pick(self.x0), states=pick(self.states))
+                                  x0=pick(self.x0), states=pick(self.states), u_mask=pick(self.u_mask))
 
     def to(self, device: torch.device | str, dtype: torch.dtype) -> "CorrespondenceData":
         cast = lambda t: None if t is None else t.to(device=device, dtype=dtype)  # noqa: E731
@@ -98,7 +104,8 @@ class CorrespondenceData:
                                   dt=self.dt,
                                   mask=None if self.mask is None else self.mask.to(device),
                                   normals=cast(self.normals), x0=cast(self.x0),
-                                  states=cast(self.states))
+                                  states=cast(self.states),
+                                  u_mask=None if self.u_mask is None else self.u_mask.to(device))
 
 
 def perturbed_truth(mass_scale: float = 1.38, forward_damping_scale: float = 2.5,

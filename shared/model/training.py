@@ -141,7 +141,11 @@ def make_batch(data: CorrespondenceData, params: TrainParams) -> Batch:
             x0 = data.states[:, 0]
         if x0 is None:
             raise TrainingError("the rollout scheme needs x0 (or states) for every trajectory")
-        return Batch(x0, data.u, data.src, data.tgt, data.mask, normals, data.states, 1.0)
+        mask = data.mask
+        if data.u_mask is not None:  # nothing after the first unknown input is predictable
+            known = torch.cumprod(data.u_mask.to(torch.int8), dim=1).bool()
+            mask = known[..., None].expand(data.src.shape[:-1]) if mask is None else mask & known[..., None]
+        return Batch(x0, data.u, data.src, data.tgt, mask, normals, data.states, 1.0)
     K = params.window
     starts = window_starts(data.n_steps, K, params.stride)
     if params.initial_state == "true" and data.states is not None:
@@ -155,6 +159,8 @@ def make_batch(data: CorrespondenceData, params: TrainParams) -> Batch:
     x0 = init[:, starts].flatten(0, 1)  # (D*S, 18)
     keep = (torch.isfinite(x0).all(-1) & (x0[:, 12:15].norm(dim=-1) <= params.max_initial_speed)
             & (x0[:, 15:18].norm(dim=-1) <= params.max_initial_rate))
+    if data.u_mask is not None:  # windows through an unknown input are left out
+        keep &= data.u_mask[:, idx].all(-1).flatten(0, 1)
     if not keep.any():
         raise TrainingError("no window has a plausible initial twist (registration failed?)")
     pick = lambda t: None if t is None else t[keep]  # noqa: E731

@@ -69,6 +69,7 @@ def test_model_learned_from_clouds_beats_nominal_10x_and_matches_state_supervisi
 def test_online_learner_pushes_improving_models(tmp_path, bus_sets):
     sets = bus_sets + PIPELINE + ["collect.trajectories=4", "collect.steps=80",
                                   "learner.retrain_every_intervals=100", "learner.online_iterations=40",
+                                  "learner.min_train_trajectories=2",
                                   f"learner.checkpoint_dir={tmp_path / 'ckpt'}"]
     procs = _start(["sim_robot", "lidar_ingest", "registration", "learner"], sets)
     pushed = []
@@ -92,6 +93,6 @@ def test_online_learner_pushes_improving_models(tmp_path, bus_sets):
     versions = [w.version for w in pushed]
     assert versions == sorted(set(versions)) and versions[0] >= 1
     for w in pushed:  # every pushed model beat the nominal one on the same held-out data
-        assert w.metrics["heldout_score"] < w.metrics["heldout_score_nominal"]
+        assert w.metrics["heldout_pos_err_m"] < w.metrics["heldout_pos_err_nominal_m"]
     assert again[-1].version == pushed[-1].version and again[-1].sha256 == pushed[-1].sha256
     assert (tmp_path / "ckpt" / "latest.safetensors").exists()

@@ -1,0 +1,152 @@
+"""The online learner trains on exactly the recorded data: it is ready only once it is
+subscribed, drivers wait for that, every input reaches it through the recoverable journal
+class, and training runs in a worker process that never starves the service."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from dlfo import messages as m
+from dlfo import topics
+from dlfo.bus import Bus
+from dlfo.collect import collect
+from dlfo.config import load_config
+from dlfo.dataset import Recording, build_trajectories
+from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+PIPELINE = ["sim.clock=lockstep", "lidar_ingest.lossless=true", "registration.lossless=true"]
+
+#: A learner whose start-up (the checkpoint load) takes 8 s: long enough that a driver
+#: that does not wait for readiness loses its first trajectories.
+SLOW_LEARNER = """
+import sys, time
+from dlfo.services.learner import main as learner
+slow = learner.Learner._resume
+learner.Learner._resume = lambda self: (time.sleep(8.0), slow(self))[1]
+from dlfo.cli import main
+sys.exit(main(["run", "learner", *sys.argv[1:]]))
+"""
+
+
+def _start(argv):
+    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+@pytest.mark.timeout(300)
+def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus_sets):
+    ckpt = tmp_path / "ckpt"
+    sets = bus_sets + PIPELINE + [
+        "collect.trajectories=4", "collect.steps=40", "learner.min_train_trajectories=2", "learner.held_out=2",
+        "learner.iterations=3", "learner.online_iterations=3", "learner.retrain_every_intervals=100000",
+        "learner.dump_datasets=true", f"learner.checkpoint_dir={ckpt}", f"recorder.output={tmp_path / 'run.mcap'}"]
+    procs = [_start(dlfo_argv("run", n, *set_args(sets))) for n in ("recorder", "sim_robot", "lidar_ingest",
+                                                                    "registration")]
+    procs.append(_start([sys.executable, "-c", SLOW_LEARNER, *set_args(sets)]))
+    try:
+        cfg = load_config(None, sets)
+        t0 = time.monotonic()
+        with Bus(cfg.bus, "watch", status=False) as bus:
+            statuses: list[m.ServiceStatus] = []
+            bus.subscribe(topics.status_topic("learner"), statuses.append)
+            wait_for(lambda: statuses, 40, what="the learner alive")
+            # alive but not ready while it loads: a driver must wait
+            assert not statuses[0].ready
+            collect(cfg, tmp_path / "collect.mcap")  # drives at once; waits for readiness itself
+            assert time.monotonic() - t0 >= 8.0
+            wait_for(lambda: list((ckpt / "datasets").glob("round_*.npz")), 120, what="a learner round")
+        stop_process(procs[0])  # the recorder closes its file
+    finally:
+        for p in procs:
+            stop_process(p)
+    learner = np.load(sorted((ckpt / "datasets").glob("round_*.npz"))[-1])
+    for path in (tmp_path / "run.mcap", tmp_path / "collect.mcap"):
+        ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
+        assert ts.info["input_source"] == "robot/applied"
+        assert ts.u_mask.all() and ts.u.shape[0] == 4
+        assert np.abs(ts.u).max() > 0.1  # the commands that were driven, not zeros
+        for name, arr in ts.arrays().items():
+            np.testing.assert_array_equal(learner[name], arr, err_msg=f"{name} differs from {path.name}")
+        assert set(learner.files) == set(ts.arrays())  # states included: simulation truth
+
+
+def _synthetic_trajectories(n_traj: int, steps: int, m_corr: int, dt: float):
+    """(events, applied, pairs) of a known system, stamped on a lockstep-like clock."""
+    from dlfo.geometry import matrix_to_quat
+    from dlfo.model.synthetic import make_dataset
+
+    data = make_dataset(n_traj=n_traj, n_steps=steps, n_points=m_corr, dt=dt, seed=0)
+    events, applied, pairs = [], [], []
+    step_ns = int(dt * 1e9)
+    t = 10**9
+    for d in range(n_traj):
+        X = data.states[d].double().numpy()
+
+        def state(k, stamp):
+            R = X[k, 3:12].reshape(3, 3)
+            return m.RobotState(stamp_ns=stamp, position=X[k, :3], orientation=matrix_to_quat(R),
+                                linear_velocity=X[k, 12:15], angular_velocity=X[k, 15:18])
+
+        events.append(m.TrajectoryEvent(stamp_ns=t, event="start", index=d, steps=steps, dt_s=dt,
+                                        initial_state=state(0, t)))
+        for k in range(steps):
+            tk = t + k * step_ns
+            u = data.u[d, k].double().numpy()
+            applied.append(m.AppliedInput(stamp_ns=tk, left=float(u[0]), right=float(u[1]), dt_s=dt,
+                                          state_after=state(k + 1, tk + step_ns)))
+            pairs.append(m.Correspondences(stamp_ns=tk + step_ns, src=data.src[d, k].numpy().astype("<f4"),
+                                           dst=data.tgt[d, k].numpy().astype("<f4"), requested=m_corr,
+                                           scan_stamps_ns=(tk, tk + step_ns)))
+        t += steps * step_ns
+        events.append(m.TrajectoryEvent(stamp_ns=t, event="end", index=d, steps=steps, dt_s=dt))
+        t += 10 * step_ns
+    return events, applied, pairs
+
+
+@pytest.mark.timeout(240)
+def test_training_in_a_worker_loses_no_input_and_no_status_window(tmp_path, bus_sets):
+    sets = bus_sets + ["learner.min_train_trajectories=2", "learner.held_out=2", "learner.iterations=400",
+                       "learner.threads=2", "learner.retrain_every_intervals=100000",
+                       f"learner.checkpoint_dir={tmp_path / 'ckpt'}"]
+    cfg = load_config(None, sets)
+    proc = _start(dlfo_argv("run", "learner", *set_args(sets)))
+    statuses: list[tuple[float, m.ServiceStatus]] = []
+    try:
+        with Bus(cfg.bus, "feeder", status=False) as bus:
+            bus.subscribe(topics.status_topic("learner"), lambda s: statuses.append((time.monotonic(), s)))
+            from dlfo.introspect import wait_ready
+
+            wait_ready(bus, ["learner"], timeout_s=60)
+            events, applied, pairs = _synthetic_trajectories(4, 40, cfg.learner.correspondences, 0.05)
+            pub_e, pub_a, pub_p = (bus.publisher(t) for t in (topics.COLLECT_EVENTS, topics.ROBOT_APPLIED,
+                                                              topics.REGISTRATION_PAIRS))
+            time.sleep(0.5)
+            for msg in sorted(events + applied + pairs, key=lambda x: x.stamp_ns):
+                {m.TrajectoryEvent: pub_e, m.AppliedInput: pub_a, m.Correspondences: pub_p}[type(msg)].put(msg)
+            wait_for(lambda: statuses and statuses[-1][1].info.get("training"), 60, what="a round in training")
+            t_train = time.monotonic()
+            # while it trains: 200 more applied inputs and pairs at 50 Hz
+            extra = applied[-200:]
+            for a, p in zip(extra, pairs[-200:]):
+                pub_a.put(a.model_copy())
+                pub_p.put(p.model_copy())
+                time.sleep(0.02)
+            still_training = statuses[-1][1].info.get("training")
+            time.sleep(1.0)
+            final = statuses[-1][1]
+    finally:
+        stop_process(proc)
+    assert still_training, "the round ended before the extra samples were sent: make it longer"
+    sent = len(applied) + len(extra)
+    assert final.counters.get("sub:robot/applied") == sent
+    assert final.counters.get("sub:registration/pairs") == len(pairs) + len(extra)
+    # status every 0.2 s, also while training: no window missed
+    times = [t for t, _ in statuses if t >= t_train]
+    assert len(times) >= 10
+    assert max(np.diff(times)) < 0.6, f"status gap {max(np.diff(times)):.2f} s while training"

@@ -1,0 +1,84 @@
+"""Data sets from recordings: inputs come from what the robot applied, an unknown input is
+masked (never zero-filled or held over), and training windows never cross one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dlfo import messages as m
+from dlfo.dataset import Recording, build_trajectories
+from dlfo.geometry import yaw_to_quat
+from dlfo.model.synthetic import CorrespondenceData
+from dlfo.model.training import TrainParams, make_batch
+
+DT = 0.05
+STEP = int(DT * 1e9)
+N = 12
+M_CORR = 4
+
+
+def _state(stamp: int, x: float) -> m.RobotState:
+    return m.RobotState(stamp_ns=stamp, position=np.array([x, 0.0, 0.0]), orientation=yaw_to_quat(0.0),
+                        linear_velocity=np.array([0.1, 0.0, 0.0]))
+
+
+def _recording(*, applied: bool, drop_inputs: tuple[int, ...] = ()) -> Recording:
+    rec = Recording()
+    t0 = 10**9
+    rec.events = [m.TrajectoryEvent(stamp_ns=t0, event="start", index=0, steps=N, dt_s=DT, initial_state=_state(t0, 0.0)),
+                  m.TrajectoryEvent(stamp_ns=t0 + N * STEP, event="end", index=0, steps=N, dt_s=DT)]
+    rng = np.random.default_rng(0)
+    for k in range(N):
+        tk = t0 + k * STEP
+        pts = rng.normal(size=(M_CORR, 3)).astype("<f4")
+        rec.pairs.append(m.Correspondences(stamp_ns=tk + STEP, src=pts, dst=pts, requested=M_CORR,
+                                           scan_stamps_ns=(tk, tk + STEP)))
+        if k in drop_inputs:
+            continue
+        if applied:
+            rec.applied.append(m.AppliedInput(stamp_ns=tk, left=1.0 + k, right=2.0 + k, dt_s=DT,
+                                              state_after=_state(tk + STEP, 0.005 * (k + 1))))
+        else:
+            rec.commands.append(m.WheelCommand(stamp_ns=tk, left=1.0 + k, right=2.0 + k))
+            rec.truth.append(_state(tk + STEP, 0.005 * (k + 1)))
+    return rec
+
+
+@pytest.mark.parametrize("applied", [True, False])
+def test_complete_inputs_are_taken_exactly(applied):
+    ts = build_trajectories(_recording(applied=applied), dt=DT, m_corr=M_CORR)
+    assert ts.info["input_source"] == ("robot/applied" if applied else "cmd/wheels")
+    np.testing.assert_array_equal(ts.u[0, :, 0], 1.0 + np.arange(N))
+    assert ts.u_mask.all() and ts.mask.all()
+    np.testing.assert_allclose(ts.states[0, 1:, 0], 0.005 * np.arange(1, N + 1))
+
+
+@pytest.mark.parametrize("applied", [True, False])
+def test_a_missing_input_is_masked_not_zero_filled_or_held(applied):
+    ts = build_trajectories(_recording(applied=applied, drop_inputs=(4, 5)), dt=DT, m_corr=M_CORR)
+    assert ts.info["intervals_missing_input"] == 2
+    assert not ts.u_mask[0, 4] and not ts.u_mask[0, 5] and ts.u_mask[0, [3, 6]].all()
+    assert not ts.mask[0, 4:6].any() and ts.mask[0, 6].all()  # its pairs are left out too
+    assert ts.complete_truth() is None  # no metre figure from a trajectory with unknown inputs
+    if applied:  # the truth rides with the applied input: it is missing there as well
+        assert np.isnan(ts.states[0, 5:7]).all()
+
+
+def test_training_windows_never_cross_an_unknown_input():
+    D, n, P = 2, 20, 3
+    u_mask = torch.ones(D, n, dtype=torch.bool)
+    u_mask[0, 7] = False
+    x0 = torch.zeros(D, 18)
+    x0[:, 3:12] = torch.eye(3).reshape(9)
+    data = CorrespondenceData(u=torch.zeros(D, n, 2), src=torch.zeros(D, n, P, 3), tgt=torch.zeros(D, n, P, 3),
+                              dt=DT, mask=torch.ones(D, n, P, dtype=torch.bool), x0=x0,
+                              states=x0[:, None].expand(D, n + 1, 18).clone(), u_mask=u_mask)
+    full = make_batch(CorrespondenceData(**{**data.__dict__, "u_mask": None}),
+                      TrainParams(window=5, stride=1, initial_state="true"))
+    batch = make_batch(data, TrainParams(window=5, stride=1, initial_state="true"))
+    # windows of trajectory 0 starting at 3..7 contain interval 7: five windows fewer
+    assert full.x0.shape[0] - batch.x0.shape[0] == 5
+    roll = make_batch(data, TrainParams(scheme="rollout"))
+    assert roll.mask[0, :7].all() and not roll.mask[0, 7:].any() and roll.mask[1].all()

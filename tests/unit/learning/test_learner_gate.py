@@ -1,0 +1,43 @@
+"""The learner's publication gate and minimum-data rule."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dlfo.services.learner.main import usable_trajectories
+from dlfo.services.learner.worker import gate
+
+BASE = dict(nominal=0.5, published=None, held_out=2, min_held_out=2, finite=True, stable=True)
+
+
+def test_a_candidate_better_than_both_bars_is_published():
+    assert gate(candidate=0.02, **BASE).accept
+    assert gate(candidate=0.02, **{**BASE, "published": 0.03}).accept
+
+
+def test_each_failed_condition_refuses_with_its_reason():
+    cases = {
+        "nominal": gate(candidate=0.6, **BASE),
+        "published": gate(candidate=0.04, **{**BASE, "published": 0.03}),
+        "held-out": gate(candidate=0.02, **{**BASE, "held_out": 1}),
+        "diverged": gate(candidate=float("nan"), **{**BASE, "finite": False}),
+        "stability": gate(candidate=0.02, **{**BASE, "stable": False}, stability_reasons=["M^-1 D too large"]),
+    }
+    for word, verdict in cases.items():
+        assert not verdict.accept
+        assert any(word in r for r in verdict.reasons), (word, verdict.reasons)
+
+
+def test_margin_demands_a_relative_improvement():
+    assert not gate(candidate=0.029, **{**BASE, "published": 0.03}, margin=0.05).accept
+    assert gate(candidate=0.028, **{**BASE, "published": 0.03}, margin=0.05).accept
+
+
+def test_trajectories_whose_pairs_lag_are_left_for_later():
+    class TS:
+        mask = np.zeros((3, 10, 4), bool)
+
+    TS.mask[0] = True
+    TS.mask[1, :7] = True  # 70 % of intervals with pairs
+    TS.mask[2, :9] = True
+    np.testing.assert_array_equal(usable_trajectories(TS, 0.8), [True, False, True])
