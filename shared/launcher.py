@@ -161,6 +161,8 @@ class Launcher:
         self.config_path.write_text(dump_config(cfg))
         self._extra_sets = extra_sets or []
         self.router: Child | None = None
+        #: Set once every launched service has announced readiness.
+        self.all_ready = threading.Event()
 
     def _env(self, extra: dict[str, str]) -> dict[str, str]:
         env = dict(os.environ)
@@ -197,6 +199,9 @@ class Launcher:
         for child in self.children:
             child.start()
             log.info("started %s (pid %d)", child.name, child.proc.pid if child.proc else -1)
+        services = [s.service for s in self.profile.services if s.service is not None]
+        if services:
+            threading.Thread(target=self._report_ready, args=(services,), name="ready", daemon=True).start()
         try:
             while not self.stop.wait(0.1):
                 self._supervise()
@@ -207,6 +212,21 @@ class Launcher:
         finally:
             self.shutdown()
         return 0
+
+    def _report_ready(self, services: list[str], timeout_s: float = 120.0) -> None:
+        """Say when every launched service is ready (subscribed), or which ones are not."""
+        from dlfo.bus import Bus
+        from dlfo.introspect import wait_ready
+
+        try:
+            with Bus(self.cfg.bus, "launcher", liveliness=False, status=False, mode="client") as bus:
+                wait_ready(bus, services, timeout_s=timeout_s)
+            log.info("all %d services ready: %s", len(services), ", ".join(services))
+            self.all_ready.set()
+        except TimeoutError as exc:
+            log.warning("%s", exc)
+        except Exception as exc:  # noqa: BLE001 - a report, never a reason to stop supervising
+            log.warning("could not check readiness: %s", exc)
 
     def _wait_router(self, timeout_s: float = 10.0) -> None:
         endpoints = self.profile.router.listen if self.profile.router else []

@@ -96,3 +96,28 @@ def test_profile_errors_are_clear(tmp_path):
     bad.write_text(yaml.safe_dump({"services": [{"name": "x"}]}))
     out = subprocess.run(dlfo_argv("launch", str(bad)), capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and "exactly one of 'service' or 'command'" in out.stderr
+
+
+def test_launcher_says_when_every_service_is_ready(tmp_path):
+    services = [{"name": "recorder", "service": "recorder", "set": [f"recorder.output={tmp_path / 'r.mcap'}"]},
+                {"name": "sim", "service": "sim_robot"}]
+    profile = _profile(tmp_path, services, router=True)
+    port = yaml.safe_load(profile.read_text())["router"]["listen"][0].rsplit(":", 1)[1]
+    proc = _launch(profile, f"bus.connect=[tcp/127.0.0.1:{port}]")
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "services ready" in line:
+                break
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=10)
+    ready = [ln for ln in lines if "services ready" in ln]
+    assert ready and "recorder" in ready[0] and "sim_robot" in ready[0], "".join(lines[-20:])
+    # each service said so itself, after its subscriptions
+    assert any("recorder ready" in ln for ln in lines) and any("sim_robot ready" in ln for ln in lines)
