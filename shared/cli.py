@@ -35,6 +35,7 @@ BENCHES: dict[str, str] = {
     "learner": "dlfo.model.bench",
     "controller": "dlfo.bench_system:run_controller_bench",
     "e2e": "dlfo.bench_system:run_e2e_bench",
+    "demo": "dlfo.bench_demo",
 }
 
 
@@ -146,6 +147,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for item in args.param:
         key, _, value = item.partition("=")
         kwargs[key] = json.loads(value) if value else True
+    if args.name == "demo":
+        kwargs.update(load=args.load, keep=args.keep, overrides=args.overrides, config=args.config)
+        if args.runs is not None:
+            kwargs["runs"] = args.runs
+    elif (args.runs, args.load, args.keep) != (None, 0, False):
+        raise SystemExit("dlfo: --runs, --load and --keep are options of 'dlfo bench demo'")
     result = getattr(module, func or "run_bench")(**kwargs)
     if not args.json:
         for key, value in result.items():
@@ -241,6 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", help=", ".join(BENCHES))
     p.add_argument("--json", action="store_true", help="print only the JSON line")
     p.add_argument("--param", action="append", default=[], metavar="KEY=JSON", help="benchmark argument")
+    p.add_argument("--runs", type=int, default=None, help="demo: number of runs, seeds 0..N-1 (default 3)")
+    p.add_argument("--load", type=int, default=0, metavar="K", help="demo: K busy-loop processes beside the runs")
+    p.add_argument("--keep", action="store_true", help="demo: keep each run's run.mcap")
     _common(p)
     p.set_defaults(func=cmd_bench)
 

@@ -11,8 +11,16 @@
 4. ``evaluate``: with the same gains, pose stabilisation from the five reference starts
    and circle and lemniscate tracking, each with the nominal, the learned and (where the
    simulator knows it) the true-parameter model;
-5. ``report``: ``out/<run>/report.json`` (every metric, the config, versions, seeds),
-   ``report.md`` with plots, and ``run.mcap`` (every topic, Foxglove views).
+5. ``report``: ``out/<run>/report.json`` (every metric, the config, versions, seeds, the
+   identifiable quantities M^-1 g and M^-1 D of the learned, nominal and true model, the
+   checks), ``report.md`` with plots, and ``run.mcap`` (every topic, Foxglove views).
+
+The checks (limits in the ``demo`` section, see :func:`evaluate_checks`): the learned
+model's tracking RMSE at most ``check_learned_over_nominal_max`` of the nominal's on both
+references, learned-model stabilisation within ``check_stabilization_dist_m`` and
+``check_stabilization_yaw_deg`` from all five starts, the published model's held-out 2 s
+open-loop error (metres, from true states) at most ``check_heldout_pos_err_m``, and no
+phase stopped with an error. ``dlfo demo`` exits 0 when all pass, 1 otherwise.
 
 ``--scenario payload-change`` adds a payload to the robot after the first evaluation and
 shows tracking before the change, right after it, and once the learner's new model is in
@@ -44,6 +52,7 @@ from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from dlfo.launcher import Launcher, Profile, RouterSpec, ServiceSpec
 from dlfo.netutil import free_port, wait_endpoint
 from dlfo.runtime import install_stop_handlers, setup_logging
+from dlfo.sections import DemoSection
 
 log = logging.getLogger("dlfo.demo")
 
@@ -281,7 +290,6 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     t0 = time.monotonic()
     thread.start()
-    ok = True
     try:
         _wait_router(endpoint, 30)
         with Bus(cfg.bus, "demo") as bus:
@@ -326,11 +334,19 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             report["wall_s"]["learn"] = time.monotonic() - t0
             report["model"] = {"version": final.version, "sha256": final.sha256, "architecture": final.architecture,
                                "metrics": final.metrics, "pushes": [w.version for w in ex.weights]}
-            nominal_err = final.metrics.get("heldout_error_nominal_m")
-            report["learning"] = {"heldout_pos_err_2s_m": {"nominal": nominal_err, "learned": final.metrics.get("heldout_score")}}
-            say(f"phase 3/5 learn: model v{final.version}, held-out 2 s error "
-                f"{100 * final.metrics.get('heldout_score', float('nan')):.1f} cm vs nominal "
-                f"{100 * (nominal_err or float('nan')):.1f} cm")
+            learned_err, nominal_err = heldout_metres(final.metrics)
+            obs_loss = final.metrics.get("heldout_obs_loss")
+            if obs_loss is None and learned_err is None:
+                obs_loss = final.metrics.get("heldout_score")  # older learners: a loss without true states
+            report["learning"] = {"heldout_pos_err_2s_m": {"nominal": nominal_err, "learned": learned_err},
+                                  "heldout_obs_loss": obs_loss}
+            if learned_err is not None:
+                nominal_text = f"{100 * nominal_err:.1f} cm" if nominal_err is not None else "-"
+                say(f"phase 3/5 learn: model v{final.version}, held-out 2 s error {100 * learned_err:.1f} cm "
+                    f"vs nominal {nominal_text}")
+            else:
+                loss_text = f"; held-out observation loss {obs_loss:.4g}" if obs_loss is not None else ""
+                say(f"phase 3/5 learn: model v{final.version}, no held-out error in metres{loss_text}")
             model_path = run_dir / "model.safetensors"
             model_path.write_bytes(final.blob.tobytes())
 
@@ -348,10 +364,20 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     except DemoError as exc:
         say(f"stopped: {exc}")
         report["error"] = str(exc)
-        ok = False
+    except Exception as exc:  # noqa: BLE001 - still write the report, then fail
+        log.exception("the demo failed")
+        say(f"stopped: {type(exc).__name__}: {exc}")
+        report["error"] = f"{type(exc).__name__}: {exc}"
     finally:
         launcher.stop.set()
         thread.join(20)
+    if stop.is_set() and not report.get("error"):
+        report["error"] = "interrupted"
+    try:
+        report["identifiable"] = identifiable(cfg, run_dir / "model.safetensors")
+    except Exception as exc:  # noqa: BLE001 - the other numbers still count
+        log.exception("identifiable quantities failed")
+        report["identifiable"] = {"error": f"{type(exc).__name__}: {exc}"}
     report["wall_s"]["total"] = time.monotonic() - t_start
     checks(report)
     from dlfo.report import write_report
@@ -359,7 +385,9 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     write_report(run_dir, report)
     print_table(report)
     say(f"done: {run_dir}/report.md, report.json, run.mcap")
-    return 0 if ok else 1
+    if not report["passed"]:
+        say("FAILED checks: " + ", ".join(report["failed_checks"]))
+    return 0 if report["passed"] else 1
 
 
 def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any) -> dict:
@@ -397,19 +425,133 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     return out
 
 
+#: Check limits (``demo`` section keys) and their defaults, used where a report has no config.
+CHECK_LIMITS = {k: DemoSection.model_fields[k].default for k in (
+    "check_learned_over_nominal_max", "check_stabilization_dist_m", "check_stabilization_yaw_deg",
+    "check_heldout_pos_err_m")}
+NO_HELDOUT_METRES = "no held-out error in metres: the held-out trajectories had no complete true states"
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def heldout_metres(metrics: dict[str, Any]) -> tuple[float | None, float | None]:
+    """(learned, nominal) held-out 2 s open-loop position error [m] of a pushed model, or
+    None where the learner had no metre figure (no complete true states).
+
+    ``heldout_pos_err_m`` / ``heldout_pos_err_nominal_m`` are metres from true states.
+    Older learners sent ``heldout_score`` (metres only when ``heldout_error_nominal_m``
+    came with it, else an observation loss) and ``heldout_error_nominal_m``.
+    """
+    learned = _number(metrics.get("heldout_pos_err_m"))
+    nominal = _number(metrics.get("heldout_pos_err_nominal_m"))
+    old_nominal = _number(metrics.get("heldout_error_nominal_m"))
+    if learned is None:
+        learned = _number(metrics.get("heldout_error_m"))
+    if learned is None and old_nominal is not None:
+        learned = _number(metrics.get("heldout_score"))
+    if nominal is None:
+        nominal = old_nominal
+    return learned, nominal
+
+
+def _check(value: Any, limit: float | None, passed: bool | None, reason: str | None = None) -> dict[str, Any]:
+    return {"value": value, "limit": limit, "passed": passed, "reason": reason}
+
+
+def evaluate_checks(report: dict) -> dict[str, Any]:
+    """The demo's success criteria from a report dict alone (a pure function).
+
+    Returns ``{"checks": {name: {"value", "limit", "passed", "reason"}}, "failed_checks":
+    [names], "passed": bool}``. ``passed`` of one check is None when it does not apply
+    (``demo.models`` leaves out a model it needs); a check whose data is missing fails.
+    Limits come from the report's ``config.demo`` (defaults: :data:`CHECK_LIMITS`).
+    """
+    demo_cfg = (report.get("config") or {}).get("demo") or {}
+    lim = {k: float(demo_cfg.get(k, v)) for k, v in CHECK_LIMITS.items()}
+    models = demo_cfg.get("models", ["nominal", "learned", "oracle"])
+    out: dict[str, dict[str, Any]] = {}
+    error = report.get("error")
+    out["completed"] = _check(error or None, None, not error, f"the demo stopped: {error}" if error else None)
+
+    tr = report.get("tracking") or {}
+    ratio_lim = lim["check_learned_over_nominal_max"]
+    for kind in ("circle", "lemniscate"):
+        name = f"{kind}_learned_over_nominal"
+        if not {"nominal", "learned"} <= set(models):
+            out[name] = _check(None, ratio_lim, None, "not evaluated: demo.models needs nominal and learned")
+            continue
+        rows = tr.get(kind) or {}
+        learned = _number((rows.get("learned") or {}).get("rmse_pos_m"))
+        nominal = _number((rows.get("nominal") or {}).get("rmse_pos_m"))
+        if learned is None or nominal is None:
+            missing = [k for k, v in (("learned", learned), ("nominal", nominal)) if v is None]
+            out[name] = _check(None, ratio_lim, False, f"no {' and '.join(missing)} {kind} tracking in the report")
+            continue
+        ratio = learned / max(nominal, 1e-9)
+        ok = bool(ratio <= ratio_lim)
+        out[name] = _check(ratio, ratio_lim, ok, None if ok else
+                           f"learned {100 * learned:.2f} cm is {ratio:.2f} of nominal {100 * nominal:.2f} cm")
+
+    runs = ((report.get("stabilization") or {}).get("learned") or {}).get("runs") or []
+    for name, key, limit, unit in (
+            ("stabilization_learned_dist_m", "final_dist_m", lim["check_stabilization_dist_m"], "m"),
+            ("stabilization_learned_yaw_deg", "final_yaw_deg", lim["check_stabilization_yaw_deg"], "deg")):
+        if "learned" not in models:
+            out[name] = _check(None, limit, None, "not evaluated: demo.models has no learned model")
+            continue
+        vals = [abs(v) for v in (_number(r.get(key)) for r in runs) if v is not None]
+        if len(vals) < len(STARTS_DEG):
+            out[name] = _check(max(vals, default=None), limit, False,
+                               f"{len(vals)} of {len(STARTS_DEG)} learned stabilisation runs in the report")
+            continue
+        worst = max(vals) if all(np.isfinite(vals)) else float("nan")
+        ok = bool(worst <= limit)
+        out[name] = _check(worst, limit, ok, None if ok else f"worst of {len(vals)} starts {worst:.4g} {unit}")
+
+    limit = lim["check_heldout_pos_err_m"]
+    model = report.get("model")
+    if not model:
+        out["heldout_pos_err_m"] = _check(None, limit, False, "no published model")
+    else:
+        learned, _ = heldout_metres(model.get("metrics") or {})
+        if learned is None:
+            out["heldout_pos_err_m"] = _check(None, limit, False, NO_HELDOUT_METRES)
+        else:
+            ok = bool(learned <= limit)
+            out["heldout_pos_err_m"] = _check(learned, limit, ok, None if ok else f"{100 * learned:.2f} cm")
+    failed = [k for k, c in out.items() if c["passed"] is False]
+    return {"checks": out, "failed_checks": failed, "passed": not failed}
+
+
 def checks(report: dict) -> None:
-    """The demo's own success criteria, recorded (never tuned) in the report."""
-    c = report["checks"]
-    tr = report.get("tracking", {})
-    for kind in ("lemniscate", "circle"):
-        if "nominal" in tr.get(kind, {}) and "learned" in tr.get(kind, {}):
-            ratio = tr[kind]["learned"]["rmse_pos_m"] / max(tr[kind]["nominal"]["rmse_pos_m"], 1e-9)
-            c[f"{kind}_learned_over_nominal"] = ratio
-            c[f"{kind}_learned_at_most_half_nominal"] = bool(ratio <= 0.5)
-    runs = report.get("stabilization", {}).get("learned", {}).get("runs", [])
-    if runs:
-        c["stabilization_learned_within_2cm_3deg"] = bool(all(
-            r["final_dist_m"] <= 0.02 and abs(r["final_yaw_deg"]) <= 3.0 for r in runs))
+    """Record :func:`evaluate_checks` in the report (never tuned to the run)."""
+    report.update(evaluate_checks(report))
+
+
+def identifiable(cfg: DlfoConfig, model_path: Path) -> dict[str, Any]:
+    """M^-1 g and diag(M^-1 D) of the learned model (when saved), the nominal model and the
+    simulated true robot, with relative errors to the truth (see ``dlfo.model.identify``)."""
+    from dlfo.model import load_weights
+    from dlfo.model.identify import compare, model_quantities, planar_quantities
+    from dlfo.services.sim_robot.main import sim_params
+    from dlfo.sim.truth import TrueDiffDriveModel
+    from dlfo.train import build_model
+
+    models: dict[str, dict[str, float]] = {}
+    if model_path.exists():
+        models["learned"] = model_quantities(load_weights(model_path.read_bytes()))
+    models["nominal"] = model_quantities(build_model(cfg))
+    true = TrueDiffDriveModel(sim_params(cfg))
+    out = compare(models, planar_quantities(true.M, true.D, true.g))
+    out["evaluated_at"] = "at rest (zero twist), identity pose"
+    out["true_robot"] = f"simulated ({true.version}), as configured at launch"
+    return out
+
+
+def _cells(values: list[Any], scale: float = 100.0) -> str:
+    return " ".join(f"{scale * v:10.2f}" if isinstance(v, (int, float)) else f"{'-':>10s}" for v in values)
 
 
 def print_table(report: dict) -> None:
@@ -418,14 +560,32 @@ def print_table(report: dict) -> None:
     for kind in ("circle", "lemniscate"):
         row = report.get("tracking", {}).get(kind, {})
         vals = [row.get(k, {}).get("rmse_pos_m") for k in ("nominal", "learned", "oracle")]
-        print(f"{kind + ' position RMSE [cm]':44s} " + " ".join(f"{100 * v:10.2f}" if v is not None else f"{'-':>10s}" for v in vals))
+        print(f"{kind + ' position RMSE [cm]':44s} " + _cells(vals))
     st = report.get("stabilization", {})
-    for label_key, name in (("final_dist_m", "stabilisation worst final distance [cm]"),):
-        vals = [max((r[label_key] for r in st.get(k, {}).get("runs", [])), default=None) for k in ("nominal", "learned", "oracle")]
-        print(f"{name:44s} " + " ".join(f"{100 * v:10.2f}" if v is not None else f"{'-':>10s}" for v in vals))
+    for key, name, scale in (("final_dist_m", "stabilisation worst final distance [cm]", 100.0),
+                             ("final_yaw_deg", "stabilisation worst final |yaw| [deg]", 1.0)):
+        vals = [max((abs(r[key]) for r in st.get(k, {}).get("runs", [])), default=None)
+                for k in ("nominal", "learned", "oracle")]
+        print(f"{name:44s} " + _cells(vals, scale))
     lr = report.get("learning", {}).get("heldout_pos_err_2s_m", {})
-    print(f"{'held-out 2 s open-loop error [cm]':44s} " + " ".join(
-        f"{100 * v:10.2f}" if isinstance(v, (int, float)) else f"{'-':>10s}" for v in (lr.get("nominal"), lr.get("learned"), None)))
-    for k, v in report.get("checks", {}).items():
-        print(f"check {k}: {v}")
+    print(f"{'held-out 2 s open-loop error [cm]':44s} " + _cells([lr.get("nominal"), lr.get("learned"), None]))
+    ident = report.get("identifiable") or {}
+    if "nominal" in ident:
+        from dlfo.model.identify import QUANTITIES
+
+        print()
+        print(f"{'identifiable (at rest, identity pose)':44s} {'nominal':>10s} {'learned':>10s} {'true':>10s}")
+        for q in QUANTITIES:
+            print(f"{q:44s} " + _cells([ident.get(k, {}).get(q) for k in ("nominal", "learned", "true")], 1.0))
+    print()
+    for name, c in report.get("checks", {}).items():
+        state = {True: "pass", False: "FAIL", None: "n/a"}[c.get("passed")]
+        value = c.get("value")
+        text = f"{value:.4g}" if isinstance(value, float) else ("-" if value is None else str(value))
+        limit = f" (limit {c['limit']:.4g})" if c.get("limit") is not None else ""
+        why = f": {c['reason']}" if c.get("reason") and c.get("passed") is not True else ""
+        print(f"check {name:36s} {state:4s} {text}{limit}{why}")
+    if "passed" in report:
+        failed = ", ".join(report.get("failed_checks", []))
+        print("checks: " + ("all passed" if report["passed"] else f"FAILED {failed}"))
     print("wall time [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in report.get("wall_s", {}).items()))

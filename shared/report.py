@@ -72,6 +72,45 @@ def plot_tracking(run_dir: Path, report: dict) -> list[str]:
     return files
 
 
+#: Bar colour of the true robot in the identifiable-quantities plot.
+TRUE_COLOR = "tab:gray"
+
+
+def plot_identifiable(run_dir: Path, report: dict) -> list[str]:
+    """``identifiable.png``: each identifiable quantity, nominal, learned and true side by side."""
+    from dlfo.model.identify import DAMPING_ENTRIES, GAIN_ENTRIES
+
+    ident = report.get("identifiable") or {}
+    labels = [k for k in ("nominal", "learned", "true") if isinstance(ident.get(k), dict)]
+    if not labels:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = (("M^-1 g", [e[0] for e in GAIN_ENTRIES]), ("M^-1 D [1/s]", [e[0] for e in DAMPING_ENTRIES]))
+    # one panel per quantity: the gains and rates differ by orders of magnitude
+    fig, axes = plt.subplots(2, 4, figsize=(10, 5))
+    x = np.arange(len(labels))
+    for row, (unit, names) in zip(axes, rows):
+        for ax, name in zip(row, names):
+            vals = [ident[label].get(name, np.nan) for label in labels]
+            ax.bar(x, vals, 0.7, color=[COLORS.get(label, TRUE_COLOR) for label in labels])
+            ax.axhline(0.0, color="k", lw=0.6)
+            ax.set_xticks(x, labels, fontsize=7)
+            ax.tick_params(axis="y", labelsize=7)
+            ax.set_title(name, fontsize=8)
+        for ax in row[len(names):]:
+            ax.axis("off")
+        row[0].set_ylabel(unit, fontsize=8)
+    fig.suptitle(f"identifiable quantities {ident.get('evaluated_at', 'at rest')}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(run_dir / "identifiable.png", dpi=110)
+    plt.close(fig)
+    return ["identifiable.png"]
+
+
 def write_report(run_dir: str | Path, report: dict) -> None:
     run_dir = Path(run_dir)
     plots: list[str] = []
@@ -79,6 +118,10 @@ def write_report(run_dir: str | Path, report: dict) -> None:
         plots = plot_tracking(run_dir, report)
     except Exception:  # noqa: BLE001 - the numbers matter more than the pictures
         log.exception("tracking plots failed")
+    try:
+        plots += plot_identifiable(run_dir, report)
+    except Exception:  # noqa: BLE001
+        log.exception("identifiable-quantities plot failed")
     learner_dir = run_dir / "learner"
     for name in ("loss.png", "so3_drift.png", "terms.png"):
         if (learner_dir / name).exists():
@@ -99,9 +142,17 @@ def markdown(report: dict, plots: list[str]) -> str:
                   f"pushes seen: {model.get('pushes')}.", ""]
     if lr:
         n, le = lr.get("nominal"), lr.get("learned")
-        if n and le:
-            lines += [f"Held-out 2 s open-loop position error: nominal {100 * n:.1f} cm, learned "
-                      f"{100 * le:.2f} cm ({n / le:.0f}x better).", ""]
+        if le is not None:
+            vs = f", nominal {100 * n:.1f} cm ({n / max(le, 1e-12):.1f}x)" if n is not None else ""
+            lines += [f"Held-out 2 s open-loop position error: learned {100 * le:.2f} cm{vs}.", ""]
+        else:
+            lines += ["Held-out 2 s open-loop position error: not available in metres (the held-out "
+                      "trajectories had no complete true states).", ""]
+    if report.get("checks"):
+        if report.get("passed"):
+            lines += ["**All checks passed.**", ""]
+        else:
+            lines += ["**Failed checks:** " + ", ".join(report.get("failed_checks", [])), ""]
     lines += ["## Tracking (position RMSE after the first period)", "", "| reference | nominal | learned | oracle |",
               "| --- | --- | --- | --- |"]
     for kind, rows in report.get("tracking", {}).items():
@@ -115,6 +166,7 @@ def markdown(report: dict, plots: list[str]) -> str:
             t2 = "-" if r["time_to_2cm_s"] is None else f"{r['time_to_2cm_s']:.1f} s"
             lines.append(f"| {tuple(r['start'])} | {label} | {100 * r['final_dist_m']:.2f} cm | "
                          f"{r['final_yaw_deg']:.2f} deg | {t5} | {t2} |")
+    lines += identifiable_markdown(report.get("identifiable") or {})
     if report.get("adaptation"):
         lines += ["", "## Adaptation to a payload change (lemniscate RMSE)", ""]
         for phase, res in report["adaptation"].items():
@@ -122,8 +174,48 @@ def markdown(report: dict, plots: list[str]) -> str:
                 lines.append(f"- {phase}: {res}")
                 continue
             lines.append(f"- {phase}: {100 * res['rmse_pos_m']:.2f} cm (model {res['model_version']})")
-    lines += ["", "## Checks", ""] + [f"- {k}: {v}" for k, v in report.get("checks", {}).items()]
+    lines += ["", "## Checks", "", "| check | result | value | limit | note |", "| --- | --- | --- | --- | --- |"]
+    for name, c in report.get("checks", {}).items():
+        if not isinstance(c, dict):
+            lines.append(f"| {name} | - | {c} | - | - |")
+            continue
+        state = {True: "pass", False: "**FAIL**", None: "n/a"}[c.get("passed")]
+        value, limit = c.get("value"), c.get("limit")
+        lines.append(f"| {name} | {state} | {_fmt(value)} | {_fmt(limit)} | {c.get('reason') or ''} |")
     lines += ["", "## Wall time", ""] + [f"- {k}: {v:.1f} s" for k, v in report.get("wall_s", {}).items()]
     lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
     lines += ["", "Recording: `run.mcap` (open it in Foxglove). Effective configuration: `config.yaml`.", ""]
     return "\n".join(lines)
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def identifiable_markdown(ident: dict) -> list[str]:
+    """The identifiable-quantities section of ``report.md`` (empty without data)."""
+    from dlfo.model.identify import QUANTITIES
+
+    if ident.get("error"):
+        return ["", "## Identifiable quantities", "", f"Not computed: {ident['error']}"]
+    if "nominal" not in ident:
+        return []
+    labels = [k for k in ("nominal", "learned", "true") if isinstance(ident.get(k), dict)]
+    errs = ident.get("rel_err") or {}
+    err_labels = [k for k in ("nominal", "learned") if k in errs]
+    head = labels + [f"{k} error" for k in err_labels]
+    lines = ["", "## Identifiable quantities", "",
+             f"Evaluated {ident.get('evaluated_at', 'at rest')}; true robot: {ident.get('true_robot', '-')}. "
+             "M, D and g scale together (the gauge), so only M^-1 g and M^-1 D compare. "
+             "Error: value / true - 1; none where the true value is zero (the true "
+             "robot's lateral motion is held by the tyres, not by damping).", "",
+             "| quantity | " + " | ".join(head) + " |", "| --- |" + " --- |" * len(head)]
+    for q in QUANTITIES:
+        cells = [_fmt(ident[k].get(q)) for k in labels]
+        for k in err_labels:
+            e = errs[k].get(q)
+            cells.append("-" if e is None else f"{100 * e:+.1f} %")
+        lines.append(f"| {q} | " + " | ".join(cells) + " |")
+    return lines
