@@ -294,18 +294,14 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
         _wait_router(endpoint, 30)
         with Bus(cfg.bus, "demo") as bus:
             ex = Experiment(bus, cfg)
-            from dlfo.introspect import live_services
+            from dlfo.introspect import wait_ready
 
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                alive = {k.rsplit("/", 1)[-1] for k in live_services(bus, 0.5)}
-                if set(SERVICES) <= alive:
-                    break
-                time.sleep(0.3)
-            else:
-                raise DemoError(f"services did not come up: {sorted(set(SERVICES) - alive)}")
+            try:  # ready, not just alive: every subscription declared, models loaded
+                wait_ready(bus, SERVICES, timeout_s=120)
+            except TimeoutError as exc:
+                raise DemoError(str(exc)) from None
             report["wall_s"]["launch"] = time.monotonic() - t0
-            say(f"phase 1/5 launch: {', '.join(SERVICES)} up (logs: {run_dir / 'services.log'})")
+            say(f"phase 1/5 launch: {', '.join(SERVICES)} ready (logs: {run_dir / 'services.log'})")
 
             t0 = time.monotonic()
             collector = Collector(bus, cfg)
