@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 
 from dlfo import messages as m
 from dlfo import topics
@@ -17,7 +18,7 @@ from dlfo.bus import Bus
 from dlfo.collect import collect
 from dlfo.config import load_config
 from dlfo.dataset import Recording, build_trajectories
-from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
+from tests.conftest import dlfo_argv, free_port, set_args, stop_process, wait_endpoint, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -41,30 +42,37 @@ def _start(argv):
 
 @pytest.mark.timeout(300)
 def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus_sets):
+    """Under the launcher: the learner's data set of its last round equals
+    ``build_trajectories`` of the recorder's MCAP (and of collect's own), array for array."""
     ckpt = tmp_path / "ckpt"
-    sets = bus_sets + PIPELINE + [
+    sets = [s for s in bus_sets if not s.startswith("bus.connect")] + PIPELINE + [
         "collect.trajectories=4", "collect.steps=40", "learner.min_train_trajectories=2", "learner.held_out=2",
         "learner.iterations=3", "learner.online_iterations=3", "learner.retrain_every_intervals=100000",
-        "learner.dump_datasets=true", f"learner.checkpoint_dir={ckpt}", f"recorder.output={tmp_path / 'run.mcap'}"]
-    procs = [_start(dlfo_argv("run", n, *set_args(sets))) for n in ("recorder", "sim_robot", "lidar_ingest",
-                                                                    "registration")]
-    procs.append(_start([sys.executable, "-c", SLOW_LEARNER, *set_args(sets)]))
+        "learner.dump_datasets=true", f"learner.checkpoint_dir={ckpt}"]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sets.append(f"bus.connect=[{endpoint}]")
+    profile = {"router": {"listen": [endpoint]}, "services": [
+        {"name": "recorder", "service": "recorder", "set": [f"recorder.output={tmp_path / 'run.mcap'}"]},
+        *({"name": n, "service": n} for n in ("sim_robot", "lidar_ingest", "registration")),
+        {"name": "learner", "command": [sys.executable, "-c", SLOW_LEARNER, *set_args(sets)]}]}
+    (tmp_path / "profile.yaml").write_text(yaml.safe_dump(profile))
+    launcher = _start(dlfo_argv("launch", str(tmp_path / "profile.yaml"), *set_args(sets)))
     try:
         cfg = load_config(None, sets)
-        t0 = time.monotonic()
+        wait_endpoint(endpoint, 20)
         with Bus(cfg.bus, "watch", status=False) as bus:
             statuses: list[m.ServiceStatus] = []
             bus.subscribe(topics.status_topic("learner"), statuses.append)
             wait_for(lambda: statuses, 40, what="the learner alive")
+            t0 = time.monotonic()
             # alive but not ready while it loads: a driver must wait
             assert not statuses[0].ready
             collect(cfg, tmp_path / "collect.mcap")  # drives at once; waits for readiness itself
-            assert time.monotonic() - t0 >= 8.0
+            assert any(s.ready for s in statuses)
+            assert time.monotonic() - t0 >= 5.0
             wait_for(lambda: list((ckpt / "datasets").glob("round_*.npz")), 120, what="a learner round")
-        stop_process(procs[0])  # the recorder closes its file
     finally:
-        for p in procs:
-            stop_process(p)
+        stop_process(launcher, timeout_s=10)  # the recorder closes its file
     learner = np.load(sorted((ckpt / "datasets").glob("round_*.npz"))[-1])
     for path in (tmp_path / "run.mcap", tmp_path / "collect.mcap"):
         ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
