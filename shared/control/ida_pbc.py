@@ -42,7 +42,13 @@ goal and while the robot is stalled, a body forward force f_I' = -k_I e_x (the f
 force the shaped potential demands) is added to b (clamped; reset outside the radius and
 on ``reset``). Wheel dry friction otherwise holds the robot where k_p |p_e| falls below
 the friction force (2.5 cm on the simulated 22 kg Jackal with 0.02 N m per wheel); with
-k_I = 0.3 /s it ends within 1 cm in 30 s.
+k_I = 0.3 /s it ends within 1 cm in 30 s. Likewise for the heading: while the robot is
+also not turning, a body yaw torque tau_I = -k_psi M_wz int(psi_e) dt accumulates the
+yaw error psi_e itself (not the potential's torque: near the goal the faded bearing
+terms let the shaped potential's torque vanish away from psi_e = 0). Friction otherwise
+leaves up to 1.8 deg of heading error on the exact model, and 0.2 deg with it; scaling
+by the model's yaw inertia M_wz keeps the gain independent of the M, D, g gauge of a
+learned model.
 
 Variants: "corrected" (default) uses the corrected gradient, the fade, the full
 desired-momentum rate and picks the potential by reference kind (parking for a pose goal,
@@ -103,6 +109,10 @@ DEFAULT_INTEGRAL_GAIN_PER_S = 0.3
 DEFAULT_INTEGRAL_RADIUS_M = 0.15
 DEFAULT_INTEGRAL_LIMIT_FRACTION = 0.02
 DEFAULT_INTEGRAL_MAX_SPEED_MPS = 0.01
+#: Heading integral k_psi [1/s^2] (times the model's yaw inertia: N m per rad s) and the
+#: stall yaw rate [rad/s] below which it runs.
+DEFAULT_INTEGRAL_YAW_GAIN_PER_S2 = 0.25
+DEFAULT_INTEGRAL_MAX_RATE_RADPS = 0.01
 
 
 class GainParams(BaseModel):
@@ -176,6 +186,11 @@ class IdaPbcParams(BaseModel):
     #: Anti-windup: the integral force stays below this fraction of the largest forward
     #: force the inputs can produce (``input_limit`` on every input).
     integral_limit_fraction: float = Field(DEFAULT_INTEGRAL_LIMIT_FRACTION, gt=0.0, le=1.0)
+    #: Heading integral at pose goals: k_psi [1/s^2]; the yaw torque accumulates
+    #: -k_psi M_wz psi_e dt (0: off; None: on for "corrected", off for "paper").
+    integral_yaw_gain_per_s2: float | None = Field(None, ge=0.0)
+    #: ... only while |omega_z| is below this [rad/s] (and the forward gates hold).
+    integral_max_rate_radps: float = Field(DEFAULT_INTEGRAL_MAX_RATE_RADPS, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -271,6 +286,8 @@ class IdaPbcController:
         self._rate = ("printed" if paper else "full") if rate is None else rate
         k_i = self.params.integral_gain_per_s
         self._k_int = (0.0 if paper else DEFAULT_INTEGRAL_GAIN_PER_S) if k_i is None else k_i
+        k_y = self.params.integral_yaw_gain_per_s2
+        self._k_yaw = (0.0 if paper else DEFAULT_INTEGRAL_YAW_GAIN_PER_S2) if k_y is None else k_y
         self._gains: dict[str, ResolvedGains] = {}
         self._gains_version: str | None = None
         self.set_model(model)
@@ -346,14 +363,16 @@ class IdaPbcController:
         R_e = ref.R.T @ R
         pot = self.shaped_potential(kind, p_e, R_e, ref.R, gains)
         b, dz, e = self._wrench(R, zeta, R_e, ref, terms, pot, gains)
-        if self._k_int > 0.0 and reference.kind == "pose":
-            b = b + self._integral(float(t), float(np.linalg.norm(p_e)), zeta, terms.g, e)
+        yaw_err = math.atan2(R_e[1, 0], R_e[0, 0])
+        if (self._k_int > 0.0 or self._k_yaw > 0.0) and reference.kind == "pose":
+            b = b + self._integral(float(t), float(np.linalg.norm(p_e)), zeta, terms.g, e, yaw_err,
+                                   float(terms.M[5, 5]))
         u_raw, u, residual = self._inputs(terms.g, b, float(t))
         H_d = pot.V + 0.5 * float(dz @ terms.M @ dz)
         return ControlResult(
             u=u, u_unsat=u_raw, saturated=bool(np.any(u != u_raw)),
             position_error_m=float(np.linalg.norm(p_e)),
-            yaw_error_rad=math.atan2(R_e[1, 0], R_e[0, 0]), wrench=b,
+            yaw_error_rad=yaw_err, wrench=b,
             matching_residual=residual, matching_residual_norm=float(np.linalg.norm(residual)),
             V_d=float(pot.V), H_d=H_d, potential=kind, model_version=self._model.version,
         )
@@ -378,9 +397,10 @@ class IdaPbcController:
         b = pot_model - gyro + D @ zeta + rate - e - Kd * dz
         return b, dz, e
 
-    def _integral(self, t: float, dist: float, zeta: np.ndarray, g: np.ndarray, e: np.ndarray
-                  ) -> np.ndarray:
-        """Integral action at a pose goal: a body forward force f_I added to b, as (6,).
+    def _integral(self, t: float, dist: float, zeta: np.ndarray, g: np.ndarray, e: np.ndarray,
+                  yaw_err: float = 0.0, yaw_inertia: float = 0.0) -> np.ndarray:
+        """Integral action at a pose goal: a body forward force f_I and yaw torque tau_I
+        added to b, as (6,).
 
         f_I accumulates k_I f_e dt, f_e = -e_x the forward force the shaped potential
         demands: a constant disturbance in the driving direction (wheel dry friction, a
@@ -390,7 +410,9 @@ class IdaPbcController:
         (the robot stalled), clamped to ``integral_limit_fraction`` of the largest forward
         force of the inputs. Acting in the wrench, it reaches the wheels through g^+ like
         the rest of b, so a learned g with a left/right asymmetry does not turn it into a
-        yaw torque.
+        yaw torque. tau_I accumulates -k_psi M_wz psi_e dt [N m] under the same gates and
+        while |omega_z| <= ``integral_max_rate_radps``, clamped to the same fraction of the
+        inputs' largest yaw torque.
         """
         if dist > self.params.integral_radius_m:
             self._z, self._t_int = None, None
@@ -399,8 +421,12 @@ class IdaPbcController:
             self._z, self._t_int = np.zeros(6), t
         dt = t - self._t_int if self._t_int is not None else 0.0
         if 0.0 < dt <= 1.0 and abs(zeta[0]) <= self.params.integral_max_speed_mps:
-            reach = self.params.integral_limit_fraction * self.params.input_limit * float(np.abs(g[0]).sum())
+            frac = self.params.integral_limit_fraction * self.params.input_limit
+            reach = frac * float(np.abs(g[0]).sum())
             self._z[0] = float(np.clip(self._z[0] - self._k_int * dt * float(e[0]), -reach, reach))
+            if abs(zeta[5]) <= self.params.integral_max_rate_radps:
+                reach = frac * float(np.abs(g[5]).sum())
+                self._z[5] = float(np.clip(self._z[5] - self._k_yaw * yaw_inertia * dt * yaw_err, -reach, reach))
         self._t_int = t
         return self._z
 

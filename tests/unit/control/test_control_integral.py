@@ -32,8 +32,8 @@ def _forward_force_demand(ctrl, p, R):
 def test_integral_accumulates_the_forward_force_demand_exactly():
     p, R, z = _at_rest(0.06, 0.01, 0.05)
     k_i = 0.3
-    ctrl = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=k_i))
-    plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0))
+    ctrl = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=k_i, integral_yaw_gain_per_s2=0.0))
+    plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0, integral_yaw_gain_per_s2=0.0))
     f_e, g = _forward_force_demand(ctrl, p, R)
     assert abs(f_e) > 1e-2
     g_pinv = np.linalg.solve(g.T @ g, g.T)
@@ -42,6 +42,27 @@ def test_integral_accumulates_the_forward_force_demand_exactly():
         # b gains (f_I, 0, ..., 0) with f_I = n dt k_I f_e (the first call starts the clock)
         np.testing.assert_allclose(diff, g_pinv[:, 0] * n * DT * k_i * f_e, rtol=1e-9, atol=1e-12)
     assert diff[0] == pytest.approx(diff[1])  # a pure force: equal torque on both wheels
+
+
+def test_heading_integral_accumulates_the_yaw_error_exactly():
+    yaw = 0.05
+    p, R, z = _at_rest(0.06, 0.01, yaw)
+    k_y = 0.25
+    ctrl = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0, integral_yaw_gain_per_s2=k_y))
+    plain = IdaPbcController(NOM, IdaPbcParams(integral_gain_per_s=0.0, integral_yaw_gain_per_s2=0.0))
+    terms = NOM.terms(p, R, z)
+    g_pinv = np.linalg.solve(terms.g.T @ terms.g, terms.g.T)
+    for n in range(6):
+        diff = ctrl.compute(n * DT, p, R, z, GOAL).u - plain.compute(n * DT, p, R, z, GOAL).u
+        # b gains (0, ..., tau_I) with tau_I = -n dt k_psi M_wz psi_e
+        np.testing.assert_allclose(diff, g_pinv[:, 5] * (-n * DT * k_y * terms.M[5, 5] * yaw), rtol=1e-9, atol=1e-12)
+    assert diff[0] == pytest.approx(-diff[1])  # a pure torque: opposite wheels
+    turning = z.copy()
+    turning[5] = 0.05  # faster than the stall rate: the heading integral holds
+    held = ctrl.compute(6 * DT, p, R, turning, GOAL).u - plain.compute(6 * DT, p, R, turning, GOAL).u
+    ctrl.compute(7 * DT, p, R, turning, GOAL)
+    again = ctrl.compute(8 * DT, p, R, turning, GOAL).u - plain.compute(8 * DT, p, R, turning, GOAL).u
+    np.testing.assert_allclose(again, held, rtol=1e-9, atol=1e-12)
 
 
 def test_integral_is_clamped_reset_and_gated():
@@ -98,7 +119,8 @@ def test_integral_overcomes_wheel_dry_friction_in_mujoco():
     try:
         for k_i in (0.0, None):
             st = robot.reset(6.0, 0.0, math.radians(90.0))
-            ctrl = IdaPbcController(heavy_jackal_model(), IdaPbcParams(integral_gain_per_s=k_i))
+            off = {"integral_yaw_gain_per_s2": 0.0} if k_i == 0.0 else {}  # no integral action at all
+            ctrl = IdaPbcController(heavy_jackal_model(), IdaPbcParams(integral_gain_per_s=k_i, **off))
             for _ in range(int(30.0 / dt)):
                 st = robot.step(ctrl.compute(st.t, st.p, st.R, st.twist, GOAL).u)
             final[k_i] = (float(np.hypot(*st.p[:2])), abs(math.degrees(st.yaw)))
@@ -106,3 +128,28 @@ def test_integral_overcomes_wheel_dry_friction_in_mujoco():
         robot.close()
     assert final[0.0][0] > 0.02, final
     assert final[None][0] < 0.01 and final[None][1] < 3.0, final
+
+
+@pytest.mark.timeout(60)
+def test_heading_integral_removes_the_friction_held_yaw_in_mujoco():
+    """From the demo's hardest start (6 m, 90 deg) the exact model stalls 1.8 deg off the
+    goal heading without the heading integral, and ends within 1 deg with it."""
+    from dlfo.sim.params import SimParams
+    from dlfo.sim.robot import SimRobot
+
+    prm = SimParams()
+    prm = prm.model_copy(update={"lidar": prm.lidar.model_copy(update={"n_threads": 1})})
+    robot = SimRobot(prm, world="empty", seed=0)
+    dt = prm.physics.control_period_s
+    final = {}
+    try:
+        for k_y in (0.0, None):
+            st = robot.reset(6.0, 0.0, math.radians(90.0))
+            ctrl = IdaPbcController(heavy_jackal_model(), IdaPbcParams(integral_yaw_gain_per_s2=k_y))
+            for _ in range(int(30.0 / dt)):
+                st = robot.step(ctrl.compute(st.t, st.p, st.R, st.twist, GOAL).u)
+            final[k_y] = (float(np.hypot(*st.p[:2])), abs(math.degrees(st.yaw)))
+    finally:
+        robot.close()
+    assert final[0.0][1] > 1.5, final
+    assert final[None][1] < 1.0 and final[None][0] < 0.01, final
