@@ -263,7 +263,9 @@ def _wait_final_model(ex: Experiment, n_traj: int, n_pairs: int, timeout_s: floa
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not stop.is_set():
         info = ex.learner.info if ex.learner is not None else {}
-        if info.get("last_round_trajectories", 0) >= n_traj and info.get("last_round_pairs", 0) >= n_pairs \
+        # the round saw every trajectory and nearly every pair (some of its trajectories may
+        # have been left out by the learner's minimum-data rule)
+        if info.get("last_round_seen_trajectories", 0) >= n_traj and info.get("last_round_seen_pairs", 0) >= n_pairs \
                 and info.get("last_round_full") and ex.weights:
             time.sleep(1.0)  # a push from that round may still be in flight
             return ex.weights[-1]

@@ -253,11 +253,15 @@ class Learner:
         except ValueError as exc:
             self.bus.diagnostic("no_training_data", str(exc))
             return None
+        # what this round saw, before the minimum-data rule (drivers wait on it)
+        self.bus.info.update(last_round_seen_trajectories=int(ts.u.shape[0]),
+                             last_round_seen_pairs=int(ts.info["pairs_used"]))
         if self.lc.dump_datasets:
             out = self.ckpt / "datasets"
             out.mkdir(parents=True, exist_ok=True)
             np.savez(out / f"round_{self.rounds + 1:03d}.npz", **ts.arrays())
         keep = usable_trajectories(ts, self.lc.min_pair_fraction)
+        self.bus.info.update(last_round_left_out=int((~keep).sum()))
         need = self.lc.min_train_trajectories + self.lc.held_out
         if keep.sum() < need:
             self.bus.diagnostic("not_enough_data", f"{int(keep.sum())} of {ts.u.shape[0]} complete trajectories have "
@@ -279,10 +283,11 @@ class Learner:
         """One training round; returns True when a new model was published."""
         self._full_round_done = self._settled  # also when this round finds nothing to train on
         full = self._settled
+        self.bus.info.update(last_round_full=False, last_round_trajectories=0, last_round_pairs=0)
         ts = self.dataset()
         if ts is None:
             return False
-        self.bus.info.update(training=True, last_round_full=False, last_round_trajectories=0, last_round_pairs=0)
+        self.bus.info.update(training=True)
         req = {"config": self.cfg.model_dump(mode="json"), "arrays": ts.arrays(), "dt": ts.dt, "info": ts.info,
                "start_blob": self.start_blob, "published_blob": self.published_blob,
                "iterations": self.lc.iterations if full else self.lc.online_iterations,
