@@ -24,8 +24,10 @@ from dlfo.sections import (
     DemoSection,
     IngestSection,
     LearnerSection,
+    RecorderSection,
     RegistrationSection,
     SimSection,
+    ViewSection,
 )
 
 
@@ -50,23 +52,6 @@ class BusSection(Section):
     diagnostic_min_interval_s: float = Field(default=1.0, ge=0)
 
 
-class RecorderSection(Section):
-    """The MCAP recorder."""
-
-    output: Path = Path("out/recording.mcap")
-    #: Key expressions recorded; the default is every dlfo topic of every robot.
-    topics: list[str] = Field(default_factory=lambda: ["dlfo/**"])
-    #: Close the open chunk and flush the file at least this often [s]: the most data a
-    #: SIGKILL can lose.
-    flush_period_s: float = Field(default=1.0, gt=0, le=10)
-    chunk_size_bytes: int = Field(default=4 << 20, ge=1024)
-    compression: Literal["zstd", "lz4", "none"] = "zstd"
-    #: Also write Foxglove-native channels (foxglove.PointCloud, foxglove.PoseInFrame, ...).
-    foxglove_views: bool = True
-    #: Downsample clouds in the Foxglove view to at most this many points (0: all).
-    foxglove_max_points: int = Field(default=20000, ge=0)
-
-
 class DlfoConfig(Section):
     """Root of the configuration tree."""
 
@@ -81,6 +66,7 @@ class DlfoConfig(Section):
     learner: LearnerSection = Field(default_factory=LearnerSection)
     controller: ControllerSection = Field(default_factory=ControllerSection)
     demo: DemoSection = Field(default_factory=DemoSection)
+    view: ViewSection = Field(default_factory=ViewSection)
 
 
 class ConfigError(ValueError):

@@ -255,6 +255,16 @@ class TrajectoryEvent(Message):
     initial_state: RobotState | None = None
 
 
+class RunPhase(Message):
+    """The phase an experiment enters (``run/phase``), e.g. ``collect`` or ``evaluate``.
+
+    Recorders apply their rules for that phase (``recorder.phases``) from this message on.
+    """
+
+    phase: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")
+    detail: str = ""
+
+
 class Tick(Message):
     """A simulated-clock tick in lockstep mode (``sim/clock``)."""
 
@@ -281,6 +291,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         SimCommand,
         ControllerCommand,
         TrajectoryEvent,
+        RunPhase,
         Tick,
     )
 }

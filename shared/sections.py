@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from pathlib import Path
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -207,3 +208,90 @@ class DemoSection(_Section):
     check_stabilization_yaw_deg: float = Field(default=3.0, gt=0)
     #: Largest held-out open-loop position error [m] of the published model (true states).
     check_heldout_pos_err_m: float = Field(default=0.05, gt=0)
+
+
+#: How much of a stream to keep: ``all``, ``off``, or an integer k (every k-th message).
+Every = Literal["all", "off"] | Annotated[int, Field(ge=1)]
+
+
+class RecordRule(_Section):
+    """What the recorder keeps of one stream; a field left unset inherits (the order is
+    in :class:`dlfo.mcaplog.RecordPolicy`)."""
+
+    #: The bus payload, byte for byte (``dlfo replay``, training, ``Recording.from_mcap``).
+    payload: Every | None = None
+    #: The channels Foxglove and the MCAP libraries read (JSON mirror, foxglove.* views).
+    view: Every | None = None
+
+
+class PhaseRules(_Section):
+    """Rules that apply while an experiment is in one phase (``run/phase``)."""
+
+    #: Delivery class (``command``, ``sensor``, ``state``, ``event``, ``artifact``,
+    #: ``journal``) -> rule.
+    classes: dict[str, RecordRule] = Field(default_factory=dict)
+    #: Topic name (``lidar/points``) -> rule; wins over the topic's class.
+    topics: dict[str, RecordRule] = Field(default_factory=dict)
+
+
+#: Built-in rules under the configured ones (a configured field wins over the built-in one):
+#: one copy of each sweep per topic, the raw clouds as the payload (training registers
+#: them offline), the filtered scan as the Foxglove point cloud.
+DEFAULT_RULES: dict[str, RecordRule] = {
+    "lidar/points": RecordRule(payload="all", view="off"),
+    "lidar/scan": RecordRule(payload="off", view="all"),
+}
+#: Built-in phase rules: closed-loop evaluations keep no raw sweeps, and every fifth scan.
+DEFAULT_PHASES: dict[str, PhaseRules] = {
+    "evaluate": PhaseRules(topics={"lidar/points": RecordRule(payload="off"), "lidar/scan": RecordRule(view=5)}),
+}
+
+
+class RecorderSection(_Section):
+    """The MCAP recorder (file layout: :mod:`dlfo.mcaplog`)."""
+
+    output: Path = Path("out/recording.mcap")
+    #: Key expressions recorded; the default is every dlfo topic of every robot.
+    topics: list[str] = Field(default_factory=lambda: ["dlfo/**"])
+    #: Close the open chunk and flush the file at least this often [s]: the most data a
+    #: SIGKILL can lose.
+    flush_period_s: float = Field(default=1.0, gt=0, le=10)
+    chunk_size_bytes: int = Field(default=4 << 20, ge=1024)
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    #: Write the readable channels (JSON mirrors, foxglove.* views) at all.
+    foxglove_views: bool = True
+    #: Downsample clouds in the Foxglove view to at most this many points (0: all).
+    foxglove_max_points: int = Field(default=20000, ge=0)
+    #: Clock of log times and view stamps: ``sim`` (simulation time, the lockstep
+    #: simulator's stamps), ``wall`` (UNIX time), or ``auto``: ``sim`` when
+    #: ``sim.clock`` is ``lockstep``.
+    time_base: Literal["auto", "sim", "wall"] = "auto"
+    #: What to keep of each stream, per delivery class and per topic name, e.g.
+    #: ``--set recorder.rules.lidar/points.payload=5`` (every 5th raw sweep). Layered
+    #: over :data:`DEFAULT_RULES`; a field set nowhere keeps everything.
+    classes: dict[str, RecordRule] = Field(default_factory=dict)
+    rules: dict[str, RecordRule] = Field(default_factory=dict)
+    #: Rules per experiment phase (announced on ``run/phase``), over the rules above and
+    #: layered over :data:`DEFAULT_PHASES`, e.g. ``--set
+    #: recorder.phases.evaluate.topics.lidar/points.payload=all`` keeps raw sweeps there.
+    phases: dict[str, PhaseRules] = Field(default_factory=dict)
+
+
+class ViewSection(_Section):
+    """The live Foxglove view (``dlfo view``): a WebSocket server fed from the bus."""
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8765, ge=0, le=65535)
+    #: Send every k-th cloud of each cloud topic, with at most this many points.
+    cloud_every: int = Field(default=2, ge=1)
+    cloud_max_points: int = Field(default=8000, ge=0)
+    #: Raw sweeps (``lidar/points``) as well as the filtered scans.
+    raw_clouds: bool = False
+    #: Longest actual path kept and sent [poses], one pose per this many states.
+    path_poses: int = Field(default=600, ge=2)
+    path_every: int = Field(default=4, ge=1)
+    #: Clock of the stamps sent (as in ``recorder.time_base``); with ``sim`` the server
+    #: also broadcasts simulation time to the app.
+    time_base: Literal["auto", "sim", "wall"] = "auto"
+    #: Outgoing messages buffered per client; the oldest data is dropped beyond it.
+    backlog: int = Field(default=256, ge=16)

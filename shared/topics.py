@@ -55,6 +55,7 @@ CONTROLLER_COMMAND = Topic("controller/command", m.ControllerCommand, "event")
 SIM_CLOCK = Topic("sim/clock", m.Tick, "state")
 COLLECT_EVENTS = Topic("collect/events", m.TrajectoryEvent, "journal")
 ROBOT_APPLIED = Topic("robot/applied", m.AppliedInput, "journal")
+RUN_PHASE = Topic("run/phase", m.RunPhase, "event")
 
 
 def status_topic(service: str) -> Topic:
@@ -81,6 +82,7 @@ ALL_TOPICS: dict[str, Topic] = {
         SIM_CLOCK,
         COLLECT_EVENTS,
         ROBOT_APPLIED,
+        RUN_PHASE,
     )
 }
 
