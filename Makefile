@@ -3,6 +3,9 @@
 #   make test   set up (first time) and run the test suite
 VENV ?= .venv
 STAMP := $(VENV)/.installed
+# rclpy (the ROS 2 bridge and its tests) loads the venv's ROS 2 libraries only with these set.
+ROS2_ENV = LD_LIBRARY_PATH="$(abspath $(VENV))/lib$${LD_LIBRARY_PATH:+:$$LD_LIBRARY_PATH}" \
+	AMENT_PREFIX_PATH="$(abspath $(VENV))"
 
 .PHONY: demo test setup bench clean
 
@@ -12,13 +15,13 @@ $(STAMP): pyproject.toml setup.py deploy/setup.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/dlfo demo $(ARGS)
+	$(ROS2_ENV) $(VENV)/bin/dlfo demo $(ARGS)
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q $(ARGS)
+	$(ROS2_ENV) $(VENV)/bin/python -m pytest -q $(ARGS)
 
 bench: $(STAMP)
-	for b in bus sim registration learner controller; do $(VENV)/bin/dlfo bench $$b --json | tail -1; done
+	for b in bus sim registration learner controller ros2; do $(VENV)/bin/dlfo bench $$b --json | tail -1; done
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -25,6 +25,7 @@ SERVICES: dict[str, str] = {
     "registration": "dlfo.services.registration.main",
     "learner": "dlfo.services.learner.main",
     "controller": "dlfo.services.controller.main",
+    "ros2_bridge": "dlfo.services.ros2_bridge.main",
 }
 
 #: Benchmarks of ``dlfo bench <name>``: name -> module exposing ``run_bench(**kw) -> dict``.

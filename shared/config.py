@@ -26,6 +26,7 @@ from dlfo.sections import (
     LearnerSection,
     RecorderSection,
     RegistrationSection,
+    Ros2BridgeSection,
     SimSection,
     ViewSection,
 )
@@ -66,6 +67,7 @@ class DlfoConfig(Section):
     learner: LearnerSection = Field(default_factory=LearnerSection)
     controller: ControllerSection = Field(default_factory=ControllerSection)
     demo: DemoSection = Field(default_factory=DemoSection)
+    ros2_bridge: Ros2BridgeSection = Field(default_factory=Ros2BridgeSection)
     view: ViewSection = Field(default_factory=ViewSection)
 
 

@@ -295,3 +295,67 @@ class ViewSection(_Section):
     time_base: Literal["auto", "sim", "wall"] = "auto"
     #: Outgoing messages buffered per client; the oldest data is dropped beyond it.
     backlog: int = Field(default=256, ge=16)
+
+
+Ros2Qos = Literal["sensor_data", "reliable", "transient_local", "system_default"]
+
+
+class Ros2BridgeSection(_Section):
+    """The ROS 2 bridge (``dlfo run ros2_bridge``): a ROS 2 robot's topics on the dlfo bus.
+
+    The defaults are a Clearpath Jackal on ROS 2 Jazzy (robot namespace ``/j100_0000``).
+    Topic names without a leading ``/`` are taken under ``namespace``.
+    """
+
+    namespace: str = "/j100_0000"
+    #: ROS_DOMAIN_ID of the robot (None: the environment's, else 0).
+    domain_id: int | None = Field(default=None, ge=0, le=232)
+    node_name: str = Field(default="dlfo_bridge", pattern=r"^[A-Za-z][A-Za-z0-9_]*$")
+    # -- in from ROS 2
+    cloud_topic: str = "sensors/lidar3d_0/points"
+    joint_states_topic: str = "platform/joint_states"
+    #: nav_msgs/Odometry published on ``state/odom`` (the controller takes it with
+    #: ``controller.state_source=estimator`` and ``controller.estimator_topic=state/odom``).
+    odom_topic: str = "platform/odom/filtered"
+    estop_topic: str = "platform/emergency_stop"
+    #: Wheel joints averaged into the left and right wheel speed, matched by name.
+    left_joints: list[str] = Field(default_factory=lambda: ["front_left_wheel_joint", "rear_left_wheel_joint"])
+    right_joints: list[str] = Field(default_factory=lambda: ["front_right_wheel_joint", "rear_right_wheel_joint"])
+    #: Take the LiDAR extrinsic from /tf_static (``base_frame`` -> the cloud's frame) when it
+    #: is published and tf2_msgs is installed; otherwise ``lidar_ingest.extrinsic_xyz/rpy``.
+    use_tf_static: bool = True
+    base_frame: str = "base_link"
+    # -- out to ROS 2
+    cmd_vel_topic: str = "cmd_vel"
+    #: ``TwistStamped`` (Jazzy) or ``Twist`` (Humble and older).
+    cmd_vel_type: Literal["TwistStamped", "Twist"] = "TwistStamped"
+    cmd_vel_frame_id: str = "base_link"
+    # -- QoS of each stream and the history depth of all
+    cloud_qos: Ros2Qos = "sensor_data"
+    joint_states_qos: Ros2Qos = "sensor_data"
+    odom_qos: Ros2Qos = "sensor_data"
+    estop_qos: Ros2Qos = "sensor_data"
+    cmd_vel_qos: Ros2Qos = "reliable"
+    qos_depth: int = Field(default=10, ge=1)
+    # -- the robot's geometry and the twist limits
+    wheel_radius_m: float = Field(default=0.098, gt=0)
+    track_m: float = Field(default=0.31, gt=0)
+    max_linear_mps: float = Field(default=2.0, gt=0)
+    max_angular_radps: float = Field(default=4.0, gt=0)
+    max_linear_accel_mps2: float = Field(default=20.0, gt=0)
+    max_angular_accel_radps2: float = Field(default=25.0, gt=0)
+    max_wheel_speed_radps: float = Field(default=20.0, gt=0)
+    #: Refuse (do not saturate) wheel-speed increments beyond this [rad/s].
+    refuse_delta_omega_radps: float = Field(default=60.0, gt=0)
+    #: Control period the rate limits assume when command stamps do not give one [s].
+    control_period_s: float = Field(default=0.05, gt=0)
+    #: No dlfo command for this long -> one zero twist and a diagnostic [s] (wall clock).
+    watchdog_s: float = Field(default=0.25, gt=0)
+    #: Publish clouds lossless on the bus (data collection with a lockstep stand-in).
+    lossless: bool = False
+    # -- simulation only (the stand-in Jackal; empty on a real robot)
+    #: Ground-truth nav_msgs/Odometry: published on ``state/truth`` and as the true state
+    #: after each interval in ``robot/applied``.
+    truth_topic: str = ""
+    #: std_msgs/String topic that ``sim/command`` is forwarded to (JSON).
+    sim_command_topic: str = ""
