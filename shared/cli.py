@@ -25,6 +25,7 @@ SERVICES: dict[str, str] = {
     "registration": "dlfo.services.registration.main",
     "learner": "dlfo.services.learner.main",
     "controller": "dlfo.services.controller.main",
+    "view": "dlfo.services.view.main",
     "ros2_bridge": "dlfo.services.ros2_bridge.main",
 }
 
@@ -37,6 +38,7 @@ BENCHES: dict[str, str] = {
     "controller": "dlfo.bench_system:run_controller_bench",
     "e2e": "dlfo.bench_system:run_e2e_bench",
     "demo": "dlfo.bench_demo",
+    "record": "dlfo.bench_record",
 }
 
 
@@ -108,6 +110,18 @@ def cmd_record(args: argparse.Namespace) -> int:
     from dlfo.services.recorder.main import main as recorder_main
 
     return recorder_main(cfg, duration_s=args.duration)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    overrides = list(args.overrides)
+    if args.host is not None:
+        overrides.append(f"view.host={args.host}")
+    if args.port is not None:
+        overrides.append(f"view.port={args.port}")
+    cfg = load_config(args.config, overrides)
+    from dlfo.services.view.main import main as view_main
+
+    return view_main(cfg)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -216,6 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=cmd_record)
 
+    p = sub.add_parser("view", help="stream the running system to Foxglove (WebSocket, port 8765)")
+    p.add_argument("--host", default=None, help="interface to listen on (default view.host, 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="port (default view.port, 8765; 0: any free port)")
+    _common(p)
+    p.set_defaults(func=cmd_view)
+
     p = sub.add_parser("replay", help="republish a recording with its original timing")
     p.add_argument("file")
     p.add_argument("--speed", type=float, default=1.0)
@@ -259,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paper", action="store_true", help="the paper's data sizes and iterations")
     p.add_argument("--scenario", default="default")
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--record-clouds", action="store_true",
+                   help="keep raw LiDAR sweeps and every scan in run.mcap during the evaluation too")
     _common(p)
     p.set_defaults(func=cmd_demo)
 

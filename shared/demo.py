@@ -13,7 +13,15 @@
    simulator knows it) the true-parameter model;
 5. ``report``: ``out/<run>/report.json`` (every metric, the config, versions, seeds, the
    identifiable quantities M^-1 g and M^-1 D of the learned, nominal and true model, the
-   checks), ``report.md`` with plots, and ``run.mcap`` (every topic, Foxglove views).
+   checks), ``report.md`` with plots, and ``run.mcap`` (see below).
+
+The recording: the demo announces each phase on ``run/phase`` (``collect``, ``learn``,
+``evaluate``, ``report``; the payload-change scenario collects and evaluates again) and
+the recorder keeps what its rules for the phase say (``recorder.phases``): by default
+everything while collecting and, during
+the evaluation on an open floor, no raw sweeps and every fifth filtered scan
+(``--record-clouds`` keeps them all). Everything the demo publishes (references,
+experiment commands, phases) is stamped in simulation time, the clock of the whole run.
 
 The checks (limits in the ``demo`` section, see :func:`evaluate_checks`): the learned
 model's tracking RMSE at most ``check_learned_over_nominal_max`` of the nominal's on both
@@ -77,6 +85,9 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
     # which is not a loss of state.
     tree["learner"]["threads"] = 1
     tree["collect"]["state_timeout_s"] = max(tree["collect"]["state_timeout_s"], 10.0)
+    if getattr(args, "record_clouds", False):
+        evaluate = tree["recorder"]["phases"].setdefault("evaluate", {"classes": {}, "topics": {}})
+        evaluate["topics"].update({"lidar/points": {"payload": "all"}, "lidar/scan": {"view": "all"}})
     if getattr(args, "scenario", "default") == "payload-change":
         # The sliding window forgets the robot as it was once the new data fill it.
         tree["learner"]["max_trajectories"] = tree["collect"]["trajectories"]
@@ -111,20 +122,35 @@ class Experiment:
     def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
         self.bus, self.cfg = bus, cfg
         self.states: queue.Queue[m.RobotState] = queue.Queue()
+        self.sim_ns = 0  # newest simulation stamp seen: the clock of everything the demo sends
         self.weights: list[m.ModelWeights] = []
         self.ctl_status: list[m.ControllerStatus] = []
         self.pairs = 0
         self.episode_versions: list[str] = []
         self.learner: m.ServiceStatus | None = None
         bus.subscribe(topics.status_topic("learner"), self._on_learner)
-        bus.subscribe(topics.STATE_TRUTH, self.states.put)
+        bus.subscribe(topics.STATE_TRUTH, self._on_state)
         bus.subscribe(topics.MODEL_WEIGHTS, self.weights.append)
         bus.subscribe(topics.CONTROLLER_STATUS, self._on_status)
         bus.subscribe(topics.REGISTRATION_PAIRS, self._on_pair)
         self.sim = bus.publisher(topics.SIM_COMMAND)
         self.ref = bus.publisher(topics.REFERENCE)
         self.ctl = bus.publisher(topics.CONTROLLER_COMMAND)
+        self.phase_pub = bus.publisher(topics.RUN_PHASE)
         self.last_pair_t = 0.0
+
+    def _on_state(self, s: m.RobotState) -> None:
+        self.sim_ns = max(self.sim_ns, s.stamp_ns)
+        self.states.put(s)
+
+    def stamped(self, msg: Any) -> Any:
+        """``msg`` stamped on the simulator's clock (the run's one time base)."""
+        msg.stamp_ns = self.sim_ns
+        return msg
+
+    def phase(self, name: str, detail: str = "") -> None:
+        """Announce an experiment phase (the recorder applies its rules for it)."""
+        self.phase_pub.put(self.stamped(m.RunPhase(phase=name, detail=detail)))
 
     def _on_status(self, s: m.ControllerStatus) -> None:
         if len(self.ctl_status) > 5000:
@@ -146,24 +172,25 @@ class Experiment:
     def episode(self, start: tuple[float, float, float], reference: m.ReferenceTrajectory, steps: int,
                 model: str) -> tuple[list[m.RobotState], str]:
         """Place the robot, select the model, run the controller for ``steps`` states."""
-        self.ctl.put(m.ControllerCommand(action="deactivate"))
-        self.ctl.put(m.ControllerCommand(action="select_model", model=model))
-        self.sim.put(m.SimCommand(action="pause"))
-        self.sim.put(m.SimCommand(action="reset", pose=start))
-        self.ref.put(reference)
+        st = self.stamped
+        self.ctl.put(st(m.ControllerCommand(action="deactivate")))
+        self.ctl.put(st(m.ControllerCommand(action="select_model", model=model)))
+        self.sim.put(st(m.SimCommand(action="pause")))
+        self.sim.put(st(m.SimCommand(action="reset", pose=start)))
+        self.ref.put(st(reference.model_copy()))
         time.sleep(0.4)
-        self.ctl.put(m.ControllerCommand(action="activate"))
+        self.ctl.put(st(m.ControllerCommand(action="activate")))
         time.sleep(0.3)
         self.drain()
         self.episode_versions = []
-        self.sim.put(m.SimCommand(action="resume"))
+        self.sim.put(st(m.SimCommand(action="resume")))
         out = []
         while len(out) < steps:
             try:
                 out.append(self.states.get(timeout=20))
             except queue.Empty:
                 raise DemoError("the closed loop stopped (no state for 20 s)") from None
-        self.ctl.put(m.ControllerCommand(action="deactivate"))
+        self.ctl.put(self.stamped(m.ControllerCommand(action="deactivate")))
         versions = list(self.episode_versions)
         return out, (max(set(versions), key=versions.count) if versions else "")
 
@@ -303,6 +330,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             except TimeoutError as exc:
                 raise DemoError(str(exc)) from None
             report["wall_s"]["launch"] = time.monotonic() - t0
+            ex.phase("collect")
             say(f"phase 1/5 launch: {', '.join(SERVICES)} ready (logs: {run_dir / 'services.log'})")
 
             t0 = time.monotonic()
@@ -324,6 +352,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             t0 = time.monotonic()
             while ex.last_pair_t and time.monotonic() - ex.last_pair_t < 2.0 and not stop.is_set():
                 time.sleep(0.2)
+            ex.phase("learn")
             say(f"phase 3/5 learn: registration done ({ex.pairs} pairs); waiting for the final model")
             expected_pairs = int(0.9 * steps)
             final = _wait_final_model(ex, len(plans), expected_pairs, cfg.demo.learn_timeout_s, stop)
@@ -351,7 +380,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             t0 = time.monotonic()
             # Evaluate on an open floor: the references cross where the collection world
             # has obstacles, and the controller uses the true state, not the LiDAR.
-            ex.sim.put(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world))
+            ex.phase("evaluate", cfg.demo.evaluation_world)
+            ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
             time.sleep(0.5)
             choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
             models = {k: choices[k] for k in cfg.demo.models}
@@ -359,6 +389,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             report["wall_s"]["evaluate"] = time.monotonic() - t0
             if args.scenario == "payload-change":
                 report["adaptation"] = payload_change(ex, cfg, bus, stop, say)
+            ex.phase("report")
     except DemoError as exc:
         say(f"stopped: {exc}")
         report["error"] = str(exc)
@@ -372,6 +403,12 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     if stop.is_set() and not report.get("error"):
         report["error"] = "interrupted"
     try:
+        from dlfo.bench_record import recording_figures
+
+        report["recording"] = recording_figures(run_dir / "run.mcap", cfg.sim.physics.control_period_s)
+    except Exception as exc:  # noqa: BLE001 - a missing or damaged file is reported, not fatal
+        report["recording"] = {"error": f"{type(exc).__name__}: {exc}"}
+    try:
         report["identifiable"] = identifiable(cfg, run_dir / "model.safetensors")
     except Exception as exc:  # noqa: BLE001 - the other numbers still count
         log.exception("identifiable quantities failed")
@@ -382,7 +419,9 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
 
     write_report(run_dir, report)
     print_table(report)
-    say(f"done: {run_dir}/report.md, report.json, run.mcap")
+    rec = report["recording"]
+    size = f" ({rec['mcap_mb']:.0f} MB, {rec['driving_min']:.1f} min of driving)" if "mcap_mb" in rec else ""
+    say(f"done: {run_dir}/report.md, report.json, run.mcap{size}")
     if not report["passed"]:
         say("FAILED checks: " + ", ".join(report["failed_checks"]))
     return 0 if report["passed"] else 1
@@ -397,13 +436,14 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     out: dict[str, Any] = {}
     states, v = ex.episode(start, msg, steps, "latest")
     out["before"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
-    ex.sim.put(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12)))
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12))))
     time.sleep(0.5)
     states, v = ex.episode(start, msg, steps, "latest")
     out["after_change"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
     say("adaptation: payload added; re-collecting and waiting for a new model")
     n_before = len(ex.weights)
-    ex.sim.put(m.SimCommand(action="set_world", world=cfg.sim.world))  # LiDAR needs structure
+    ex.phase("collect", "adaptation")  # new training data: recorded whole
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.sim.world)))  # LiDAR needs structure
     time.sleep(0.5)
     collector = Collector(bus, cfg)
     plans = make_plans(cfg.model_copy(update={"seed": cfg.seed + 1000}))
@@ -416,7 +456,8 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     while len(ex.weights) == n_before and time.monotonic() < deadline and not stop.is_set():
         time.sleep(0.5)
     out["pushes_after_change"] = [w.version for w in ex.weights[n_before:]]
-    ex.sim.put(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world))
+    ex.phase("evaluate", "adaptation")
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
     time.sleep(0.5)
     states, v = ex.episode(start, msg, steps, "latest")
     out["new_model"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}

@@ -80,11 +80,13 @@ def test_record_replay_record_is_identical(tmp_path, bus_cfg, bus_sets):
     original = [p for p in _payloads(first, f"dlfo/{robot}/") if "/status/" not in p[0]]
     assert len(original) == 90
 
-    # The file opens in a seeking reader and carries the Foxglove views.
+    # The file opens in a seeking reader and carries the readable views; each raw sweep
+    # is stored once (as its payload: no foxglove.PointCloud copy of lidar/points).
     with open(first, "rb") as f:
         summary = make_reader(f).get_summary()
     schemas = {s.name for s in summary.schemas.values()}
-    assert {"foxglove.PointCloud", "foxglove.PoseInFrame", "foxglove.FrameTransform", "dlfo.PointCloud"} <= schemas
+    assert {"foxglove.PoseInFrame", "foxglove.FrameTransform", "dlfo.PointCloud", "dlfo.view.WheelCommand"} <= schemas
+    assert "foxglove.PointCloud" not in schemas
 
     rec2 = _record(second, bus_sets)
     try:

@@ -1,0 +1,1 @@
+"""The live Foxglove view service (``dlfo view``)."""

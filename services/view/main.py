@@ -1,0 +1,20 @@
+"""Stream the running system to Foxglove over WebSocket.
+
+Run it::
+
+    dlfo view                                  # ws://127.0.0.1:8765
+    dlfo run view --set view.host=0.0.0.0      # the same as a service, on every interface
+
+See :mod:`dlfo.liveview.server` for what it sends and ``deploy/foxglove/dlfo-layout.json``
+for a layout that shows it.
+"""
+
+from __future__ import annotations
+
+from dlfo.config import DlfoConfig
+from dlfo.liveview.server import run_view
+from dlfo.runtime import run_service
+
+
+def main(cfg: DlfoConfig) -> int:
+    return run_service("view", cfg, run_view)
