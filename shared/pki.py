@@ -48,6 +48,7 @@ DEFAULT_SERVICES: tuple[str, ...] = (
     "lidar_ingest",
     "registration",
     "recorder",
+    "view",
     "tools",
 )
 DEFAULT_OUT_DIR = Path("deploy/security/pki")

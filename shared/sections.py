@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dlfo.control.guard import GuardParams
 from dlfo.control.ida_pbc import IdaPbcParams
 from dlfo.registration.correspondences import CorrespondenceParams
 from dlfo.registration.register import RegistrationParams
@@ -187,6 +188,9 @@ class ControllerSection(_Section):
     autostart: bool = True
     law: IdaPbcParams = Field(default_factory=lambda: IdaPbcParams(input_limit=10.0))
     reference: ReferenceSection = Field(default_factory=ReferenceSection)
+    #: When a pushed model may take over and when a driving one is reverted
+    #: (``dlfo.control.guard.GuardParams``; see the controller's module docstring).
+    guard: GuardParams = Field(default_factory=GuardParams)
 
 
 class DemoSection(_Section):

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Create the development CA and one certificate per dlfo identity (router-robot,
 # router-workstation, learner, controller, teleop, sim_robot, lidar_ingest, registration,
-# recorder, tools) in deploy/security/pki/, plus a Zenoh client config per identity in
+# recorder, view, tools) in deploy/security/pki/, plus a Zenoh client config per identity in
 # deploy/security/pki/zenoh/<name>.json5.
 #
 #   deploy/security/make-dev-pki.sh --host robot.local --host 192.168.1.20

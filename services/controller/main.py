@@ -1,4 +1,4 @@
-"""The IDA-PBC tracking controller on the current Hamiltonian model, with live hot-swap.
+"""The IDA-PBC tracking controller on the current Hamiltonian model, with guarded hot-swap.
 
 Run it::
 
@@ -6,6 +6,7 @@ Run it::
     dlfo run controller --set controller.model=nominal    # pin the nominal model
     dlfo run controller --set controller.model=out/train/model.safetensors
     dlfo run controller --set controller.reference.kind=circle
+    dlfo run controller --set controller.guard.enabled=false   # take every verified push
 
 Reads the robot state (``state/truth``, ``state/lidar_odom`` or an estimator topic),
 follows the reference (configured, or the latest ``reference/trajectory``), publishes
@@ -13,10 +14,51 @@ follows the reference (configured, or the latest ``reference/trajectory``), publ
 
 Model hot-swap: a ``model/weights`` push is checked (sha256, architecture fingerprint,
 finite weights, stability on probe states, finite terms at the current state) in the
-subscriber thread, and the new model replaces the old one between two ticks by a single
-reference swap: no tick waits for it. An older or invalid model is refused with a
-diagnostic and the current one kept. A restarted controller receives the newest weights
-from the learner's cache (late joiner).
+subscriber thread. An older or invalid model is refused with a diagnostic and the current
+one kept. A restarted controller receives the newest weights from the learner's cache
+(late joiner). A model that is taken replaces the old one between two ticks by a single
+reference swap: no tick waits for it.
+
+Guard (``controller.guard``, :mod:`dlfo.control.guard`). The controller keeps the last
+``window_s`` (3 s) of its own driving as (state, command sent) pairs, from its state
+subscription and its own commands (stops are not kept, so the window still holds the
+motion before a long stop). A model is scored on it by short open-loop rollouts
+(``horizon_s`` 0.5 s, one from every ``stride``-th sample) of the no-slip planar dynamics
+its terms M, D, g, dV define (``dynamics=full``: its own 6-DOF equations), from recorded
+states under recorded commands: the RMS of |xy error| + ``yaw_weight_m`` |yaw error| [m]
+against the recorded states. The same predictor serves the nominal, the oracle and
+learned models.
+
+- Takeover: while the controller drives, a verified push (the candidate) takes over only
+  if its error <= (1 + ``tolerance``) x the error of the model in use + ``floor_m``
+  (0.2, 1 cm), on the same rollouts; otherwise it is refused (diagnostic
+  ``model_refused`` with both errors, status ``model_refused``). With fewer than
+  ``min_rollouts`` rollouts or ``min_moving_samples`` samples in motion the candidate
+  waits (status ``model_candidate``) and is judged again every ``check_every_ticks``
+  ticks as data arrives; a newer push replaces it. While the controller is inactive
+  nothing is driven by the model and there may be no data of this controller's own to
+  judge it on, so a verified push is taken at once (``accept_when_inactive``); it is
+  judged on the window as soon as the controller is activated, before its first command,
+  and, if the window is still too short then, on one-interval predictions at every tick
+  from the second interval on (bounds scaled by (1 / H)^2) until it is judged on a full
+  window.
+- Revert: a pushed model that drives is checked every ``check_every_ticks`` ticks (10,
+  about 1 ms each, after the command is sent: the command path does not wait for it). It
+  is reverted when its error exceeds ``max_prediction_error_m`` (5 cm) while the model it
+  falls back to predicts the same window better (by the takeover rule), or at once when
+  the position error has grown more than ``max_tracking_error_m`` (0.2 m) above its
+  smallest value since the model took over (or since the last activation, reference
+  change or jump of the robot's pose). The fallback is the model that drove before it
+  (the nominal one if none is left); the diagnostic ``model_reverted`` names both versions
+  and the reason; status ``reverted_from``; the ControllerStatus ``model_version`` shows
+  the fallback from the next tick on.
+- A refused or reverted version is never taken again (also not by ``select_model
+  latest``); versions only grow, so a re-push of it is refused as not newer.
+
+The pinned models (``nominal``, ``oracle``, a file) are not reverted: they are what the
+guard falls back to. Status ``info`` keys: ``model_version``, ``model_candidate`` (a push
+waiting for data), ``model_accepted``, ``model_refused``, ``reverted_from`` and
+``guard_error_m`` (the driving model's last live prediction error).
 
 Safety: a state older than ``controller.max_state_age_s`` gives a zero command; a
 non-finite command is never sent (zero instead, plus a diagnostic).
@@ -36,6 +78,7 @@ from dlfo import messages as m
 from dlfo import topics
 from dlfo.bus import Bus
 from dlfo.config import DlfoConfig
+from dlfo.control.guard import ModelGuard, TrackingMonitor, Verdict
 from dlfo.control.ida_pbc import IdaPbcController
 from dlfo.control.models import nominal_jackal_model
 from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal, Reference, WaypointTrajectory
@@ -45,6 +88,9 @@ from dlfo.runtime import run_periodic, run_service
 from dlfo.topics import Topic
 
 log = logging.getLogger("dlfo.controller")
+
+#: Models that drove before the current one, kept as fallbacks.
+FALLBACK_DEPTH = 8
 
 
 class ModelRejected(ValueError):
@@ -131,7 +177,7 @@ class ControllerService:
         self.bus, self.cfg, self.cc = bus, cfg, cfg.controller
         self.dt = 1.0 / self.cc.rate_hz
         self.active = self.cc.autostart
-        self.latest: LoadedModel | None = None  # newest verified push, kept while pinned
+        self.latest: LoadedModel | None = None  # newest verified push not refused, kept while pinned
         self.follow_pushes = self.cc.model == "latest"
         self.current = LoadedModel(self._initial_model(self.cc.model), -1)
         self.law = IdaPbcController(self.current.model, self.cc.law)
@@ -142,6 +188,20 @@ class ControllerService:
         self._lock = threading.Lock()
         self._state: tuple[m.RobotState, float] | None = None
         self.mode = cfg.sim.input.mode
+        # -- the guard (see the module docstring)
+        self.gp = self.cc.guard
+        self.guard = ModelGuard(self.gp, self.dt)
+        self.tracking = TrackingMonitor(self.gp.max_tracking_error_m)
+        self.candidate: LoadedModel | None = None  # a verified push waiting for the guard
+        self._candidate_seen = -1  # window intervals when the candidate was last judged
+        self.fallbacks: list[LoadedModel] = []  # models that drove before the current one
+        self.refused: set[int] = set()  # versions refused or reverted by the guard: never again
+        self.proven: set[int] = set()  # versions the guard has judged on a full window
+        self._nominal = LoadedModel(nominal_jackal_model(), -1)  # the last fallback
+        self._check_now = False
+        self._guard_ticks = 0
+        self._jumps_seen = 0
+        self._checked_at = -1  # window intervals at the last check
         self.pub_cmd = bus.publisher(topics.CMD_WHEELS)
         self.pub_status = bus.publisher(topics.CONTROLLER_STATUS)
         self.ticks = 0
@@ -153,7 +213,8 @@ class ControllerService:
             import dlfo.model.checkpoint  # noqa: F401 - import torch now, not on the first push
         bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
         bus.subscribe(topics.CONTROLLER_COMMAND, self._on_command)
-        bus.info.update(model_version=self.version)
+        bus.info.update(model_version=self.version, model_candidate="", model_accepted="", model_refused="",
+                        reverted_from="")
 
     @property
     def version(self) -> str:
@@ -174,10 +235,17 @@ class ControllerService:
     # -- inputs (subscriber threads) ------------------------------------------------------
     def _on_command(self, cmd: m.ControllerCommand) -> None:
         if cmd.action in ("activate", "deactivate"):
+            if cmd.action == "activate" and not self.active:
+                # judge what is about to drive on the driving so far, before it commands
+                self._guard_pass(force=True)
             self.active = cmd.action == "activate"
             with self._lock:
                 self.law.reset()
                 self.ref_t0_ns = None
+                self.tracking.reset()
+            if not self.active:
+                self.guard.window.note_silence()
+                self._judge_candidate()  # inactive: a waiting candidate is taken now
             if self.active and self.cc.trigger == "state":
                 # A lockstep simulator waits for a command before its next state: answer
                 # at once (a stale state gives a zero command, which starts the loop).
@@ -198,7 +266,8 @@ class ControllerService:
 
     def _on_weights(self, msg: m.ModelWeights) -> None:
         with self._lock:
-            newest = max(self.latest.version if self.latest else -1, self._pending.version if self._pending else -1)
+            newest = max([-1, *self.refused] + [x.version for x in (self.latest, self._pending, self.candidate)
+                                                if x is not None])
         if msg.version <= newest:
             self.bus.diagnostic("model_not_newer", f"weights v{msg.version} are not newer than v{newest}",
                                 key=topics.MODEL_WEIGHTS.name)
@@ -211,10 +280,16 @@ class ControllerService:
             return
         loaded = LoadedModel(model, msg.version)
         with self._lock:
-            self.latest = loaded
-            if self.follow_pushes:
-                self._pending = loaded
-        log.info("model v%d verified%s", msg.version, "; swapping at the next tick" if self.follow_pushes else "")
+            if not self.follow_pushes:
+                self.latest = loaded
+                log.info("model v%d verified (kept: the controller is pinned to %s)", msg.version, self.version)
+                return
+            if self.candidate is not None:
+                log.info("candidate v%d replaced by the newer v%d", self.candidate.version, msg.version)
+            self.candidate = loaded
+            self._candidate_seen = -1
+        log.info("model v%d verified", msg.version)
+        self._judge_candidate()
 
     def _on_reference(self, msg: m.ReferenceTrajectory) -> None:
         try:
@@ -226,17 +301,135 @@ class ControllerService:
             self.reference, self.reference_kind = ref, msg.kind
             self.ref_t0_ns = msg.start_time_ns or None
             self.law.reset()
+            self.tracking.reset()
 
     def _on_state(self, msg: m.RobotState) -> None:
         with self._lock:
             self._state = (msg, time.monotonic())
+        self.guard.window.add_state(msg.stamp_ns / 1e9, msg.position, quat_to_matrix(msg.orientation),
+                                    np.concatenate([msg.linear_velocity, msg.angular_velocity]))
         if self.cc.trigger == "state":
             self.tick()
+
+    # -- the guard ------------------------------------------------------------------------
+    def _judge_candidate(self) -> None:
+        """Take, refuse or keep waiting with the candidate (any thread)."""
+        with self._lock:
+            cand, current = self.candidate, self.current
+            if cand is None:
+                return
+            self._candidate_seen = self.guard.window.intervals
+        if not self.gp.enabled:
+            verdict = Verdict("accept", None, None, 0, 0, "guard off")
+        elif not self.active and self.gp.accept_when_inactive:
+            verdict = Verdict("accept", None, None, 0, 0, "taken while the controller is inactive")
+        else:
+            try:
+                verdict = self.guard.compare(cand.model, current.model)
+            except Exception as exc:  # noqa: BLE001 - a model that cannot predict is not taken
+                verdict = Verdict("refuse", None, None, 0, 0, f"prediction failed: {exc!r}")
+        with self._lock:
+            if self.candidate is not cand or (verdict.decision != "accept" and self.current is not current):
+                return  # superseded, or the model it was compared with is gone: judge again
+            if verdict.decision == "wait":
+                self.bus.info.update(model_candidate=f"v{cand.version}")
+                return
+            self.candidate = None
+            self.bus.info.update(model_candidate="")
+            if verdict.decision == "accept":
+                self.latest = cand
+                self._pending = cand
+                if verdict.error_m is not None:
+                    self.proven.add(cand.version)
+            else:
+                self.refused.add(cand.version)
+        if verdict.decision == "accept":
+            self.bus.info.update(model_accepted=f"v{cand.version}")
+            log.info("model v%d taken at the next tick: %s", cand.version, verdict.detail)
+        else:
+            self.bus.info.update(model_refused=f"v{cand.version}")
+            self.bus.diagnostic("model_refused", f"weights v{cand.version} not taken, {current.model.version} "
+                                f"kept: {verdict.detail}", key=f"{topics.MODEL_WEIGHTS.name}/v{cand.version}",
+                                level="error")
+
+    def _fallback(self, bad: LoadedModel) -> LoadedModel:
+        """What replaces ``bad``: the model in use if ``bad`` has not taken over yet, else
+        the newest earlier model not refused, else the nominal one (call under the lock)."""
+        earlier = list(reversed(self.fallbacks))
+        if self._pending is bad:
+            earlier.insert(0, self.current)
+        for prev in earlier:
+            if prev is not bad and prev.version not in self.refused:
+                return prev
+        return self._nominal
+
+    def _revert(self, bad: LoadedModel, reason: str) -> None:
+        """Stop using ``bad`` (driving, or taken to drive from the next tick) for good."""
+        with self._lock:
+            if bad.version < 0 or bad.version in self.refused:
+                return
+            fallback = self._fallback(bad)
+            if self._pending is bad:
+                self._pending = None if fallback is self.current else fallback
+            elif self.current is bad:
+                self._pending = fallback
+            else:
+                return
+            self.refused.add(bad.version)
+            self.fallbacks = [f for f in self.fallbacks if f is not fallback]
+            if self.latest is bad:
+                self.latest = fallback if fallback.version >= 0 else None
+        self.bus.info.update(reverted_from=bad.model.version, model_refused=bad.model.version)
+        self.bus.diagnostic("model_reverted", f"model {bad.model.version} reverted to {fallback.model.version}: "
+                            f"{reason}", key=f"{topics.MODEL_WEIGHTS.name}/v{bad.version}", level="error")
+
+    def _guard_pass(self, force: bool = False) -> None:
+        """Every ``check_every_ticks`` ticks (every tick for a pushed model not judged yet;
+        ``force``: now, active or not): judge the candidate on new data, or check the pushed
+        model that drives (or is about to)."""
+        self._guard_ticks += 1
+        if not self.gp.enabled:
+            return
+        with self._lock:
+            waiting = self.candidate is not None and self._candidate_seen != self.guard.window.intervals
+            driving = self._pending if self._pending is not None else self.current
+            unjudged = driving.version >= 0 and driving.version not in self.proven
+        if not (force or self._check_now or unjudged or self._guard_ticks >= self.gp.check_every_ticks):
+            return
+        seen = self.guard.window.intervals
+        if not (force or self._check_now) and seen == self._checked_at:
+            return  # nothing new to judge on (the robot stands still)
+        self._guard_ticks, self._check_now, self._checked_at = 0, False, seen
+        if waiting:
+            self._judge_candidate()
+            return
+        if driving.version < 0 or driving.version in self.refused or not (self.active or force):
+            return
+        with self._lock:
+            fallback = self._fallback(driving)
+        try:
+            verdict = self.guard.check(driving.model, fallback.model)
+            if verdict.decision == "wait" and unjudged:
+                verdict = self.guard.check(driving.model, fallback.model, early=True)
+            elif verdict.decision == "keep":
+                self.proven.add(driving.version)
+        except Exception as exc:  # noqa: BLE001 - a model that cannot predict does not drive
+            verdict = Verdict("revert", None, None, 0, 0, f"prediction failed: {exc!r}")
+        if verdict.error_m is not None:
+            self.bus.info.update(guard_error_m=round(verdict.error_m, 5))
+        if verdict.decision == "revert":
+            self._revert(driving, verdict.detail)
 
     # -- the control step ------------------------------------------------------------------
     def _swap_if_pending(self) -> None:
         with self._lock:
             pending, self._pending = self._pending, None
+            if pending is not None and pending is not self.current:
+                if self.current.version not in self.refused:
+                    kept = [f for f in self.fallbacks if f is not self.current and f is not pending]
+                    self.fallbacks = (kept + [self.current])[-FALLBACK_DEPTH:]
+                self.tracking.reset()
+                self._check_now = True
         if pending is not None:
             self.law.set_model(pending.model)
             self.current = pending
@@ -245,6 +438,7 @@ class ControllerService:
 
     def _zero(self, reason: str) -> None:
         self.pub_cmd.put(m.WheelCommand(mode=self.mode, left=0.0, right=0.0, model_version=self.version))
+        self.guard.window.note_command(np.zeros(2))
         self.bus.count(reason)
 
     def tick(self) -> None:
@@ -276,12 +470,23 @@ class ControllerService:
         stamp = state.stamp_ns
         self.pub_cmd.put(m.WheelCommand(stamp_ns=stamp, mode=self.mode, left=float(u[0]), right=float(u[1]),
                                         model_version=self.version))
+        self.guard.window.note_command(u)
         self.ticks += 1
         self.pub_status.put(m.ControllerStatus(
             stamp_ns=stamp, model_version=self.version, reference_kind=self.reference_kind,
             position_error_m=res.position_error_m, yaw_error_rad=res.yaw_error_rad, saturated=res.saturated,
             matching_residual=res.matching_residual_norm, compute_ms=(time.perf_counter() - t_start) * 1e3,
         ))
+        # the guard, after the command is out
+        if self.guard.window.jumps != self._jumps_seen:  # the robot was moved: a new start
+            self._jumps_seen = self.guard.window.jumps
+            self.tracking.reset()
+        current = self.current
+        if self.gp.enabled and current.version >= 0 and self.tracking.exceeded(res.position_error_m):
+            self._revert(current, f"position error {res.position_error_m:.3f} m grew more than "
+                         f"{self.gp.max_tracking_error_m:.3f} m above its best {self.tracking.best:.3f} m "
+                         f"since it took over")
+        self._guard_pass()
 
     def run(self, stop: threading.Event) -> None:
         self.bus.set_ready()
