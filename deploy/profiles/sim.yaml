@@ -1,4 +1,6 @@
-# Everything on one machine, in simulation: `dlfo launch deploy/profiles/sim.yaml`
+# Everything on one machine, in simulation: `dlfo launch deploy/profiles/sim.yaml`.
+# Live view: in Foxglove, open the WebSocket connection ws://127.0.0.1:8765 and import
+# deploy/foxglove/dlfo-layout.json (see README, "Live view in Foxglove").
 router:
   config: deploy/zenoh/local.json5
 set:
@@ -10,3 +12,8 @@ services:
   - name: sim_robot
     service: sim_robot
     restart: on-failure
+  - name: view
+    service: view
+    restart: on-failure
+    # no lidar_ingest in this profile: show the raw sweeps (decimated) instead of scans
+    set: [view.raw_clouds=true]
