@@ -258,10 +258,12 @@ class Ros2Bridge:
             time.sleep(0.05)  # let it leave before the node goes
 
     def close(self) -> None:
+        """Stop the executor and wait for its thread before the node and context go (an
+        rclpy thread still spinning when the interpreter exits aborts the process)."""
         try:
-            self.executor.shutdown(timeout_sec=1.0)
+            self.executor.shutdown(timeout_sec=2.0)
+            self.spin_thread.join(2.0)
             self.node.destroy_node()
         finally:
             if self.context.ok():
                 self.context.try_shutdown()
-        self.spin_thread.join(2.0)

@@ -285,8 +285,11 @@ class StandinJackal:
             idle_since = time.monotonic()
 
     def close(self) -> None:
+        """Stop the executor and wait for its thread before the node and context go (an
+        rclpy thread still spinning when the interpreter exits aborts the process)."""
         try:
-            self.executor.shutdown(timeout_sec=1.0)
+            self.executor.shutdown(timeout_sec=2.0)
+            self.spin_thread.join(2.0)
             self.node.destroy_node()
         finally:
             if self.context.ok():
