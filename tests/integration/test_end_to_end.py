@@ -74,6 +74,7 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
     sets = [f"bus.robot_id={robot}", "bus.status_period_s=0.3", "sim.clock=lockstep", "lidar_ingest.lossless=true",
             "registration.lossless=true", "controller.trigger=state", "controller.autostart=false",
             "learner.retrain_every_intervals=60", "learner.online_iterations=30", "learner.threads=1",
+            "learner.min_train_trajectories=1",
             f"learner.checkpoint_dir={tmp_path / 'ckpt'}", "collect.trajectories=3", "collect.steps=60",
             "collect.state_timeout_s=10"]
     launcher, cfg = _launch(tmp_path, sets, SERVICES)
