@@ -45,6 +45,8 @@ REGISTRATION_PAIRS = Topic("registration/pairs", m.Correspondences, "journal")
 CMD_WHEELS = Topic("cmd/wheels", m.WheelCommand, "command")
 STATE_TRUTH = Topic("state/truth", m.RobotState, "state")
 STATE_LIDAR_ODOM = Topic("state/lidar_odom", m.RobotState, "state")
+#: A real robot's own odometry (its wheel/IMU filter), published by the ROS 2 bridge.
+STATE_ODOM = Topic("state/odom", m.RobotState, "state")
 WHEELS_ODOM = Topic("wheels/odom", m.WheelOdometry, "state")
 MODEL_WEIGHTS = Topic("model/weights", m.ModelWeights, "artifact")
 DIAGNOSTICS = Topic("diagnostics", m.Diagnostic, "event")
@@ -72,6 +74,7 @@ ALL_TOPICS: dict[str, Topic] = {
         CMD_WHEELS,
         STATE_TRUTH,
         STATE_LIDAR_ODOM,
+        STATE_ODOM,
         WHEELS_ODOM,
         MODEL_WEIGHTS,
         DIAGNOSTICS,
