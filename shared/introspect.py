@@ -109,22 +109,22 @@ def hz(cfg: DlfoConfig, topic: str, duration_s: float | None = None) -> int:
     return 0
 
 
-def live_services(bus: Bus, timeout_s: float = 1.0) -> list[str]:
-    """Liveliness keys of the services that are up right now."""
+def _tokens(bus: Bus, kind: str, timeout_s: float) -> list[str]:
     found = []
-    for reply in bus.session.liveliness().get(f"{KEY_ROOT}/*/alive/**", timeout=timeout_s):
+    for reply in bus.session.liveliness().get(f"{KEY_ROOT}/*/{kind}/**", timeout=timeout_s):
         if reply.ok is not None:
             found.append(str(reply.ok.key_expr))
     return sorted(found)
+
+
+def live_services(bus: Bus, timeout_s: float = 1.0) -> list[str]:
+    """Liveliness keys (``dlfo/<robot>/alive/<service>``) of the services up right now."""
+    return _tokens(bus, "alive", timeout_s)
 
 
 def ready_services(bus: Bus, timeout_s: float = 1.0) -> list[str]:
     """Readiness keys (``dlfo/<robot>/ready/<service>``) of the services ready right now."""
-    found = []
-    for reply in bus.session.liveliness().get(f"{KEY_ROOT}/*/ready/**", timeout=timeout_s):
-        if reply.ok is not None:
-            found.append(str(reply.ok.key_expr))
-    return sorted(found)
+    return _tokens(bus, "ready", timeout_s)
 
 
 def _names(keys: list[str], robot_id: str) -> set[str]:

@@ -103,10 +103,10 @@ def test_no_integral_for_the_printed_law_or_trajectories():
     np.testing.assert_allclose(ctrl.compute(0.0, s.p + [0.05, 0, 0], s.R, np.zeros(6), circle).u, u_first)
 
 
-@pytest.mark.timeout(60)
-def test_integral_overcomes_wheel_dry_friction_in_mujoco():
-    """The simulated Jackal (22 kg, 0.02 N m dry friction per wheel) under its exact
-    viscous model: without integral action it stalls 2.4 cm short; with it, < 1 cm."""
+def _settle_in_mujoco(params: list[IdaPbcParams], seconds: float = 30.0) -> list[tuple[float, float]]:
+    """(final distance [m], |final yaw| [deg]) of the simulated Jackal (22 kg, 0.02 N m dry
+    friction per wheel) driven to the origin from (6 m, 0, 90 deg) under its exact viscous
+    model, once per parameter set."""
     from dlfo.sim.params import SimParams
     from dlfo.sim.robot import SimRobot
 
@@ -115,41 +115,32 @@ def test_integral_overcomes_wheel_dry_friction_in_mujoco():
     assert prm.input.mode == "torque" and prm.robot.wheels.frictionloss_nm > 0
     robot = SimRobot(prm, world="empty", seed=0)
     dt = prm.physics.control_period_s
-    final = {}
+    final = []
     try:
-        for k_i in (0.0, None):
+        for p in params:
             st = robot.reset(6.0, 0.0, math.radians(90.0))
-            off = {"integral_yaw_gain_per_s2": 0.0} if k_i == 0.0 else {}  # no integral action at all
-            ctrl = IdaPbcController(heavy_jackal_model(), IdaPbcParams(integral_gain_per_s=k_i, **off))
-            for _ in range(int(30.0 / dt)):
+            ctrl = IdaPbcController(heavy_jackal_model(), p)
+            for _ in range(int(seconds / dt)):
                 st = robot.step(ctrl.compute(st.t, st.p, st.R, st.twist, GOAL).u)
-            final[k_i] = (float(np.hypot(*st.p[:2])), abs(math.degrees(st.yaw)))
+            final.append((float(np.hypot(*st.p[:2])), abs(math.degrees(st.yaw))))
     finally:
         robot.close()
-    assert final[0.0][0] > 0.02, final
-    assert final[None][0] < 0.01 and final[None][1] < 3.0, final
+    return final
+
+
+@pytest.mark.timeout(60)
+def test_integral_overcomes_wheel_dry_friction_in_mujoco():
+    """Without any integral action the robot stalls 2.4 cm short; with it, < 1 cm."""
+    none, full = _settle_in_mujoco([IdaPbcParams(integral_gain_per_s=0.0, integral_yaw_gain_per_s2=0.0),
+                                    IdaPbcParams()])
+    assert none[0] > 0.02, (none, full)
+    assert full[0] < 0.01 and full[1] < 3.0, (none, full)
 
 
 @pytest.mark.timeout(60)
 def test_heading_integral_removes_the_friction_held_yaw_in_mujoco():
-    """From the demo's hardest start (6 m, 90 deg) the exact model stalls 1.8 deg off the
-    goal heading without the heading integral, and ends within 1 deg with it."""
-    from dlfo.sim.params import SimParams
-    from dlfo.sim.robot import SimRobot
-
-    prm = SimParams()
-    prm = prm.model_copy(update={"lidar": prm.lidar.model_copy(update={"n_threads": 1})})
-    robot = SimRobot(prm, world="empty", seed=0)
-    dt = prm.physics.control_period_s
-    final = {}
-    try:
-        for k_y in (0.0, None):
-            st = robot.reset(6.0, 0.0, math.radians(90.0))
-            ctrl = IdaPbcController(heavy_jackal_model(), IdaPbcParams(integral_yaw_gain_per_s2=k_y))
-            for _ in range(int(30.0 / dt)):
-                st = robot.step(ctrl.compute(st.t, st.p, st.R, st.twist, GOAL).u)
-            final[k_y] = (float(np.hypot(*st.p[:2])), abs(math.degrees(st.yaw)))
-    finally:
-        robot.close()
-    assert final[0.0][1] > 1.5, final
-    assert final[None][1] < 1.0 and final[None][0] < 0.01, final
+    """From the demo's hardest start the exact model stalls 1.8 deg off the goal heading
+    without the heading integral, and ends within 1 deg with it."""
+    without, with_ = _settle_in_mujoco([IdaPbcParams(integral_yaw_gain_per_s2=0.0), IdaPbcParams()])
+    assert without[1] > 1.5, (without, with_)
+    assert with_[1] < 1.0 and with_[0] < 0.01, (without, with_)
