@@ -18,6 +18,8 @@ Modules: :mod:`~dlfo.sim.params` (pydantic parameter models, nominal preset),
 :mod:`~dlfo.sim.bench`.
 """
 
+from typing import TYPE_CHECKING
+
 from dlfo.sim.errors import (
     InvalidCommandError,
     InvalidPoseError,
@@ -25,11 +27,37 @@ from dlfo.sim.errors import (
     SimError,
     UnknownWorldError,
 )
-from dlfo.sim.lidar import LidarScan
 from dlfo.sim.params import SimParams, nominal_sim_params
-from dlfo.sim.robot import SimRobot, SimState
-from dlfo.sim.truth import TrueDiffDriveModel
-from dlfo.sim.world import WORLDS, WorldSpec, make_world
+
+#: Names that load MuJoCo (or the ray caster) are imported on first use, so that code
+#: needing only the parameter models (the configuration tree) does not load mujoco.
+_LAZY = {
+    "LidarScan": "dlfo.sim.lidar",
+    "SimRobot": "dlfo.sim.robot",
+    "SimState": "dlfo.sim.robot",
+    "TrueDiffDriveModel": "dlfo.sim.truth",
+    "WORLDS": "dlfo.sim.world",
+    "WorldSpec": "dlfo.sim.world",
+    "make_world": "dlfo.sim.world",
+}
+
+if TYPE_CHECKING:
+    from dlfo.sim.lidar import LidarScan
+    from dlfo.sim.robot import SimRobot, SimState
+    from dlfo.sim.truth import TrueDiffDriveModel
+    from dlfo.sim.world import WORLDS, WorldSpec, make_world
+
+
+def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dlfo.sim' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "WORLDS",
