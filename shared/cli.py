@@ -90,6 +90,12 @@ def cmd_router(args: argparse.Namespace) -> int:
     return run_router(args.config, args.listen)
 
 
+def cmd_acl(args: argparse.Namespace) -> int:
+    from dlfo.acl import cli_acl
+
+    return cli_acl(args)
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from dlfo import mcaplog
 
@@ -221,6 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="extra listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("acl", help="the routers' access-control lists, generated from the service graph")
+    p.add_argument("action", choices=["generate", "table"])
+    p.add_argument("--out", default="deploy/zenoh", help="output folder (default deploy/zenoh)")
+    p.add_argument("--check", action="store_true", help="only compare; exit 1 when a file differs")
+    p.set_defaults(func=cmd_acl)
 
     p = sub.add_parser("record", help="record the bus to MCAP (or recover a damaged file)")
     p.add_argument("topics", nargs="*", help="key expressions (default: dlfo/**)")

@@ -3,7 +3,8 @@
 ``make_dev_pki`` creates (or reuses) a CA in a folder and issues one certificate per
 service identity. The certificate's subject common name (CN) *is* the identity: a Zenoh
 router with ``enable_mtls`` reads it from the TLS link and matches it against the
-``cert_common_names`` of its access-control subjects (``deploy/zenoh/robot-secure.json5``).
+``cert_common_names`` of its access-control subjects (``deploy/zenoh/robot-secure.json5``,
+generated from the service graph :mod:`dlfo.graph` by ``dlfo acl generate``).
 Every certificate carries the subject alternative names ``localhost`` and ``127.0.0.1``
 plus the host names and addresses given, so a router's certificate verifies when a
 client connects to any of them (``verify_name_on_connect``).
@@ -37,20 +38,11 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-#: The identities of a dlfo deployment: one per router and per service (and the tools).
-DEFAULT_SERVICES: tuple[str, ...] = (
-    "router-robot",
-    "router-workstation",
-    "learner",
-    "controller",
-    "teleop",
-    "sim_robot",
-    "lidar_ingest",
-    "registration",
-    "recorder",
-    "view",
-    "tools",
-)
+from dlfo.graph import ROLES, ROUTER_IDENTITIES
+
+#: The identities of a dlfo deployment: one per router and per role of the service graph
+#: (each service, the operator's and the read-only tools, teleop).
+DEFAULT_SERVICES: tuple[str, ...] = (*ROUTER_IDENTITIES.values(), *(r.name for r in ROLES))
 DEFAULT_OUT_DIR = Path("deploy/security/pki")
 #: Names every certificate is valid for, besides the hosts given.
 LOCAL_NAMES: tuple[str, ...] = ("localhost", "127.0.0.1")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Create the development CA and one certificate per dlfo identity (router-robot,
-# router-workstation, learner, controller, teleop, sim_robot, lidar_ingest, registration,
-# recorder, view, tools) in deploy/security/pki/, plus a Zenoh client config per identity in
+# Create the development CA and one certificate per dlfo identity (the two routers and
+# every role of the service graph, dlfo.graph: sim_robot, ros2_bridge, lidar_ingest,
+# registration, controller, learner, operator, teleop, recorder, view, tools) in
+# deploy/security/pki/, plus a Zenoh client config per identity in
 # deploy/security/pki/zenoh/<name>.json5.
 #
 #   deploy/security/make-dev-pki.sh --host robot.local --host 192.168.1.20
