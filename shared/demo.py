@@ -79,7 +79,7 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
     tree["sim"]["clock"] = "lockstep"
     tree["lidar_ingest"]["lossless"] = True
     tree["registration"]["lossless"] = True
-    tree["controller"].update(trigger="state", model="latest", autostart=False)
+    tree["controller"].update(trigger="state", model="latest", autostart=False, model_dir=str(run_dir))
     tree["learner"]["checkpoint_dir"] = str(run_dir / "learner")
     # One core for the learner, one for the rest; training rounds slow the lockstep loop,
     # which is not a loss of state.

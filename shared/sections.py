@@ -181,6 +181,13 @@ class ControllerSection(_Section):
     #: ``nominal``; ``latest`` (nominal until the learner pushes weights, then hot-swap);
     #: ``oracle`` (the simulator's true parameters); or a path to a model.safetensors file.
     model: str = "latest"
+    #: ``select_model`` on ``controller/command`` may name a model file only under this
+    #: folder (a ``.safetensors`` file; the path as given, relative to the working
+    #: directory, must resolve inside it, links followed). ``model`` above is not limited.
+    model_dir: str = "out"
+    #: ``select_model oracle`` (the simulator's true parameters): simulation only; the
+    #: robot profile turns it off.
+    allow_oracle: bool = True
     #: Refuse pushed models whose architecture fingerprint differs from this (empty: any).
     expected_architecture: str = ""
     max_state_age_s: float = Field(default=0.2, gt=0)

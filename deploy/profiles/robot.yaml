@@ -8,7 +8,14 @@ router:
 set:
   - bus.mode=client
   - bus.connect=[tls/127.0.0.1:7448]
+  - controller.allow_oracle=false  # the oracle is the simulator's true model
 services:
+  # The robot's ROS 2 side (clouds, wheel states, odometry, e-stop in; twists out): the
+  # ros2_bridge section holds its names (default: a Jackal, namespace /j100_0000).
+  - name: ros2_bridge
+    service: ros2_bridge
+    restart: on-failure
+    set: [bus.zenoh_config=deploy/security/pki/zenoh/ros2_bridge.json5]
   - name: lidar_ingest
     service: lidar_ingest
     restart: on-failure

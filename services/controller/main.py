@@ -55,6 +55,13 @@ learned models.
 - A refused or reverted version is never taken again (also not by ``select_model
   latest``); versions only grow, so a re-push of it is refused as not newer.
 
+Model selection (``select_model`` on ``controller/command``): ``nominal``, ``latest``,
+``oracle`` (simulation only: ``controller.allow_oracle``) or a ``.safetensors`` file that
+resolves inside ``controller.model_dir`` (links followed: no way out of the folder).
+Anything else is refused with the diagnostic ``model_refused`` and the model in use is
+kept; status ``model_refused`` names the refused selection. The router lets only the
+operator identity publish ``controller/command`` (``dlfo acl``).
+
 The pinned models (``nominal``, ``oracle``, a file) are not reverted: they are what the
 guard falls back to. Status ``info`` keys: ``model_version``, ``model_candidate`` (a push
 waiting for data), ``model_accepted``, ``model_refused``, ``reverted_from`` and
@@ -147,6 +154,37 @@ def model_from_weights(msg: m.ModelWeights, expected_architecture: str, dt: floa
     if not report.ok:
         raise ModelRejected(f"weights v{msg.version} fail the stability check: {'; '.join(report.reasons)}")
     return HamiltonianAdapter(model, version=f"v{msg.version}")
+
+
+#: Models ``select_model`` takes by name; anything else must be a file under ``model_dir``.
+NAMED_MODELS = ("nominal", "latest", "oracle")
+MODEL_SUFFIX = ".safetensors"
+
+
+def selectable_model(choice: str, model_dir: str | Path, *, allow_oracle: bool) -> str:
+    """What a ``select_model`` command may load: ``nominal``, ``latest``, ``oracle`` (when
+    allowed) or a ``.safetensors`` file that resolves (links followed) inside ``model_dir``.
+
+    Returns the name, or the resolved file path; raises :class:`ModelRejected` saying why.
+    """
+    if choice in NAMED_MODELS:
+        if choice == "oracle" and not allow_oracle:
+            raise ModelRejected("the oracle model exists only in simulation (controller.allow_oracle=false)")
+        return choice
+    allowed = f"choose {', '.join(NAMED_MODELS[:-1])}{', oracle' if allow_oracle else ''} or a " \
+              f"{MODEL_SUFFIX} file under {model_dir}"
+    if not choice or any(ord(c) < 32 for c in choice):
+        raise ModelRejected(f"not a model name or file; {allowed}")
+    root = Path(model_dir).resolve()
+    try:
+        path = Path(choice).resolve(strict=True)
+    except (OSError, RuntimeError):
+        raise ModelRejected(f"no such file; {allowed}") from None
+    if not path.is_relative_to(root):
+        raise ModelRejected(f"outside the model directory {root}; {allowed}")
+    if not path.is_file() or path.suffix != MODEL_SUFFIX:
+        raise ModelRejected(f"not a {MODEL_SUFFIX} file; {allowed}")
+    return str(path)
 
 
 def _model_from_file(path: str, dt: float) -> HamiltonianModelLike:
@@ -252,15 +290,17 @@ class ControllerService:
                 self.tick()
             return
         try:
-            if cmd.model == "latest":
-                self.follow_pushes = True
+            choice = selectable_model(cmd.model, self.cc.model_dir, allow_oracle=self.cc.allow_oracle)
+            if choice == "latest":
                 chosen = self.latest or LoadedModel(nominal_jackal_model(), -1)
             else:
-                self.follow_pushes = False
-                chosen = LoadedModel(self._initial_model(cmd.model), -1)
-        except (ModelRejected, OSError, ValueError) as exc:
-            self.bus.diagnostic("model_refused", f"select {cmd.model!r}: {exc}", key=topics.CONTROLLER_COMMAND.name)
+                chosen = LoadedModel(self._initial_model(choice), -1)
+        except (ModelRejected, OSError, ValueError, KeyError, RuntimeError) as exc:
+            self.bus.diagnostic("model_refused", f"select {cmd.model!r:.200}: {exc}",
+                                key=topics.CONTROLLER_COMMAND.name, level="error")
+            self.bus.info.update(model_refused=f"select {cmd.model!r:.200}")
             return
+        self.follow_pushes = choice == "latest"
         with self._lock:
             self._pending = chosen
 
