@@ -51,4 +51,13 @@ if [[ ",$EXTRAS," == *",ros2,"* ]]; then
         "$VENV/bin/python" -c "import rclpy, sensor_msgs.msg, geometry_msgs.msg, nav_msgs.msg, std_msgs.msg" \
         || { echo "ROS 2 (rclpy) check failed" >&2; exit 1; }
 fi
+# The live-view test's independent client: the official Foxglove WebSocket client under
+# node, pinned by tests/integration/ws_client/package-lock.json.
+if command -v npm >/dev/null 2>&1; then
+    echo "installing the Foxglove WebSocket test client (npm)"
+    (cd tests/integration/ws_client && npm ci --no-audit --no-fund --silent) \
+        || { echo "npm ci in tests/integration/ws_client failed" >&2; exit 1; }
+else
+    echo "npm not found: the live-view test's node client will not run (apt-get install nodejs npm)" >&2
+fi
 touch "$VENV/.installed"

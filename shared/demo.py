@@ -19,7 +19,7 @@ The recording: the demo announces each phase on ``run/phase`` (``collect``, ``le
 ``evaluate``, ``report``; the payload-change scenario collects and evaluates again) and
 the recorder keeps what its rules for the phase say (``recorder.phases``): by default
 everything while collecting and, during
-the evaluation on an open floor, no raw sweeps and every fifth filtered scan
+the evaluation on an open floor, no raw sweeps and every 20th filtered scan
 (``--record-clouds`` keeps them all). Everything the demo publishes (references,
 experiment commands, phases) is stamped in simulation time, the clock of the whole run.
 

@@ -21,7 +21,7 @@ Layout of a dlfo recording:
   experiment phase, the payload and the views are each kept whole, every k-th, or not
   at all. By default each LiDAR sweep is stored once per topic: raw clouds as payloads
   (training registers them offline), filtered scans as Foxglove point clouds; during an
-  ``evaluate`` phase no raw clouds and every fifth scan. The metadata record
+  ``evaluate`` phase no raw clouds and every 20th scan. The metadata record
   ``recording_policy`` holds the effective rules.
 
 The writer closes its chunk and flushes the file every ``flush_period_s``: a writer

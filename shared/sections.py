@@ -252,9 +252,10 @@ DEFAULT_RULES: dict[str, RecordRule] = {
     "lidar/points": RecordRule(payload="all", view="off"),
     "lidar/scan": RecordRule(payload="off", view="all"),
 }
-#: Built-in phase rules: closed-loop evaluations keep no raw sweeps, and every fifth scan.
+#: Built-in phase rules: closed-loop evaluations keep no raw sweeps and every 20th scan
+#: (one a second at 20 Hz): they are for tracking, not for learning.
 DEFAULT_PHASES: dict[str, PhaseRules] = {
-    "evaluate": PhaseRules(topics={"lidar/points": RecordRule(payload="off"), "lidar/scan": RecordRule(view=5)}),
+    "evaluate": PhaseRules(topics={"lidar/points": RecordRule(payload="off"), "lidar/scan": RecordRule(view=20)}),
 }
 
 

@@ -1,0 +1,159 @@
+"""``dlfo view`` while the sim profile runs, read by independent WebSocket clients.
+
+The profile is ``deploy/profiles/sim.yaml`` with its router, recorder output and view
+port moved to free ones. Clients:
+
+- the official ``@foxglove/ws-protocol`` client under node (``ws_client/client.mjs``;
+  ``deploy/setup.sh`` installs it);
+- a client written here on the ``websockets`` package, from the protocol alone.
+
+Both subscribe to a cloud, a transform and a plot channel; every message they get is
+decoded with the schema the server advertised (protobuf through ``google.protobuf``,
+JSON through ``jsonschema``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import shutil
+import struct
+import subprocess
+import uuid
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+import yaml
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from tests.conftest import REPO, dlfo_argv, free_port, set_args, stop_process, wait_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
+
+CLIENT = Path(__file__).parent / "ws_client"
+COUNT = 3
+
+
+@pytest.fixture
+def sim_profile(tmp_path):
+    """The sim profile on free ports; yields (view port, robot id)."""
+    profile = yaml.safe_load((REPO / "deploy/profiles/sim.yaml").read_text())
+    names = [s["name"] for s in profile["services"]]
+    assert "view" in names and "sim_robot" in names
+    port, view_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    robot = "v" + uuid.uuid4().hex[:8]
+    profile["router"] = {"listen": [endpoint]}
+    profile["set"] = [s for s in profile.get("set", []) if not s.startswith("bus.connect=")]
+    for spec in profile["services"]:
+        spec["set"] = [s for s in spec.get("set", []) if not s.startswith(("recorder.output=", "view.port="))]
+        if spec["name"] == "recorder":
+            spec["set"].append(f"recorder.output={tmp_path / 'sim.mcap'}")
+    path = tmp_path / "profile.yaml"
+    path.write_text(yaml.safe_dump(profile))
+    sets = [f"bus.connect=[{endpoint}]", f"bus.robot_id={robot}", f"view.port={view_port}"]
+    proc = subprocess.Popen(dlfo_argv("launch", str(path), *set_args(sets)), cwd=REPO,
+                            stdout=open(tmp_path / "launch.log", "w"), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        wait_port(view_port, 60)
+        yield view_port, robot
+    finally:
+        stop_process(proc, 10)
+
+
+def _topics(robot):
+    return {"cloud": f"/{robot}/lidar/points", "tf": "/tf", "plot": f"/{robot}/state/truth"}
+
+
+def _protobuf_class(schema_name: str, schema_b64: str):
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+def _check(channels: dict, messages: list[tuple[str, bytes]], robot: str) -> None:
+    """Decode every message with its advertised schema; check the scene makes sense."""
+    t = _topics(robot)
+    assert channels[t["cloud"]]["schemaName"] == "foxglove.PointCloud"
+    assert channels[t["tf"]]["schemaName"] == "foxglove.FrameTransform"
+    assert channels[t["plot"]]["encoding"] == "json"
+    got = {topic: 0 for topic in t.values()}
+    children = set()
+    for topic, data in messages:
+        ch = channels[topic]
+        got[topic] += 1
+        if ch["encoding"] == "protobuf":
+            msg = _protobuf_class(ch["schemaName"], ch["schema"]).FromString(data)
+            if ch["schemaName"] == "foxglove.PointCloud":
+                assert msg.point_stride == 12 and msg.frame_id == f"{robot}/lidar"
+                pts = np.frombuffer(msg.data, "<f4").reshape(-1, 3)
+                assert 0 < len(pts) <= 8000 and np.isfinite(pts).all()
+            else:
+                children.add(msg.child_frame_id)
+        else:
+            value = json.loads(data)
+            jsonschema.validate(value, json.loads(ch["schema"]))
+            assert len(value["position"]) == 3 and isinstance(value["position"][0], float)
+    assert all(n >= COUNT for n in got.values()), got
+    assert f"{robot}/base_link" in children
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_official_client_receives_decodable_cloud_transform_and_plot(sim_profile):
+    if not (CLIENT / "node_modules/@foxglove/ws-protocol").exists():
+        pytest.fail("the node client is not installed: run deploy/setup.sh (npm install in tests/integration/ws_client)")
+    port, robot = sim_profile
+    t = _topics(robot)
+    out = subprocess.run(["node", str(CLIENT / "client.mjs"), f"ws://127.0.0.1:{port}", ",".join(t.values()),
+                          str(COUNT), "40000"], capture_output=True, text=True, timeout=60)
+    lines = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    assert out.returncode == 0, (out.stdout[-1500:], out.stderr[-1500:])
+    info = next(e for e in lines if e["op"] == "serverInfo")
+    assert robot in info["name"]
+    channels = {e["topic"]: e for e in lines if e["op"] == "advertise"}
+    messages = [(e["topic"], base64.b64decode(e["data"])) for e in lines if e["op"] == "message"]
+    _check(channels, messages, robot)
+
+
+async def _protocol_client(port: int, wanted: set[str], count: int) -> tuple[dict, list]:
+    """A minimal Foxglove WebSocket client: advertise -> subscribe -> binary messages."""
+    import websockets
+
+    channels, subs, messages = {}, {}, []
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                  max_size=None) as ws:
+        while True:
+            frame = await asyncio.wait_for(ws.recv(), 30)
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "advertise":
+                    new = []
+                    for ch in msg["channels"]:
+                        if ch["topic"] in wanted and ch["topic"] not in channels:
+                            channels[ch["topic"]] = ch
+                            subs[len(subs) + 1] = ch["topic"]
+                            new.append({"id": len(subs), "channelId": ch["id"]})
+                    if new:
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                continue
+            if frame[0] != 1:  # 1: message data
+                continue
+            sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
+            topic = subs[sub_id]
+            if sum(1 for t, _ in messages if t == topic) < count:
+                messages.append((topic, bytes(frame[13:])))
+            if all(sum(1 for t, _ in messages if t == w) >= count for w in wanted):
+                return channels, messages
+
+
+def test_protocol_client_receives_decodable_cloud_transform_and_plot(sim_profile):
+    port, robot = sim_profile
+    channels, messages = asyncio.run(asyncio.wait_for(
+        _protocol_client(port, set(_topics(robot).values()), COUNT), 60))
+    _check(channels, messages, robot)
