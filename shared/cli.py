@@ -39,6 +39,7 @@ BENCHES: dict[str, str] = {
     "e2e": "dlfo.bench_system:run_e2e_bench",
     "demo": "dlfo.bench_demo",
     "record": "dlfo.bench_record",
+    "ros2": "dlfo.services.ros2_bridge.bench",
 }
 
 
