@@ -187,15 +187,76 @@ class Recording:
         return rec
 
 
+class BagError(ValueError):
+    """A ROS 2 bag that cannot give training data; the text names the topic, field or setting."""
+
+
+#: Command message types that carry a body twist (v = linear.x, omega = angular.z).
+TWIST_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
+
+
+@dataclass
+class BagTopics:
+    """Where each stream of a ROS 2 bag is (topic names as in the bag)."""
+
+    cloud: str
+    command: str
+    command_field: str = "data"
+    joint_states: str = ""
+    left_joints: tuple[str, ...] = ("front_left_wheel_joint", "rear_left_wheel_joint")
+    right_joints: tuple[str, ...] = ("front_right_wheel_joint", "rear_right_wheel_joint")
+    base_frame: str = "base_link"
+
+
+def _bag_channels(paths: list[Path]) -> dict[str, str]:
+    """topic -> message type over all files; :class:`BagError` for a missing or unreadable file."""
+    from mcap.reader import make_reader
+
+    out: dict[str, str] = {}
+    for path in paths:
+        try:
+            with open(path, "rb") as f:
+                summary = make_reader(f).get_summary()
+        except OSError as exc:
+            raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
+        except Exception as exc:  # noqa: BLE001 - mcap raises its own errors for bad files
+            raise BagError(f"{path} is not a readable MCAP file: {exc}") from None
+        if summary is None:
+            raise BagError(f"{path} has no MCAP summary (was the recording closed?)")
+        schemas = summary.schemas
+        for ch in summary.channels.values():
+            schema = schemas.get(ch.schema_id)
+            out[ch.topic] = schema.name if schema is not None else ""
+    return out
+
+
 def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_topic: str,
                    command_field: str = "data", extrinsic: np.ndarray | None = None,
-                   command_mode: str = "torque") -> Recording:
+                   command_mode: str = "torque", joint_states_topic: str = "",
+                   left_joints: Iterable[str] | None = None, right_joints: Iterable[str] | None = None,
+                   wheel_radius_m: float = 0.098, track_m: float = 0.31,
+                   base_frame: str = "base_link") -> Recording:
     """A :class:`Recording` from a ROS 2 bag (MCAP): PointCloud2 sweeps and wheel commands.
 
-    Commands are read from ``command_field`` of each message on ``command_topic``:
-    ``data`` (``std_msgs/msg/Float64MultiArray``: the first two values, left then right),
-    or ``effort`` / ``velocity`` (``sensor_msgs/msg/JointState``: the first two joints).
-    Stamps come from the message headers when present, else from the log time.
+    Commands (``command_topic``), by message type:
+
+    - ``std_msgs/msg/Float64MultiArray``: ``data[0:2]`` (left, right) in the robot's input
+      units (``command_mode``);
+    - ``sensor_msgs/msg/JointState``: ``command_field`` ``effort`` (torques: torque mode) or
+      ``velocity`` (wheel-speed set-points: velocity mode), the wheel joints matched by name
+      (``left_joints`` / ``right_joints``, averaged), never by position;
+    - ``geometry_msgs/msg/Twist`` / ``TwistStamped`` (a Jackal's ``cmd_vel``): (v, omega)
+      turned into wheel-speed set-points with ``wheel_radius_m`` and ``track_m``.
+
+    Set-points become the Delta-omega input (set-point minus the wheel speed measured on
+    ``joint_states_topic`` at the command): they need ``command_mode == "velocity"`` and
+    that topic. The LiDAR extrinsic comes from ``/tf_static`` (``base_frame`` -> the clouds'
+    frame) when the bag has it, else ``extrinsic``. Stamps come from the message headers
+    when present, else from the log time.
+
+    Raises :class:`BagError` naming the file, topic, field or setting when the bag cannot
+    give clouds and commands (a missing file, an absent topic, a field the messages do not
+    have, a command type that does not fit ``command_mode``, no command at all).
     """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -203,29 +264,151 @@ def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_top
     from dlfo.registration.errors import PointCloud2Error
     from dlfo.registration.pointcloud2 import decode_pointcloud2
 
+    files = [Path(p) for p in paths]
+    channels = _bag_channels(files)
+    known = ", ".join(f"{t} ({channels[t]})" for t in sorted(channels)) or "none"
+    for what, topic in (("learner.ros2_cloud_topic", cloud_topic), ("learner.ros2_command_topic", command_topic)):
+        if topic not in channels:
+            raise BagError(f"{what}={topic!r} is not in the bag; its topics: {known}")
+    cmd_type = channels[command_topic]
+    setpoints = cmd_type in TWIST_TYPES or (cmd_type == "sensor_msgs/msg/JointState" and command_field == "velocity")
+    if cmd_type == "sensor_msgs/msg/JointState" and command_field not in ("effort", "velocity"):
+        raise BagError(f"{command_topic} holds JointState: learner.ros2_command_field must be effort (torques) "
+                       f"or velocity (wheel-speed set-points), not {command_field!r}")
+    if cmd_type == "sensor_msgs/msg/JointState" and command_field == "effort" and command_mode != "torque":
+        raise BagError(f"{command_topic}.effort holds torques: set sim.input.mode=torque")
+    if setpoints:
+        if command_mode != "velocity":
+            raise BagError(f"{command_topic} ({cmd_type}{'.velocity' if 'Joint' in cmd_type else ''}) holds "
+                           "wheel-speed set-points, not torques: set sim.input.mode=velocity")
+        if joint_states_topic not in channels:
+            raise BagError(f"wheel-speed set-points on {command_topic} need the measured wheel speeds: "
+                           f"ros2_bridge.joint_states_topic={joint_states_topic!r} is not in the bag; its topics: "
+                           f"{known}")
+    left = tuple(left_joints or BagTopics("", "").left_joints)
+    right = tuple(right_joints or BagTopics("", "").right_joints)
     T = np.eye(4) if extrinsic is None else np.asarray(extrinsic, dtype=float)
+    wanted = [cloud_topic, command_topic] + ([joint_states_topic] if setpoints else [])
+    wanted += ["/tf_static"] if "/tf_static" in channels else []
     rec = Recording()
-    for path in paths:
+    raw: list[tuple[int, float, float, bool]] = []  # (stamp, left, right, is set-point)
+    measured: list[tuple[int, float, float]] = []
+    clouds: list[tuple[int, np.ndarray, str]] = []
+    static: list = []
+    problems: dict[str, str] = {}
+    for path in files:
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _s, channel, message, ros in reader.iter_decoded_messages(topics=[cloud_topic, command_topic]):
+            for _s, channel, message, ros in reader.iter_decoded_messages(topics=wanted):
+                topic = channel.topic
+                if topic == "/tf_static":
+                    static += list(getattr(ros, "transforms", []))
+                    continue
                 stamp = _ros_header_stamp(ros, message.log_time)
-                if channel.topic == cloud_topic:
+                if topic == cloud_topic:
                     try:
-                        xyz = decode_pointcloud2(ros).xyz
-                    except PointCloud2Error:
+                        dec = decode_pointcloud2(ros)
+                    except PointCloud2Error as exc:
                         rec.skipped += 1
+                        problems.setdefault(topic, str(exc))
                         continue
-                    rec.clouds.append(m.PointCloud(stamp_ns=stamp, points=xyz, extrinsic=T))
-                else:
-                    values = list(getattr(ros, command_field, []) or [])
-                    if len(values) < 2 or not np.all(np.isfinite(values[:2])):
-                        rec.skipped += 1
+                    clouds.append((stamp, dec.xyz, dec.frame_id))
+                    continue
+                try:
+                    if topic == joint_states_topic and topic != command_topic:
+                        measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
                         continue
-                    rec.commands.append(m.WheelCommand(stamp_ns=stamp, mode=command_mode, left=float(values[0]),
-                                                       right=float(values[1])))
+                    values = _command_values(ros, cmd_type, command_field, left, right, topic, wheel_radius_m, track_m)
+                except BagError as exc:
+                    rec.skipped += 1
+                    problems.setdefault(topic, str(exc))
+                    continue
+                raw.append((stamp, values[0], values[1], setpoints))
+                if topic == joint_states_topic:
+                    measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
+    if not raw:
+        why = problems.get(command_topic, "no message")
+        raise BagError(f"no usable command on {command_topic} ({cmd_type}): {why}")
+    if not clouds:
+        raise BagError(f"no usable cloud on {cloud_topic}: {problems.get(cloud_topic, 'no message')}")
+    frame = clouds[0][2]
+    if static:
+        from dlfo.ros2 import extrinsic_from_transforms
+
+        T_tf = extrinsic_from_transforms(static, base_frame, frame)
+        if T_tf is not None:
+            T = T_tf
+            log.info("LiDAR extrinsic from /tf_static (%s -> %s)", frame, base_frame)
+        else:
+            log.warning("/tf_static has no chain from %s to %s: the configured extrinsic is used", frame, base_frame)
+    rec.clouds = [m.PointCloud(stamp_ns=st, points=xyz, extrinsic=T) for st, xyz, _f in clouds]
+    if setpoints and not measured:
+        why = problems.get(joint_states_topic, "no message")
+        raise BagError(f"no usable wheel speed on {joint_states_topic}: {why} (ros2_bridge.left_joints/right_joints)")
+    rec.commands = _commands(raw, sorted(measured), command_mode)
+    if not rec.commands:
+        raise BagError(f"no command on {command_topic} has a wheel speed measured on {joint_states_topic} before it")
     rec.sort()
     return rec
+
+
+def _wheels(ros: object, what: str, left: tuple[str, ...], right: tuple[str, ...], topic: str) -> tuple[float, float]:
+    from dlfo.ros2 import Ros2MessageError, wheel_values
+
+    try:
+        return wheel_values(list(getattr(ros, "name", [])), list(getattr(ros, what, []) or []), left, right,
+                            what=what, topic=topic)
+    except Ros2MessageError as exc:
+        raise BagError(str(exc)) from None
+
+
+def _command_values(ros: object, cmd_type: str, field_name: str, left: tuple[str, ...], right: tuple[str, ...],
+                    topic: str, r: float, b: float) -> tuple[float, float]:
+    """(left, right) of one command message: inputs, or wheel-speed set-points [rad/s]."""
+    if cmd_type in TWIST_TYPES:
+        tw = getattr(ros, "twist", ros)
+        v, w = float(tw.linear.x), float(tw.angular.z)
+        if not (np.isfinite(v) and np.isfinite(w)):
+            raise BagError(f"{topic}: twist is not finite")
+        return (v - w * b / 2) / r, (v + w * b / 2) / r
+    if cmd_type == "sensor_msgs/msg/JointState":
+        return _wheels(ros, field_name, left, right, topic)
+    if not hasattr(ros, field_name):
+        raise BagError(f"{topic} ({cmd_type}) has no field {field_name!r} (learner.ros2_command_field)")
+    values = list(getattr(ros, field_name) or [])
+    if len(values) < 2 or not np.all(np.isfinite(values[:2])):
+        raise BagError(f"{topic}.{field_name} holds {len(values)} values, not a finite (left, right) pair")
+    return float(values[0]), float(values[1])
+
+
+def _commands(raw: list[tuple[int, float, float, bool]], measured: list[tuple[int, float, float]],
+              mode: str) -> list[m.WheelCommand]:
+    """WheelCommands; set-points become Delta omega against the newest wheel speed measured
+    at or before each command (commands before the first measurement are dropped)."""
+    stamps = np.array([s for s, _l, _r in measured], dtype=np.int64)
+    out = []
+    for stamp, a, c, is_setpoint in raw:
+        if is_setpoint:
+            i = int(np.searchsorted(stamps, stamp, side="right")) - 1
+            if i < 0:
+                continue
+            a, c = a - measured[i][1], c - measured[i][2]
+        out.append(m.WheelCommand(stamp_ns=stamp, mode=mode, left=float(a), right=float(c)))
+    return out
+
+
+def bag_dt(rec: Recording) -> float | None:
+    """The LiDAR period of a recording [s]: the median interval between clouds within runs
+    (pauses of more than 2.5 periods are not intervals)."""
+    stamps = np.array(sorted(c.stamp_ns for c in rec.clouds), dtype=np.int64)
+    if stamps.size < 3:
+        return None
+    gaps = np.diff(stamps) / 1e9
+    gaps = gaps[gaps > 0]
+    if gaps.size == 0:
+        return None
+    first = float(np.median(gaps))
+    return float(np.median(gaps[gaps < 2.5 * first]))
 
 
 def _ros_header_stamp(ros: object, fallback: int) -> int:

@@ -224,26 +224,78 @@ def plot_training(out: Path, outcome: TrainOutcome, data: Any) -> None:
     plt.close(fig)
 
 
+def _train_error(text: str) -> SystemExit:
+    """One line on stderr, exit code 2, no model written."""
+    return SystemExit(f"dlfo train: {text}")
+
+
+def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoConfig]:
+    """A ROS 2 bag as a recording, registered offline with the live path's filter and
+    registration settings, and the config with ``collect.dt_s`` set to the LiDAR's period."""
+    from dlfo.dataset import BagError, bag_dt, read_ros2_mcap, register_offline
+    from dlfo.ros2 import topic_name
+    from dlfo.services.lidar_ingest.main import configured_extrinsic, filter_params
+
+    lc, rb = cfg.learner, cfg.ros2_bridge
+    try:
+        rec = read_ros2_mcap(paths, cloud_topic=lc.ros2_cloud_topic, command_topic=lc.ros2_command_topic,
+                             command_field=lc.ros2_command_field, extrinsic=configured_extrinsic(cfg),
+                             command_mode=cfg.sim.input.mode,
+                             joint_states_topic=topic_name(rb.namespace, rb.joint_states_topic),
+                             left_joints=rb.left_joints, right_joints=rb.right_joints,
+                             wheel_radius_m=rb.wheel_radius_m, track_m=rb.track_m, base_frame=rb.base_frame)
+    except BagError as exc:
+        raise _train_error(str(exc)) from None
+    print(f"read {len(rec.clouds)} clouds and {len(rec.commands)} commands from the ROS 2 bag")
+    dt = bag_dt(rec)
+    if dt is not None and abs(dt - cfg.collect.dt_s) > 0.1 * cfg.collect.dt_s:
+        print(f"the LiDAR period in the bag is {dt:.4g} s: training with collect.dt_s={dt:.4g} "
+              f"(configured {cfg.collect.dt_s:g})")
+        cfg = cfg.model_copy(update={"collect": cfg.collect.model_copy(update={"dt_s": round(dt, 6)})})
+    fp = filter_params(cfg)
+    rec.pairs = register_offline(rec.clouds, m_corr=lc.correspondences, method=cfg.registration.method,
+                                 seed=cfg.seed, filter_kwargs=fp.model_dump())
+    return rec, cfg
+
+
+def _check_data(ts: TrajectorySet, cfg: DlfoConfig) -> None:
+    """Refuse data that cannot give a model worth writing (the reason names what to fix)."""
+    info = ts.info
+    if info["pairs_used"] == 0:
+        raise _train_error(f"no interval of the {info['trajectories']} trajectories has both registration pairs "
+                           f"and a known input ({info['intervals_missing_input']} of {info['intervals']} without an "
+                           f"input, from {info['input_source']}): no model written")
+    if info["trajectories"] <= cfg.learner.held_out:
+        raise _train_error(f"the recording holds {info['trajectories']} trajectory(ies) (runs of scans split by "
+                           f"pauses of more than 2.5 x collect.dt_s={cfg.collect.dt_s:g} s), and "
+                           f"learner.held_out={cfg.learner.held_out} are kept for the held-out check: record "
+                           "pauses between driving runs, or lower learner.held_out")
+
+
 def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     setup_logging("train")
     if not args.mcap:
         raise SystemExit("dlfo train needs --mcap FILE [FILE ...]")
+    for path in args.mcap:
+        if not Path(path).is_file():
+            raise _train_error(f"{path}: no such file")
     out = args.output or "out/train"
     if args.paper:
         cfg = cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"iterations": 400})})
-    lc = cfg.learner
-    if lc.ros2_cloud_topic:
-        from dlfo.dataset import read_ros2_mcap
-        from dlfo.services.lidar_ingest.main import configured_extrinsic
-
-        rec = read_ros2_mcap(args.mcap, cloud_topic=lc.ros2_cloud_topic, command_topic=lc.ros2_command_topic,
-                             command_field=lc.ros2_command_field, extrinsic=configured_extrinsic(cfg),
-                             command_mode=cfg.sim.input.mode)
-        print(f"read {len(rec.clouds)} clouds and {len(rec.commands)} commands from the ROS 2 bag")
+    if cfg.learner.ros2_cloud_topic:
+        rec, cfg = _read_ros2_bag(cfg, args.mcap)
     else:
-        rec = Recording.from_mcap(args.mcap, robot_id=None)
-    ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences)
+        try:
+            rec = Recording.from_mcap(args.mcap, robot_id=None)
+        except Exception as exc:  # noqa: BLE001 - a damaged file: one line, not a traceback
+            raise _train_error(f"cannot read {' '.join(args.mcap)}: {exc} (dlfo record --recover repairs a "
+                               "recording cut off by a crash)") from None
+    try:
+        ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences)
+    except ValueError as exc:
+        raise _train_error(str(exc)) from None
     print(f"data: {ts.info}")
+    _check_data(ts, cfg)
     from tqdm import tqdm
 
     with tqdm(total=1, desc="train", unit="run") as bar:
