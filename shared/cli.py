@@ -291,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the whole pipeline in simulation")
     p.add_argument("--paper", action="store_true", help="the paper's data sizes and iterations")
     p.add_argument("--scenario", default="default")
+    p.add_argument("--robot", choices=["sim", "ros2"], default="sim",
+                   help="sim: the simulator on the bus; ros2: a stand-in Jackal on ROS 2 behind the ROS 2 bridge")
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--record-clouds", action="store_true",
                    help="keep raw LiDAR sweeps and every scan in run.mcap during the evaluation too")

@@ -66,6 +66,8 @@ log = logging.getLogger("dlfo.demo")
 
 STARTS_DEG = [(-5.0, -5.0, 60.0), (-5.0, 5.0, 45.0), (5.0, -5.0, -120.0), (5.0, -5.0, 120.0), (6.0, 0.0, 90.0)]
 SERVICES = ["recorder", "sim_robot", "lidar_ingest", "registration", "learner", "controller"]
+#: ``--robot ros2``: the stand-in Jackal (a ROS 2 node, not on the bus) behind the ROS 2 bridge.
+ROS2_SERVICES = [s if s != "sim_robot" else "ros2_bridge" for s in SERVICES]
 
 
 class DemoError(RuntimeError):
@@ -95,6 +97,10 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
         tree["collect"].update(PAPER_SHAPE)
         tree["learner"].update(iterations=400, online_iterations=400, correspondences=40)
         tree["registration"]["correspondences"] = 40
+    if getattr(args, "robot", "sim") == "ros2":
+        from dlfo.services.ros2_bridge.standin import demo_tree
+
+        demo_tree(tree)
     return validate_tree(tree)
 
 
@@ -105,9 +111,13 @@ def _run_dir(cfg: DlfoConfig) -> Path:
     return path
 
 
-def _profile(run_dir: Path, endpoint: str) -> Profile:
+def _profile(run_dir: Path, endpoint: str, robot: str = "sim") -> Profile:
     specs = [ServiceSpec(name="recorder", service="recorder", set=[f"recorder.output={run_dir / 'run.mcap'}"])]
-    specs += [ServiceSpec(name=n, service=n) for n in SERVICES[1:]]
+    specs += [ServiceSpec(name=n, service=n) for n in SERVICES[1:] if robot == "sim" or n != "sim_robot"]
+    if robot == "ros2":  # the stand-in reads the run's effective config, written before the launch
+        from dlfo.services.ros2_bridge.standin import demo_services
+
+        specs += demo_services(str(run_dir / "config.yaml"))
     return Profile(router=RouterSpec(listen=[endpoint]), services=specs)
 
 
@@ -315,7 +325,10 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     def say(text: str) -> None:
         print(f"[demo {time.monotonic() - t_start:6.1f} s] {text}", flush=True)
 
-    launcher = Launcher(_profile(run_dir, endpoint), cfg, out=open(run_dir / "services.log", "w"))
+    robot = getattr(args, "robot", "sim")
+    services = ROS2_SERVICES if robot == "ros2" else SERVICES
+    report["robot_interface"] = _robot_interface(cfg, robot)
+    launcher = Launcher(_profile(run_dir, endpoint, robot), cfg, out=open(run_dir / "services.log", "w"))
     thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     t0 = time.monotonic()
     thread.start()
@@ -326,12 +339,12 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             from dlfo.introspect import wait_ready
 
             try:  # ready, not just alive: every subscription declared, models loaded
-                wait_ready(bus, SERVICES, timeout_s=120)
+                wait_ready(bus, services, timeout_s=120)
             except TimeoutError as exc:
                 raise DemoError(str(exc)) from None
             report["wall_s"]["launch"] = time.monotonic() - t0
             ex.phase("collect")
-            say(f"phase 1/5 launch: {', '.join(SERVICES)} ready (logs: {run_dir / 'services.log'})")
+            say(f"phase 1/5 launch: {', '.join(services)} ready (logs: {run_dir / 'services.log'})")
 
             t0 = time.monotonic()
             collector = Collector(bus, cfg)
@@ -384,6 +397,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
             time.sleep(0.5)
             choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
+            if cfg.sim.input.mode == "velocity":  # the controller's own nominal takes torques
+                choices["nominal"] = str(_velocity_nominal(cfg, run_dir))
             models = {k: choices[k] for k in cfg.demo.models}
             evaluate_models(ex, cfg, models, stop, report, lambda s: say("phase 4/5 evaluate: " + s))
             report["wall_s"]["evaluate"] = time.monotonic() - t0
@@ -593,8 +608,32 @@ def _cells(values: list[Any], scale: float = 100.0) -> str:
     return " ".join(f"{scale * v:10.2f}" if isinstance(v, (int, float)) else f"{'-':>10s}" for v in values)
 
 
+def _robot_interface(cfg: DlfoConfig, robot: str) -> dict[str, Any]:
+    """Which robot interface the run used (``report.json`` ``robot_interface``)."""
+    if robot == "ros2":
+        from dlfo.services.ros2_bridge.standin import interface_report
+
+        return interface_report(cfg)
+    return {"robot": "sim", "interface": "sim_robot (dlfo bus)", "input_mode": cfg.sim.input.mode}
+
+
+def _velocity_nominal(cfg: DlfoConfig, run_dir: Path) -> Path:
+    """The nominal model in the Delta-omega input (the learner's start), as a file the
+    controller loads: its built-in nominal model takes wheel torques."""
+    from dlfo.model import save_weights
+    from dlfo.train import build_model
+
+    path = run_dir / "nominal.safetensors"
+    path.write_bytes(save_weights(build_model(cfg)))
+    return path
+
+
 def print_table(report: dict) -> None:
     print()
+    ri = report.get("robot_interface") or {}
+    if ri:
+        where = f" {ri['namespace']} over {ri['rmw']}" if ri.get("robot") == "ros2" else ""
+        print(f"robot interface: {ri.get('interface')}{where} ({ri.get('input_mode')} input)")
     print(f"{'metric':44s} {'nominal':>10s} {'learned':>10s} {'oracle':>10s}")
     for kind in ("circle", "lemniscate"):
         row = report.get("tracking", {}).get(kind, {})

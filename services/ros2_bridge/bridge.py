@@ -20,8 +20,6 @@ from dlfo.services.ros2_bridge.core import BridgeCore, Decision, IntervalRecord
 
 log = logging.getLogger("dlfo.ros2_bridge")
 
-#: Odometry published by the bridge, for ``controller.state_source=estimator``.
-STATE_ODOM = topics.Topic("state/odom", m.RobotState, "state")
 #: Closed intervals wait this long for the true state at their end (simulation) [s].
 TRUTH_WAIT_S = 1.0
 #: True states kept to find the one at an interval's end.
@@ -79,7 +77,7 @@ class Ros2Bridge:
         # -- the bus (publishers before the ROS 2 subscriptions that feed them)
         self.pub_points = bus.publisher(topics.LIDAR_POINTS, lossless=rc.lossless)
         self.pub_wheels = bus.publisher(topics.WHEELS_ODOM, lossless=rc.lossless)
-        self.pub_odom = bus.publisher(STATE_ODOM, lossless=rc.lossless)
+        self.pub_odom = bus.publisher(topics.STATE_ODOM, lossless=rc.lossless)
         self.pub_truth = bus.publisher(topics.STATE_TRUTH, lossless=rc.lossless)
         self.pub_applied = bus.publisher(topics.ROBOT_APPLIED)
         sub = self.node.create_subscription

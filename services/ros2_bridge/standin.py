@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import queue
 import signal
 import sys
@@ -334,3 +335,46 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# -- the demo through ROS 2 (``dlfo demo --robot ros2``) -------------------------------------
+
+
+def demo_tree(tree: dict[str, Any]) -> None:
+    """Settings of a demo run through the bridge and the stand-in (in place, on a config tree):
+    the velocity input a Jackal takes, the simulation topics, lossless clouds, a namespace
+    of its own, and twist limits that are the simulated robot's own (its platform has no
+    acceleration limit of its own)."""
+    import uuid
+
+    tree["sim"]["input"]["mode"] = "velocity"
+    rb = tree["ros2_bridge"]
+    rb.update(namespace=f"/demo_{uuid.uuid4().hex[:8]}", truth_topic=rb["truth_topic"] or "sim/ground_truth",
+              sim_command_topic=rb["sim_command_topic"] or "sim/command", lossless=True,
+              max_linear_accel_mps2=1000.0, max_angular_accel_radps2=1000.0, max_angular_radps=20.0)
+    # The lockstep clock waits for every command, however long a learner round delays it:
+    # a wall-clock watchdog shorter than that would step the simulator with zero.
+    rb["watchdog_s"] = max(rb["watchdog_s"], 10.0)
+
+
+def demo_services(config_path: str) -> list[Any]:
+    """The robot's part of the demo's launch profile: the stand-in Jackal and the bridge,
+    both with the ROS 2 environment and a DDS domain of their own, loopback only."""
+    import random
+
+    from dlfo.launcher import ServiceSpec
+
+    env = {k: v for k, v in ros2.ros2_env().items() if k in ("LD_LIBRARY_PATH", "AMENT_PREFIX_PATH")}
+    env.update(ROS_DOMAIN_ID=str(random.randint(1, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    standin = [sys.executable, "-m", "dlfo.services.ros2_bridge.standin", "--config", config_path]
+    return [ServiceSpec(name="jackal", command=standin, env=env),
+            ServiceSpec(name="ros2_bridge", service="ros2_bridge", env=env)]
+
+
+def interface_report(cfg: DlfoConfig) -> dict[str, Any]:
+    """What the demo's report says about the robot interface of a run through ROS 2."""
+    rb = cfg.ros2_bridge
+    return {"robot": "ros2", "interface": "ros2_bridge", "robot_process": "stand-in Jackal (rclpy node, MuJoCo)",
+            "namespace": rb.namespace, "cmd_vel": ros2.topic_name(rb.namespace, rb.cmd_vel_topic),
+            "cmd_vel_type": rb.cmd_vel_type, "cloud_topic": ros2.topic_name(rb.namespace, rb.cloud_topic),
+            "rmw": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"), "input_mode": cfg.sim.input.mode}
