@@ -11,7 +11,8 @@ The secured routers (``deploy/zenoh/robot-secure.json5`` and
 - it may subscribe to, and receives, only the topics it reads (the recorder, the
   operator and the read-only ``tools`` read everything);
 - the other host's router is trusted with the union of what the identities hosted there
-  may do: it enforces the same list for its own clients.
+  may send and receive (it enforces the same list for its own clients), and relays
+  declarations (subscriptions, queryables) both ways.
 
 How zenoh 1.x evaluates the list: a link matches every subject whose fields it satisfies
 (here: the certificate's common name). A message passes when one matched subject's
@@ -63,6 +64,10 @@ PUBLISH_ROUTES = ("declare_subscriber", "declare_queryable", "query", "livelines
 SUBSCRIBE = ("declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query")
 #: What a reader receives.
 DELIVER = ("put", "delete", "reply", "liveliness_token", "declare_queryable")
+#: Declarations that say where data is wanted. A client's declared publisher sends only
+#: where a matching subscription is known to it, and a reader of everything subscribes
+#: to ``dlfo/**``, which no rule on one topic includes: publishers must learn of it.
+ROUTES = ("declare_subscriber", "declare_queryable", "declare_liveliness_subscriber")
 #: Liveliness keys of service presence.
 PRESENCE_KEYS = (f"{KEY_ROOT}/*/alive/**", f"{KEY_ROOT}/*/ready/**")
 
@@ -114,6 +119,7 @@ def role_rules(r: Role) -> list[Rule]:
     if write_keys:
         rules.append(Rule(f"{r.name}/publish", ("ingress",), WRITE, tuple(write_keys)))
         rules.append(Rule(f"{r.name}/publish-routes", ("egress",), PUBLISH_ROUTES, tuple(write_keys)))
+        rules.append(Rule(f"{r.name}/wildcard-routes", ("egress",), ROUTES, (f"{KEY_ROOT}/**",)))
     own_plumbing = _keys(pub, data=False)
     if own_plumbing:
         # its cache's presence token, and watching for subscribers that want history
@@ -152,9 +158,14 @@ def access_control(host: Host) -> dict[str, Any]:
         policies.append({"id": r.name, "rules": by_role[r.name], "subjects": [r.name]})
     other: Host = "workstation" if host == "robot" else "robot"
     peer = graph.ROUTER_IDENTITIES[other]
-    relayed = [rid for r in graph.hosted_on(other) for rid in by_role[r.name]]
+    # The other router relays its clients' declarations, wildcards included, both ways;
+    # data only as far as the identities hosted there may send and receive it.
+    routes = Rule(f"{peer}/routes", ("ingress", "egress"), ROUTES,
+                  (f"{KEY_ROOT}/**", *_keys(graph.all_topics(), data=False)))
+    rules.append(routes)
+    relayed = list(dict.fromkeys(rid for r in graph.hosted_on(other) for rid in by_role[r.name]))
     subjects.append({"id": peer, "cert_common_names": [peer]})
-    policies.append({"id": peer, "rules": relayed, "subjects": [peer]})
+    policies.append({"id": peer, "rules": [routes.id, *relayed], "subjects": [peer]})
     return {"enabled": True, "default_permission": "deny", "rules": [x.as_dict() for x in rules],
             "subjects": subjects, "policies": policies}
 

@@ -40,6 +40,8 @@ BENCHES: dict[str, str] = {
     "demo": "dlfo.bench_demo",
     "record": "dlfo.bench_record",
     "ros2": "dlfo.services.ros2_bridge.bench",
+    "faults": "dlfo.bench_faults",
+    "soak": "dlfo.bench_faults:run_soak",
 }
 
 
@@ -175,6 +177,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
             kwargs["runs"] = args.runs
     elif (args.runs, args.load, args.keep) != (None, 0, False):
         raise SystemExit("dlfo: --runs, --load and --keep are options of 'dlfo bench demo'")
+    if args.minutes is not None:
+        if args.name != "soak":
+            raise SystemExit("dlfo: --minutes is an option of 'dlfo bench soak'")
+        kwargs["minutes"] = args.minutes
     result = getattr(module, func or "run_bench")(**kwargs)
     if not args.json:
         for key, value in result.items():
@@ -285,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=None, help="demo: number of runs, seeds 0..N-1 (default 3)")
     p.add_argument("--load", type=int, default=0, metavar="K", help="demo: K busy-loop processes beside the runs")
     p.add_argument("--keep", action="store_true", help="demo: keep each run's run.mcap")
+    p.add_argument("--minutes", type=float, default=None, help="soak: how long to run the sim profile")
     _common(p)
     p.set_defaults(func=cmd_bench)
 

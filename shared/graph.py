@@ -96,7 +96,7 @@ ROLES: tuple[Role, ...] = (
     Role("learner", ("workstation",), "trains the model; the only publisher of models",
          publishes=(t.MODEL_WEIGHTS,),
          reads=(t.REGISTRATION_PAIRS, t.ROBOT_APPLIED, t.COLLECT_EVENTS, t.CMD_WHEELS, t.STATE_TRUTH)),
-    Role("operator", ("workstation",),
+    Role("operator", ("robot", "workstation"),
          "runs experiments (dlfo collect, the demo's driver): drives excitation, resets the "
          "simulator, sets references, (de)activates the controller and selects its model",
          publishes=(t.CMD_WHEELS, t.SIM_COMMAND, t.COLLECT_EVENTS, t.REFERENCE, t.CONTROLLER_COMMAND,
@@ -114,14 +114,15 @@ ROLES: tuple[Role, ...] = (
          reads=None, service=False, presence=True),
 )
 
+ROLES_BY_NAME: dict[str, Role] = {r.name: r for r in ROLES}
+
 #: The routers' own identities (they relay, see :mod:`dlfo.acl`).
 ROUTER_IDENTITIES: dict[Host, str] = {"robot": "router-robot", "workstation": "router-workstation"}
 
 
 def role(name: str) -> Role:
-    for r in ROLES:
-        if r.name == name:
-            return r
+    if name in ROLES_BY_NAME:
+        return ROLES_BY_NAME[name]
     raise GraphError(f"no role {name!r} in the service graph; known: {', '.join(r.name for r in ROLES)}")
 
 

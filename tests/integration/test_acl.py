@@ -3,8 +3,9 @@
 The router runs the checked-in ``deploy/zenoh/robot-secure.json5`` (mutual TLS, the
 access-control list generated from :mod:`dlfo.graph`), with only its port and the
 certificate folder substituted. One client session per identity of the graph, plus an
-``intruder`` certified by the same CA: each subscribes to every key and publishes a
-message tagged with its name on every key, all at once. A receiver R gets the message of
+``intruder`` certified by the same CA: each subscribes to every key (those that read
+everything to ``dlfo/<robot>/**``, as the recorder does) and publishes a message tagged
+with its name on every key, from declared publishers, all at once. A receiver R gets the message of
 a sender P on key K exactly when the graph lets P publish K and R read K. Each topic has
 a publisher and ``tools`` reads everything (both checked by the graph's unit tests), so
 every allowed write and every allowed read is seen at least once; everything else must
@@ -124,9 +125,13 @@ def test_every_identity_publishes_and_reads_exactly_what_the_graph_allows(pki, r
         for s in sessions.values():
             stack.callback(s.close)
         for n, s in sessions.items():
-            for name in names:
-                # remote only: a session's own puts reach its subscribers without the router
-                s.declare_subscriber(prefix + name, sink(n), allowed_origin=zenoh.Locality.REMOTE)
+            # remote only: a session's own puts reach its subscribers without the router.
+            # Those who read everything subscribe as the recorder does, to one wildcard.
+            reads_all = n in graph.ROLES_BY_NAME and graph.role(n).reads is None
+            for key in [prefix + "**"] if reads_all else [prefix + name for name in names]:
+                s.declare_subscriber(key, sink(n), allowed_origin=zenoh.Locality.REMOTE)
+            if n == INTRUDER:
+                s.declare_subscriber(prefix + "**", sink(n), allowed_origin=zenoh.Locality.REMOTE)
         pubs = {n: [(s.declare_publisher(prefix + name), name) for name in names] for n, s in sessions.items()}
 
         def complete() -> bool:

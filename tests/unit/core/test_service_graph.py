@@ -88,8 +88,10 @@ def test_generated_list_is_default_deny_and_only_publishers_write(host):
     # the other host's router relays exactly what the identities hosted there may do
     other = "workstation" if host == "robot" else "robot"
     peer = graph.ROUTER_IDENTITIES[other]
-    relayed = set(policies[peer]["rules"])
+    relayed = set(policies[peer]["rules"]) - {f"{peer}/routes"}
     assert relayed == {rid for r in graph.hosted_on(other) for rid in policies[r.name]["rules"]}
+    assert set(rules[f"{peer}/routes"]["messages"]) <= {"declare_subscriber", "declare_queryable",
+                                                        "declare_liveliness_subscriber"}
     assert graph.ROUTER_IDENTITIES[host] not in policies
 
 
