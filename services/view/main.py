@@ -17,4 +17,10 @@ from dlfo.runtime import run_service
 
 
 def main(cfg: DlfoConfig) -> int:
-    return run_service("view", cfg, run_view)
+    code = [0]
+
+    def body(bus, c, stop) -> None:  # type: ignore[no-untyped-def]
+        code[0] = run_view(bus, c, stop)
+
+    run_service("view", cfg, body)
+    return code[0]

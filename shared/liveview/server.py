@@ -49,6 +49,10 @@ _LATCHED = (m.ReferenceTrajectory, m.ModelWeights, m.RunPhase)
 _TIME_EVERY_NS = 50_000_000
 
 
+class ViewError(RuntimeError):
+    """The live view cannot start (the text says why)."""
+
+
 class LiveView:
     """Serves the bus of one robot to Foxglove clients (see module docstring)."""
 
@@ -70,10 +74,14 @@ class LiveView:
         self.sent = 0
         self.errors = 0
         capabilities = [Capability.Time] if self.clock.base == "sim" else []
-        self.server = foxglove.start_server(
-            name=f"dlfo {bus.robot_id}", host=self.vc.host, port=self.vc.port, capabilities=capabilities,
-            context=self.context, message_backlog_size=self.vc.backlog,
-        )
+        try:
+            self.server = foxglove.start_server(
+                name=f"dlfo {bus.robot_id}", host=self.vc.host, port=self.vc.port, capabilities=capabilities,
+                context=self.context, message_backlog_size=self.vc.backlog,
+            )
+        except RuntimeError as exc:  # FoxgloveError: the port is taken, the address is not ours
+            raise ViewError(f"cannot serve Foxglove on {self.vc.host}:{self.vc.port}: {exc}; "
+                            "choose another with --port or view.port") from None
         shown = list(VIEW_TOPICS) + ([topics.LIDAR_POINTS] if self.vc.raw_clouds else [])
         for topic in shown:
             key = topic.key(bus.robot_id)
@@ -157,5 +165,14 @@ class LiveView:
             self.server.stop()
 
 
-def run_view(bus: Bus, cfg: DlfoConfig, stop: threading.Event) -> None:
-    LiveView(bus, cfg).run(stop)
+def run_view(bus: Bus, cfg: DlfoConfig, stop: threading.Event) -> int:
+    """Serve until ``stop``; 1 when the server cannot start."""
+    try:
+        view = LiveView(bus, cfg)
+    except ViewError as exc:
+        log.error("%s", exc)
+        bus.diagnostic("view_failed", str(exc), level="error")
+        time.sleep(0.2)  # let the diagnostic leave before the session closes
+        return 1
+    view.run(stop)
+    return 0

@@ -37,9 +37,11 @@ CLIENT = Path(__file__).parent / "ws_client"
 COUNT = 3
 
 
-@pytest.fixture
-def sim_profile(tmp_path):
-    """The sim profile on free ports; yields (view port, robot id)."""
+@pytest.fixture(scope="module")
+def sim_profile(tmp_path_factory):
+    """The sim profile on free ports, shared by this module's clients; yields (view port,
+    robot id)."""
+    tmp_path = tmp_path_factory.mktemp("sim_profile")
     profile = yaml.safe_load((REPO / "deploy/profiles/sim.yaml").read_text())
     names = [s["name"] for s in profile["services"]]
     assert "view" in names and "sim_robot" in names
@@ -150,6 +152,19 @@ async def _protocol_client(port: int, wanted: set[str], count: int) -> tuple[dic
                 messages.append((topic, bytes(frame[13:])))
             if all(sum(1 for t, _ in messages if t == w) >= count for w in wanted):
                 return channels, messages
+
+
+def test_view_on_a_taken_port_is_a_clear_error(bus_sets):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = subprocess.run(dlfo_argv("view", "--port", str(port), *set_args(bus_sets)), capture_output=True,
+                             text=True, timeout=60)
+    assert out.returncode == 1
+    assert f"cannot serve Foxglove on 127.0.0.1:{port}" in out.stderr
 
 
 def test_protocol_client_receives_decodable_cloud_transform_and_plot(sim_profile):

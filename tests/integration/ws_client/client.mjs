@@ -12,6 +12,8 @@ const [url, topicList, countArg, timeoutArg] = process.argv.slice(2);
 const wanted = new Set(topicList.split(","));
 const count = Number(countArg ?? 3);
 const print = (obj) => process.stdout.write(JSON.stringify(obj) + "\n");
+// Exit once everything printed has reached the pipe (a large cloud takes several writes).
+const finish = (code) => process.stdout.write("", () => process.exit(code));
 
 // foxglove-sdk servers speak "foxglove.sdk.v1"; offer it beside the client's own.
 const ws = new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
@@ -39,14 +41,14 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   print({ op: "message", topic: ch.topic, timestamp: String(timestamp), data: bytes.toString("base64") });
   if (done()) {
     client.close();
-    process.exit(0);
+    finish(0);
   }
 });
 client.on("error", (err) => {
   print({ op: "error", message: String(err?.message ?? err) });
-  process.exit(3);
+  finish(3);
 });
 setTimeout(() => {
   print({ op: "timeout", received: Object.fromEntries(received) });
-  process.exit(2);
+  finish(2);
 }, Number(timeoutArg ?? 20000));
