@@ -25,8 +25,8 @@ be 0), ``trajectories_duplicated`` (must be 0), and the details of both scenario
 (``deploy/profiles/sim.yaml``, every service under the launcher) and drives it as an
 operator would, over and over: collect one trajectory (controller inactive), then track a
 circle with the controller (learned models are pushed and hot-swapped meanwhile). Last
-line: ``rss_growth_mb_max`` (largest resident-memory growth of one service after the
-warm-up), ``restarts``, ``journal_lost`` (journal samples the learner did not get, counted
+line: ``rss_growth_mb_max`` (largest resident-memory growth of one service in the steady
+state: after the warm-up and the learner's first training round), ``restarts``, ``journal_lost`` (journal samples the learner did not get, counted
 between two pauses of the simulator), ``cmd_deadline_miss_pct`` (controller command gaps
 longer than 1.5 control periods at the robot, while tracking) and ``models_pushed``.
 
@@ -586,7 +586,7 @@ def _quiet_snapshot(sim: Any, watch: Watch, services: list[str], settle_s: float
 def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period_s: float = 5.0,
              track_s: float = 20.0, keep: bool = False, profile: str | None = None) -> dict[str, Any]:
     """``dlfo bench soak``: see the module docstring."""
-    from dlfo.collect import Collector, make_plans
+    from dlfo.collect import CollectionError, Collector, make_plans
     from dlfo.launcher import Launcher, load_profile
 
     root = Path(tempfile.mkdtemp(prefix="dlfo-soak-"))
@@ -613,10 +613,17 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     windows: list[tuple[float, float]] = []
     sampling = threading.Event()
     t_warm = float("inf")  # when the warm-up ended: memory growth counts from there
+    failed: list[str] = []  # trajectories the collector could not drive
+
+    first_round = [float("inf")]  # when the learner had finished its first training round
 
     def sample() -> None:
         while not sampling.wait(sample_period_s):
             now = time.monotonic()
+            with watch.lock:
+                st = watch.status.get("learner")
+            if first_round[0] == float("inf") and st is not None and int(st.info.get("rounds", 0) or 0) >= 1:
+                first_round[0] = now
             for child in launcher.children:
                 if child.proc is not None and child.alive():
                     rss.setdefault(child.name, []).append((now, _rss_mb(child.proc.pid)))
@@ -645,7 +652,12 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                     collector.sim.put(m.SimCommand(action="resume"))
                 plan = plans[k % len(plans)]
                 ctl.put(m.ControllerCommand(action="deactivate"))
-                collector.drive(k, plan)
+                time.sleep(0.5)  # a command already on its way must not move the reset robot
+                try:
+                    collector.drive(k, plan)
+                except CollectionError as exc:
+                    failed.append(str(exc))
+                    log.warning("trajectory %d: %s", k, exc)
                 x, y, yaw = plan.start
                 ref.put(m.ReferenceTrajectory(kind="pose", samples=[[0.0, x, y, yaw]]))
                 ctl.put(m.ControllerCommand(action="activate"))
@@ -691,11 +703,16 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         src = [s for t, s in applied if start <= t <= end]
         tracked += len(src)
         held += sum(1 for s in src if s != "command")
+    # Growth counts from the steady state: after the warm-up and after the learner's first
+    # training round (its worker allocates the optimiser and batch buffers once).
+    t_base = max(t_warm, first_round[0]) if first_round[0] < float("inf") else t_warm
     growth: dict[str, float] = {}
+    growth_warm: dict[str, float] = {}
     for name, series in rss.items():
-        after = [mb for t, mb in series if t >= t_warm] or [mb for _, mb in series]
-        if len(after) >= 2:
-            growth[name] = round(float(np.median(after[-3:]) - after[0]), 1)
+        for since, into in ((t_base, growth), (t_warm, growth_warm)):
+            after = [mb for t, mb in series if t >= since] or [mb for _, mb in series]
+            if len(after) >= 2:
+                into[name] = round(float(np.median(after[-3:]) - after[0]), 1)
     out: dict[str, Any] = {
         "rss_growth_mb_max": max(growth.values(), default=0.0),
         "restarts": sum(c.restarts for c in launcher.children) + sum(1 for c in launcher.children if c.given_up),
@@ -704,6 +721,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "models_pushed": int(learner.info.get("model_version", 0)) if learner is not None else 0,
         "minutes": minutes,
         "trajectories": k,
+        "trajectories_failed": len(failed),
         "tracking_windows": len(windows),
         "controller_model": controller.info.get("model_version", "") if controller is not None else "",
         "controller_late_ticks": int(controller.counters.get("late_ticks", 0)) if controller is not None else -1,
@@ -711,6 +729,8 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "journal_lost_by_topic": json.dumps(lost),
         "journal_gaps_seen_by_operator": probe_gaps,
         "rss_growth_mb": json.dumps(growth),
+        "rss_growth_since_warmup_mb": json.dumps(growth_warm),
+        "steady_state_from_s": round(t_base - t0, 1) if t_base < float("inf") else None,
         "rss_final_mb": json.dumps({n: round(s[-1][1], 1) for n, s in rss.items() if s}),
     }
     if keep:
