@@ -123,11 +123,15 @@ def test_official_client_receives_decodable_cloud_transform_and_plot(sim_profile
     _check(channels, messages, robot)
 
 
-async def _protocol_client(port: int, wanted: set[str], count: int) -> tuple[dict, list]:
-    """A minimal Foxglove WebSocket client: advertise -> subscribe -> binary messages."""
+async def _protocol_client(port: int, wanted: set[str], count: int, log_times: list | None = None,
+                           times: list | None = None) -> tuple[dict, list]:
+    """A minimal Foxglove WebSocket client: advertise -> subscribe -> binary messages
+    (their log times into ``log_times``, the server's time broadcasts into ``times``)."""
     import websockets
 
     channels, subs, messages = {}, {}, []
+    log_times = [] if log_times is None else log_times
+    times = [] if times is None else times
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
                                   max_size=None) as ws:
         while True:
@@ -144,9 +148,12 @@ async def _protocol_client(port: int, wanted: set[str], count: int) -> tuple[dic
                     if new:
                         await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
                 continue
+            if frame[0] == 2:  # 2: time
+                times.append(struct.unpack_from("<Q", frame, 1)[0])
             if frame[0] != 1:  # 1: message data
                 continue
-            sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
+            sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+            log_times.append(log_time)
             topic = subs[sub_id]
             if sum(1 for t, _ in messages if t == topic) < count:
                 messages.append((topic, bytes(frame[13:])))
@@ -172,3 +179,32 @@ def test_protocol_client_receives_decodable_cloud_transform_and_plot(sim_profile
     channels, messages = asyncio.run(asyncio.wait_for(
         _protocol_client(port, set(_topics(robot).values()), COUNT), 60))
     _check(channels, messages, robot)
+
+
+def test_lockstep_view_is_on_simulation_time(tmp_path, bus_sets):
+    """With the lockstep simulator the view's log times and stamps are simulation time,
+    and the server broadcasts it."""
+    from dlfo.liveview.convert import WALL_MIN_NS
+
+    port = free_port()
+    robot = next(s.split("=", 1)[1] for s in bus_sets if s.startswith("bus.robot_id="))
+    sets = bus_sets + ["sim.clock=lockstep", "sim.lockstep_timeout_s=0.05", "sim.world=empty"]
+    log = open(tmp_path / "services.log", "w")
+    procs = [subprocess.Popen(dlfo_argv(*args, *set_args(sets)), stdout=log, stderr=subprocess.STDOUT,
+                              start_new_session=True)
+             for args in (["run", "sim_robot"], ["view", "--port", str(port), "--set", "view.raw_clouds=true"])]
+    try:
+        wait_port(port, 60)
+        log_times, times = [], []
+        channels, messages = asyncio.run(asyncio.wait_for(_protocol_client(
+            port, {"/tf", f"/{robot}/state/truth"}, COUNT, log_times, times), 60))
+    finally:
+        for p in procs:
+            stop_process(p)
+        log.close()
+    assert log_times and max(log_times) < WALL_MIN_NS
+    assert times and max(times) < WALL_MIN_NS
+    for topic, data in messages:
+        if channels[topic]["encoding"] == "json":
+            value = json.loads(data)
+            assert value["stamp_ns"] < WALL_MIN_NS and value["timestamp"]["sec"] < 10**9
