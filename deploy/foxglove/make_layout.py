@@ -40,8 +40,9 @@ def layout(robot: str) -> dict:
                     (f"{r}/controller/status.yaw_error_rad", "yaw error [rad]"))
     commands = plot("wheel commands", (f"{r}/cmd/wheels.left", "left"), (f"{r}/cmd/wheels.right", "right"),
                     (f"{r}/robot/applied.left", "applied left"), (f"{r}/robot/applied.right", "applied right"))
-    model = plot("model", (f"{r}/model/weights.version", "version"),
-                 (f"{r}/model/weights.metrics.heldout_pos_err_m", "held-out error [m]"))
+    model = plot("model", (f"{r}/model/weights.version", "version pushed"),
+                 (f"{r}/model/weights.metrics.heldout_pos_err_m", "held-out error [m]"),
+                 (f"{r}/status/learner.info.metric_final_loss", "learner loss"))
     logs = fl.LogPanel(title="diagnostics", config=fl.LogConfig(topic_to_render=f"{r}/diagnostics"))
     raw = fl.RawMessagesPanel(title="controller status", config=fl.RawMessagesConfig(
         topic_path=f"{r}/controller/status"))

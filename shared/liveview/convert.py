@@ -29,7 +29,7 @@ One time base per run (:class:`RunClock`): with the lockstep simulator every sta
 simulation time. A message whose publisher stamped it on the other clock (service
 status and diagnostics carry UNIX time) gets its receive time on the run's clock as
 ``stamp_ns`` and ``timestamp`` in its views, and keeps its own stamp as
-``source_stamp_ns``; the bus payload itself is never changed.
+``source_stamp_ns`` and ``source_timestamp``; the bus payload itself is never changed.
 """
 
 from __future__ import annotations
@@ -174,6 +174,8 @@ def json_schema(cls: type[m.Message]) -> dict[str, Any]:
     props["timestamp"] = _TIME_SCHEMA
     props["source_stamp_ns"] = {"type": "integer", "minimum": 0,
                                 "description": "the publisher's own stamp, when it was on another clock"}
+    props["source_timestamp"] = dict(_TIME_SCHEMA, description="source_stamp_ns as a time (a Plot's custom "
+                                     "timestamp: learner progress over wall time while the simulator waits)")
     schema.update(title=JSON_SCHEMA_PREFIX + cls.__name__, properties=props,
                   required=[*schema["required"], "timestamp"],
                   description=(cls.__doc__ or "").strip().splitlines()[0])
@@ -210,6 +212,7 @@ def json_mirror(msg: m.Message, stamp_ns: int) -> bytes:
         out["blob_bytes"] = int(out.pop("blob").nbytes)
     if stamp_ns != msg.stamp_ns:
         out["source_stamp_ns"] = msg.stamp_ns
+        out["source_timestamp"] = {"sec": msg.stamp_ns // 1_000_000_000, "nsec": msg.stamp_ns % 1_000_000_000}
         out["stamp_ns"] = stamp_ns
     out["timestamp"] = {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}
     return orjson.dumps(out, default=_default, option=orjson.OPT_SERIALIZE_NUMPY)

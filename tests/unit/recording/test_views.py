@@ -76,6 +76,8 @@ def test_stamp_from_another_clock_is_kept_aside():
     msg = m.Diagnostic(source="x", code="c")  # stamped with UNIX time by default
     doc = orjson.loads(json_mirror(m.ServiceStatus(service="s", stamp_ns=msg.stamp_ns), 42))
     assert doc["stamp_ns"] == 42 and doc["source_stamp_ns"] == msg.stamp_ns
+    assert doc["source_timestamp"]["sec"] == msg.stamp_ns // 10**9
+    jsonschema.validate(doc, json_schema(m.ServiceStatus))
 
 
 def test_run_clock_sim_follows_sim_stamps_and_increases():
