@@ -23,8 +23,10 @@ names by default), so the bridge sees what it would see on a robot:
   :class:`dlfo.messages.SimCommand`).
 
 With ``sim.clock=lockstep`` it steps once per received twist (stamps are simulation
-time), as ``sim_robot`` does per command; while it waits it repeats the current state
-(without a cloud) every half second, so a late subscriber finds it.
+time), as ``sim_robot`` does per command. Until the first twist or experiment command
+arrives it repeats its state (without a cloud) every half second, so that a bridge
+started after it finds it; from then on every state it publishes is a step's (a repeat
+would be taken for the next state by a driver that answers each one).
 ``--twist-log FILE`` appends every received twist as a JSON line (wall time, v, w).
 """
 
@@ -53,7 +55,7 @@ log = logging.getLogger("dlfo.standin")
 WHEEL_JOINTS = ("front_left_wheel_joint", "rear_left_wheel_joint", "front_right_wheel_joint",
                 "rear_right_wheel_joint")
 LIDAR_FRAME = "lidar3d_0_laser"
-#: Seconds between repeats of the current state while a lockstep stand-in waits.
+#: Seconds between repeats of the first state while a lockstep stand-in waits for a driver.
 IDLE_REPEAT_S = 0.5
 
 
@@ -94,6 +96,7 @@ class StandinJackal:
         self.last_twist_wall = -np.inf
         self.paused = False
         self.estop = False
+        self.contacted = False  # a twist or an experiment command has arrived
         self.twists: queue.Queue[tuple[float, float]] = queue.Queue()
         self.control: queue.Queue[m.SimCommand] = queue.Queue()
         self.twist_log = open(twist_log, "a", buffering=1) if twist_log else None
@@ -131,11 +134,13 @@ class StandinJackal:
     # -- ROS 2 in ---------------------------------------------------------------------
     def _on_twist(self, msg: Any) -> None:
         v, w = ros2.twist_values(msg)
+        self.contacted = True
         if self.twist_log is not None:
             self.twist_log.write(json.dumps({"t": time.time(), "v": v, "w": w}) + "\n")
         self.twists.put((v, w))
 
     def _on_sim_command(self, msg: Any) -> None:
+        self.contacted = True
         try:
             self.control.put(m.SimCommand.model_validate_json(msg.data))
         except ValueError as exc:
@@ -276,7 +281,7 @@ class StandinJackal:
             if self.paused:
                 continue
             if twist is None:
-                if time.monotonic() - idle_since > IDLE_REPEAT_S:
+                if not self.contacted and time.monotonic() - idle_since > IDLE_REPEAT_S:
                     self.publish(cloud=False, stamp=int(round(self.clock_s * 1e9)))
                     idle_since = time.monotonic()
                 continue

@@ -88,7 +88,8 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
     cfg = load_config(None, sets)
     try:
         with Bus(cfg.bus, "ros2-test") as bus:
-            pairs, weights, applied, truth, diags, ctl_status = [], [], [], [], [], []
+            pairs, weights, applied, truth, diags, ctl_status, events = [], [], [], [], [], [], []
+            bus.subscribe(topics.COLLECT_EVENTS, events.append)
             bus.subscribe(topics.REGISTRATION_PAIRS, pairs.append)
             bus.subscribe(topics.MODEL_WEIGHTS, weights.append)
             bus.subscribe(topics.ROBOT_APPLIED, applied.append)
@@ -114,9 +115,17 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
             collector.stop_robot()
             wait_for(lambda: len(pairs) >= 120, 90, what="registration pairs")
             wait_for(lambda: weights, 150, what="a learner push")
+            # one robot step per command: each trajectory ends N control periods after its start
+            starts = {e.index: e for e in events if e.event == "start"}
+            ends = {e.index: e for e in events if e.event == "end"}
+            assert sorted(ends) == [0, 1, 2]
+            for i, end in ends.items():
+                assert end.stamp_ns - starts[i].initial_state.stamp_ns == end.steps * int(PERIOD_S * 1e9)
             from_commands = [a for a in applied if a.source == "command"]
             assert len(from_commands) >= 140
             assert all(a.mode == "velocity" and a.state_after is not None for a in from_commands)
+            # the true state after each interval is the one a period later, not a later reset
+            assert all(a.state_after.stamp_ns - a.stamp_ns == int(PERIOD_S * 1e9) for a in from_commands)
             assert max(abs(a.left) + abs(a.right) for a in from_commands) > 0.5
 
             # -- the controller moves the robot through ROS 2 (its state: the robot's odometry)
