@@ -31,7 +31,7 @@ from dlfo import messages as m
 from dlfo import topics
 from dlfo.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig, dump_config
-from dlfo.mcaplog import McapRecorder
+from dlfo.mcaplog import open_recorder
 from dlfo.runtime import setup_logging
 
 log = logging.getLogger("dlfo.collect")
@@ -144,9 +144,7 @@ def collect(cfg: DlfoConfig, output: str | Path, stop: threading.Event | None = 
     stop = stop or threading.Event()
     plans = make_plans(cfg)
     total = sum(p.excitation.n_steps for p in plans)
-    rec = McapRecorder(output, flush_period_s=cfg.recorder.flush_period_s,
-                       foxglove_max_points=cfg.recorder.foxglove_max_points,
-                       metadata={"robot_id": cfg.bus.robot_id, "seed": str(cfg.seed), "purpose": "collect"})
+    rec = open_recorder(cfg, output, purpose="collect")  # the recorder service's policy and clock
     rec.add_attachment("config.yaml", dump_config(cfg).encode(), "application/yaml")
     steps = 0
     t0 = time.monotonic()

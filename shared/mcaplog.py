@@ -534,3 +534,24 @@ def summary(path: str | Path) -> dict[str, int]:
         for key, n in covered.items():
             out.setdefault(key, n)
         return out
+
+
+def open_recorder(cfg: Any, output: str | Path | None = None, **extra_metadata: str) -> McapRecorder:
+    """The recorder that the ``recorder`` section of a :class:`~dlfo.config.DlfoConfig`
+    describes, writing ``output`` (default ``recorder.output``): the same policy, time base
+    and metadata for the recorder service and for ``dlfo collect``. Raises
+    :class:`RecordingError` when the file cannot be opened."""
+    from dlfo.liveview.convert import resolve_time_base
+
+    rc = cfg.recorder
+    return McapRecorder(
+        rc.output if output is None else output,
+        flush_period_s=rc.flush_period_s,
+        chunk_size_bytes=rc.chunk_size_bytes,
+        compression=rc.compression,
+        foxglove_views=rc.foxglove_views,
+        foxglove_max_points=rc.foxglove_max_points,
+        metadata={"robot_id": cfg.bus.robot_id, "seed": str(cfg.seed), "sim_clock": cfg.sim.clock, **extra_metadata},
+        policy=RecordPolicy.from_config(rc),
+        time_base=resolve_time_base(rc.time_base, cfg.sim.clock),
+    )

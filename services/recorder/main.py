@@ -23,27 +23,10 @@ import time
 
 from dlfo.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig, dump_config
-from dlfo.liveview.convert import resolve_time_base
-from dlfo.mcaplog import McapRecorder, RecordingError, RecordPolicy
+from dlfo.mcaplog import RecordingError, open_recorder
 from dlfo.runtime import run_service
 
 log = logging.getLogger("dlfo.recorder")
-
-
-def open_recorder(cfg: DlfoConfig, **extra_metadata: str) -> McapRecorder:
-    """The recorder the ``recorder`` section describes (raises :class:`RecordingError`)."""
-    rc = cfg.recorder
-    return McapRecorder(
-        rc.output,
-        flush_period_s=rc.flush_period_s,
-        chunk_size_bytes=rc.chunk_size_bytes,
-        compression=rc.compression,
-        foxglove_views=rc.foxglove_views,
-        foxglove_max_points=rc.foxglove_max_points,
-        metadata={"robot_id": cfg.bus.robot_id, "seed": str(cfg.seed), "sim_clock": cfg.sim.clock, **extra_metadata},
-        policy=RecordPolicy.from_config(rc),
-        time_base=resolve_time_base(rc.time_base, cfg.sim.clock),
-    )
 
 
 def record(bus: Bus, cfg: DlfoConfig, stop: threading.Event, duration_s: float | None = None) -> int:
