@@ -135,20 +135,26 @@ def wait_ready(bus: Bus, services: list[str] | None = None, timeout_s: float = 6
                poll_s: float = 0.3) -> set[str]:
     """Wait until the named services (default: every live one) of this robot are ready.
 
-    Returns the set of ready services; raises :class:`TimeoutError` naming those that are
-    alive but not ready (or not up at all) when ``timeout_s`` passes.
+    Without names, every service seen alive during the wait counts (a liveliness query
+    that times out under load returns only part of the table, so one answer is never
+    trusted alone), and two polls in a row must agree. Returns the set of ready services;
+    raises :class:`TimeoutError` naming those alive but not ready (or not up at all).
     """
-    deadline = time.monotonic() + timeout_s
+    t0 = time.monotonic()
+    deadline = t0 + timeout_s
+    seen: set[str] = set()
+    agreed = 0
     while True:
-        ready = _names(ready_services(bus, 0.5), bus.robot_id)
-        wanted = set(services) if services is not None else _names(live_services(bus, 0.5), bus.robot_id) - {bus.service}
+        ready = _names(ready_services(bus, 1.0), bus.robot_id)
+        if services is None:
+            seen |= _names(live_services(bus, 1.0), bus.robot_id) - {bus.service}
+        wanted = set(services) if services is not None else seen
         missing = wanted - ready
-        if not missing and wanted:
+        agreed = agreed + 1 if not missing else 0
+        if agreed >= 2 and (wanted or time.monotonic() - t0 > 2.0):
             return ready
-        if services is None and not wanted and time.monotonic() > deadline - timeout_s + 2.0:
-            return ready  # nothing alive to wait for
         if time.monotonic() >= deadline:
-            alive = _names(live_services(bus, 0.5), bus.robot_id)
+            alive = _names(live_services(bus, 1.0), bus.robot_id)
             detail = ", ".join(f"{n} ({'alive, not ready' if n in alive else 'not up'})" for n in sorted(missing))
             raise TimeoutError(f"services not ready after {timeout_s:g} s: {detail}")
         time.sleep(poll_s)

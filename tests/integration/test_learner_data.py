@@ -68,7 +68,7 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
             # alive but not ready while it loads: a driver must wait
             assert not statuses[0].ready
             collect(cfg, tmp_path / "collect.mcap")  # drives at once; waits for readiness itself
-            assert any(s.ready for s in statuses)
+            assert any(s.ready for s in statuses), [(s.ready, s.state) for s in statuses][-5:]
             assert time.monotonic() - t0 >= 5.0
             wait_for(lambda: list((ckpt / "datasets").glob("round_*.npz")), 120, what="a learner round")
     finally:
