@@ -36,6 +36,20 @@ def setup_logging(name: str, level: str | None = None) -> None:
     )
 
 
+class SteadyWallClock:
+    """Wall-clock stamps that never step: the UNIX time read once at construction plus
+    the monotonic time elapsed since. A wall clock stepped backward or forward (NTP, a
+    manual set) then neither reorders nor jumps the stamps of a running source; they drift
+    from the wall clock only as the monotonic clock does."""
+
+    def __init__(self) -> None:
+        self._wall0 = time.time_ns()
+        self._mono0 = time.monotonic_ns()
+
+    def now_ns(self) -> int:
+        return self._wall0 + (time.monotonic_ns() - self._mono0)
+
+
 def die_with_parent() -> None:
     """Ask the kernel to send this process SIGTERM when its parent dies (Linux only):
     for service processes under the launcher and worker processes under a service."""

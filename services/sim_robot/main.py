@@ -28,7 +28,7 @@ from dlfo import messages as m
 from dlfo import topics
 from dlfo.bus import Bus
 from dlfo.config import DlfoConfig
-from dlfo.runtime import run_periodic, run_service
+from dlfo.runtime import SteadyWallClock, run_periodic, run_service
 from dlfo.sim import SimError, SimParams, SimRobot, nominal_sim_params
 from dlfo.sim.params import PayloadParams, WorldParams
 
@@ -69,6 +69,7 @@ class SimService:
         self.pub_applied = bus.publisher(topics.ROBOT_APPLIED)
         self.applied_source = "watchdog"
         self.last_stamp = 0
+        self.wall = SteadyWallClock()  # real-time stamps that a wall-clock step cannot reorder
         bus.subscribe(topics.CMD_WHEELS, self._on_command)
         bus.subscribe(topics.SIM_COMMAND, self.control.put)
         x, y, yaw = self.sc.start_pose
@@ -158,7 +159,7 @@ class SimService:
 
     # -- output -----------------------------------------------------------------------
     def _stamp(self) -> int:
-        return int(round(self.clock_s * 1e9)) if self.sc.clock == "lockstep" else time.time_ns()
+        return int(round(self.clock_s * 1e9)) if self.sc.clock == "lockstep" else self.wall.now_ns()
 
     def _truth(self, stamp: int) -> m.RobotState:
         s = self.state
