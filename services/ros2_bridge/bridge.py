@@ -67,8 +67,6 @@ class Ros2Bridge:
             init_kw["domain_id"] = rc.domain_id
         rclpy.init(**init_kw)
         self.node = rclpy.create_node(rc.node_name, context=self.context)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         qos = lambda kind: ros2.qos_profile(ros, kind, rc.qos_depth)  # noqa: E731
         self.twist_cls = ros.TwistStamped if rc.cmd_vel_type == "TwistStamped" else ros.Twist
         self.pub_twist = self.node.create_publisher(self.twist_cls, self.names["cmd_vel_topic"], qos(rc.cmd_vel_qos))
@@ -99,6 +97,8 @@ class Ros2Bridge:
                         cmd_vel=self.names["cmd_vel_topic"], cmd_vel_type=rc.cmd_vel_type,
                         cloud_topic=self.names["cloud_topic"], extrinsic_source=self.extrinsic_source,
                         watchdog_tripped=False)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
         self.spin_thread = threading.Thread(target=self._spin, name="rclpy", daemon=True)
         self.spin_thread.start()
 
