@@ -324,12 +324,12 @@ class Ros2BridgeSection(_Section):
     domain_id: int | None = Field(default=None, ge=0, le=232)
     node_name: str = Field(default="dlfo_bridge", pattern=r"^[A-Za-z][A-Za-z0-9_]*$")
     # -- in from ROS 2
-    cloud_topic: str = "sensors/lidar3d_0/points"
-    joint_states_topic: str = "platform/joint_states"
+    cloud_topic: str = Field(default="sensors/lidar3d_0/points", min_length=1)
+    joint_states_topic: str = Field(default="platform/joint_states", min_length=1)
     #: nav_msgs/Odometry published on ``state/odom`` (the controller takes it with
     #: ``controller.state_source=estimator`` and ``controller.estimator_topic=state/odom``).
-    odom_topic: str = "platform/odom/filtered"
-    estop_topic: str = "platform/emergency_stop"
+    odom_topic: str = Field(default="platform/odom/filtered", min_length=1)
+    estop_topic: str = Field(default="platform/emergency_stop", min_length=1)
     #: Wheel joints averaged into the left and right wheel speed, matched by name.
     left_joints: list[str] = Field(default_factory=lambda: ["front_left_wheel_joint", "rear_left_wheel_joint"])
     right_joints: list[str] = Field(default_factory=lambda: ["front_right_wheel_joint", "rear_right_wheel_joint"])
@@ -338,7 +338,7 @@ class Ros2BridgeSection(_Section):
     use_tf_static: bool = True
     base_frame: str = "base_link"
     # -- out to ROS 2
-    cmd_vel_topic: str = "cmd_vel"
+    cmd_vel_topic: str = Field(default="cmd_vel", min_length=1)
     #: ``TwistStamped`` (Jazzy) or ``Twist`` (Humble and older).
     cmd_vel_type: Literal["TwistStamped", "Twist"] = "TwistStamped"
     cmd_vel_frame_id: str = "base_link"
