@@ -128,6 +128,31 @@ class OnlineDataset:
         snap.sort()
         return snap
 
+    def prune(self, grace_ns: int = 10 * 10**9) -> int:
+        """Drop messages that no trajectory the learner keeps can use: outside every
+        window [start - 1 s, end + 1 s] of the newest ``max_trajectories`` trajectories and
+        older than ``grace_ns`` before the newest message (a late start event can still
+        claim what came after it). Returns how many were dropped. Keeps memory bounded
+        while the robot drives without collecting (tracking, teleop)."""
+        margin = 10**9
+        with self.lock:
+            names = ("pairs", "commands", "truth", "applied")
+            newest = max((getattr(self.rec, n)[-1].stamp_ns for n in names if getattr(self.rec, n)), default=0)
+            horizon = newest - grace_ns
+            starts = [e for e in self.rec.events if e.event == "start"][-self.max_trajectories:]
+            ends = {e.index: e.stamp_ns for e in self.rec.events if e.event == "end"}
+            windows = []
+            for e in starts:
+                t0 = e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns
+                windows.append((t0 - margin, ends.get(e.index, 2**62) + margin))
+            dropped = 0
+            for name in names:
+                lst = getattr(self.rec, name)
+                keep = [x for x in lst if x.stamp_ns >= horizon or any(a <= x.stamp_ns <= b for a, b in windows)]
+                dropped += len(lst) - len(keep)
+                setattr(self.rec, name, keep)
+            return dropped
+
     def _trim(self, t_min: int) -> None:
         for name in ("pairs", "commands", "truth", "applied"):
             lst = getattr(self.rec, name)
@@ -315,7 +340,11 @@ class Learner:
         try:
             self.start_worker(stop)
             self.bus.set_ready()
+            last_prune = time.monotonic()
             while not stop.wait(0.2):
+                if time.monotonic() - last_prune > 5.0:
+                    last_prune = time.monotonic()
+                    self.bus.count("messages_pruned", self.data.prune())
                 if not self.due():
                     continue
                 t0 = time.monotonic()

@@ -41,3 +41,21 @@ def test_trajectories_whose_pairs_lag_are_left_for_later():
     TS.mask[1, :7] = True  # 70 % of intervals with pairs
     TS.mask[2, :9] = True
     np.testing.assert_array_equal(usable_trajectories(TS, 0.8), [True, False, True])
+
+
+def test_the_learner_keeps_only_what_a_trajectory_can_use():
+    from dlfo import messages as m
+    from dlfo.services.learner.main import OnlineDataset
+
+    s = 10**9
+    data = OnlineDataset(max_trajectories=2)
+    for i, (t0, t1) in enumerate([(10, 15), (30, 35), (50, 55)]):
+        data.add_event(m.TrajectoryEvent(stamp_ns=t0 * s, event="start", index=i, steps=100))
+        data.add_event(m.TrajectoryEvent(stamp_ns=t1 * s, event="end", index=i, steps=100))
+    for t in range(0, 80):  # one applied input per second, inside and outside trajectories
+        data.add_applied(m.AppliedInput(stamp_ns=t * s, left=0.0, right=0.0))
+    dropped = data.prune(grace_ns=10 * s)
+    kept = [a.stamp_ns // s for a in data.rec.applied]
+    # trajectory 0 is beyond max_trajectories; 29-36 and 49-56 are windows; 69-79 the grace
+    assert kept == [*range(29, 37), *range(49, 57), *range(69, 80)]
+    assert dropped == 80 - len(kept)
