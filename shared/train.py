@@ -252,10 +252,28 @@ def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoCo
         print(f"the LiDAR period in the bag is {dt:.4g} s: training with collect.dt_s={dt:.4g} "
               f"(configured {cfg.collect.dt_s:g})")
         cfg = cfg.model_copy(update={"collect": cfg.collect.model_copy(update={"dt_s": round(dt, 6)})})
+        cfg = _rk4_safe_damping(cfg)
     fp = filter_params(cfg)
     rec.pairs = register_offline(rec.clouds, m_corr=lc.correspondences, method=cfg.registration.method,
                                  seed=cfg.seed, filter_kwargs=fp.model_dump())
     return rec, cfg
+
+
+def _rk4_safe_damping(cfg: DlfoConfig) -> DlfoConfig:
+    """At a long LiDAR period the model's damping bound (``max_damping_rate``, 50 1/s) can
+    be beyond what fixed-step RK4 integrates stably over one interval (2.785 / dt: 27.9 1/s
+    at 0.1 s): lower it to 90 % of that limit, and say so."""
+    from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT, ModelOptions
+
+    opts = dict(cfg.learner.model_options)
+    bound = opts.get("max_damping_rate", ModelOptions().max_damping_rate)
+    limit = RK4_STABILITY_LIMIT / cfg.collect.dt_s
+    if bound is None or bound < limit:
+        return cfg
+    opts["max_damping_rate"] = round(0.9 * limit, 3)
+    print(f"learner.model_options.max_damping_rate {bound:g} 1/s is beyond the RK4 limit {limit:.1f} 1/s at "
+          f"dt {cfg.collect.dt_s:g} s: training with {opts['max_damping_rate']:g} 1/s")
+    return cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"model_options": opts})})
 
 
 def _check_data(ts: TrajectorySet, cfg: DlfoConfig) -> None:
@@ -298,8 +316,13 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     _check_data(ts, cfg)
     from tqdm import tqdm
 
+    from dlfo.model import TrainingError
+
     with tqdm(total=1, desc="train", unit="run") as bar:
-        outcome = fit(cfg, ts)
+        try:
+            outcome = fit(cfg, ts)
+        except TrainingError as exc:
+            raise _train_error(f"{exc} (see learner.model_options)") from None
         bar.update(1)
     test = ts.split(cfg.learner.held_out)[1] if ts.u.shape[0] > cfg.learner.held_out else ts
     write_outputs(out, cfg, outcome, test.to_training_data(cfg.learner.dtype))

@@ -4,7 +4,9 @@ bus (torque input) and against a ROS 2 robot through the bridge (the stand-in Ja
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -59,7 +61,7 @@ def _speed(states) -> float:
     return float(np.mean([s.linear_velocity[0] for s in states[-10:]]))
 
 
-def _drive_and_check(screen: Screen, bus: Bus, states: list) -> None:
+def _drive_and_check(screen: Screen, bus: Bus, states: list, at_speed=None) -> None:
     wait_for(lambda: "odometry" in screen.read() and "Hz" in screen.read(), 60, what="live odometry on the screen")
     assert "no odometry" not in screen.read(0.5)
     for _ in range(5):  # one key at a time, as a person presses them
@@ -77,6 +79,8 @@ def _drive_and_check(screen: Screen, bus: Bus, states: list) -> None:
     assert screen.values()[0] == pytest.approx(1.0)
     time.sleep(3.0)
     assert _speed(states) == pytest.approx(1.0, abs=0.05)
+    if at_speed is not None:
+        at_speed()
     screen.child.send(" ")
     time.sleep(3.0)
     assert screen.values()[0] == 0.0 and abs(_speed(states)) < 0.03
@@ -120,8 +124,25 @@ def test_teleop_drives_a_ros2_robot_through_the_bridge(bus_sets, bus_cfg):
             states: list = []
             bus.subscribe(topics.STATE_TRUTH, states.append)
             wait_for(lambda: states, 60, what="the stand-in through the bridge")
+            diags, bridge_status = [], []
+            bus.subscribe(topics.DIAGNOSTICS, diags.append)
+            bus.subscribe(topics.status_topic("ros2_bridge"), bridge_status.append)
             screen = Screen(sets, env=env)
-            _drive_and_check(screen, bus, states)
+
+            def emergency_stop():
+                """The robot's e-stop while teleop still asks for 1 m/s: stopped and reported."""
+                os.kill(procs[0].pid, signal.SIGUSR1)  # the stand-in's e-stop button
+                wait_for(lambda: any(d.code == "emergency_stop" and d.source == "ros2_bridge" for d in diags), 10,
+                         what="the bridge reporting the e-stop")
+                wait_for(lambda: bridge_status and bridge_status[-1].info.get("estop") is True, 10,
+                         what="estop in the bridge's status")
+                time.sleep(2.5)
+                assert abs(_speed(states)) < 0.05 and screen.values()[0] == pytest.approx(1.0)
+                assert any(d.code == "estop_refused" for d in diags)
+                os.kill(procs[0].pid, signal.SIGUSR1)  # released: teleop drives it again
+                wait_for(lambda: _speed(states) > 0.9, 10, what="driving again after the e-stop")
+
+            _drive_and_check(screen, bus, states, at_speed=emergency_stop)
             assert screen.close() == 0
             screen = None
     finally:
