@@ -411,6 +411,31 @@ def bag_dt(rec: Recording) -> float | None:
     return float(np.median(gaps[gaps < 2.5 * first]))
 
 
+def split_continuous(rec: Recording, *, dt: float, steps: int, min_trajectories: int) -> int:
+    """Cut a recording without trajectory marks whose runs of scans (pauses of more than
+    2.5 dt split them) are fewer than ``min_trajectories`` into trajectories of ``steps``
+    intervals, as ``collect/events`` start marks (x0 unknown: rest). Returns how many
+    trajectories it made (0: the recording has marks or enough runs, nothing changed)."""
+    if rec.events:
+        return 0
+    stamps = sorted({c.stamp_ns for c in rec.clouds})
+    runs: list[list[int]] = []
+    for st in stamps:
+        if runs and (st - runs[-1][-1]) / 1e9 <= 2.5 * dt:
+            runs[-1].append(st)
+        else:
+            runs.append([st])
+    runs = [r for r in runs if len(r) > 2]
+    if len(runs) >= min_trajectories:
+        return 0
+    events = []
+    for run in runs:
+        for k in range(0, len(run) - steps, steps):  # whole chunks of steps intervals only
+            events.append(m.TrajectoryEvent(stamp_ns=run[k], event="start", index=len(events), steps=steps, dt_s=dt))
+    rec.events = events
+    return len(events)
+
+
 def _ros_header_stamp(ros: object, fallback: int) -> int:
     header = getattr(ros, "header", None)
     st = getattr(header, "stamp", None)

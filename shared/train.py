@@ -232,7 +232,7 @@ def _train_error(text: str) -> SystemExit:
 def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoConfig]:
     """A ROS 2 bag as a recording, registered offline with the live path's filter and
     registration settings, and the config with ``collect.dt_s`` set to the LiDAR's period."""
-    from dlfo.dataset import BagError, bag_dt, read_ros2_mcap, register_offline
+    from dlfo.dataset import BagError, bag_dt, read_ros2_mcap, register_offline, split_continuous
     from dlfo.ros2 import topic_name
     from dlfo.services.lidar_ingest.main import configured_extrinsic, filter_params
 
@@ -253,6 +253,13 @@ def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoCo
               f"(configured {cfg.collect.dt_s:g})")
         cfg = cfg.model_copy(update={"collect": cfg.collect.model_copy(update={"dt_s": round(dt, 6)})})
         cfg = _rk4_safe_damping(cfg)
+    lc = cfg.learner
+    if lc.initial_state == "odometry" and lc.scheme == "multiple_shooting":
+        # windows start from registration odometry, so a trajectory may start in motion
+        made = split_continuous(rec, dt=cfg.collect.dt_s, steps=cfg.collect.steps, min_trajectories=lc.held_out + 1)
+        if made:
+            print(f"the bag holds fewer than {lc.held_out + 1} driving runs (pauses of more than 2.5 dt split "
+                  f"them): cut into {made} trajectories of collect.steps={cfg.collect.steps} intervals")
     fp = filter_params(cfg)
     rec.pairs = register_offline(rec.clouds, m_corr=lc.correspondences, method=cfg.registration.method,
                                  seed=cfg.seed, filter_kwargs=fp.model_dump())

@@ -133,3 +133,22 @@ def test_a_10hz_lidar_lowers_the_damping_bound_to_what_rk4_integrates():
     assert bound * 0.1 < RK4_STABILITY_LIMIT and bound == pytest.approx(0.9 * RK4_STABILITY_LIMIT / 0.1, rel=1e-3)
     same = load_config(None, ["collect.dt_s=0.05"])
     assert _rk4_safe_damping(same) is same  # 50 1/s is within the limit at 20 Hz
+
+
+def test_a_continuous_bag_is_cut_into_trajectories_and_one_with_pauses_is_not():
+    from dlfo import messages as m
+    from dlfo.dataset import Recording, split_continuous
+
+    def rec_of(stamps):
+        r = Recording()
+        r.clouds = [m.PointCloud(stamp_ns=int(t), points=np.zeros((1, 3), np.float32)) for t in stamps]
+        return r
+
+    period = 50_000_000
+    continuous = rec_of(np.arange(351) * period)
+    assert split_continuous(continuous, dt=0.05, steps=100, min_trajectories=3) == 3
+    assert [(e.event, e.index, e.steps, e.stamp_ns) for e in continuous.events] == [
+        ("start", i, 100, i * 100 * period) for i in range(3)]
+    runs = np.concatenate([np.arange(101) * period + i * 20 * 10**9 for i in range(3)])  # 3 s pauses and more
+    paused = rec_of(runs)
+    assert split_continuous(paused, dt=0.05, steps=100, min_trajectories=3) == 0 and not paused.events
