@@ -5,7 +5,8 @@ publishes 16 x 1024 Velodyne-layout clouds (about 360 KB each) and wheel joint s
 a robot would and drives the bridge with ``cmd/wheels``. Measures:
 
 - ``cloud_ros_to_bus_ms_p50`` / ``_p99``: from the ROS 2 publish of a cloud to its
-  arrival at a dlfo subscriber (the bridge's rclpy subscription, conversion and bus hop);
+  arrival at a dlfo subscriber in its own process (the bridge's rclpy subscription,
+  conversion and bus hop);
 - ``cloud_rclpy_ms_p50``: the same clouds to a plain rclpy subscriber in its own process,
   in the same run; ``cloud_ratio_vs_rclpy`` is the first p50 over this one;
 - ``cmd_bus_to_ros_ms_p50`` / ``_p99``: from a ``cmd/wheels`` put to the twist's arrival
@@ -35,6 +36,7 @@ from dlfo import messages as m
 from dlfo import ros2, topics
 
 PROBE_FLAG = "--rclpy-probe"
+BUS_PROBE_FLAG = "--bus-probe"
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -84,6 +86,30 @@ def rclpy_probe(topic: str, timeout_s: float) -> None:
     rclpy.shutdown()
 
 
+def bus_probe(timeout_s: float, sets: list[str]) -> None:
+    """A dlfo subscriber of ``lidar/points`` (its own process, as a service is): prints the
+    publish-to-callback latencies of the clouds in frame ``measure`` once one in ``stop`` comes."""
+    from dlfo.bus import Bus
+    from dlfo.config import load_config
+
+    cfg = load_config(None, sets)
+    lat: list[float] = []
+    done = threading.Event()
+
+    def on_points(c: m.PointCloud) -> None:
+        now = time.time_ns()
+        if c.frame_id == "measure":
+            lat.append((now - c.stamp_ns) / 1e6)
+        elif c.frame_id == "stop":
+            done.set()
+
+    with Bus(cfg.bus, "bench-ros2-probe", status=False) as bus:
+        bus.subscribe(topics.LIDAR_POINTS, on_points, newest_only=False)
+        print("probe ready", flush=True)
+        done.wait(timeout_s)
+    print(json.dumps(lat), flush=True)
+
+
 def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, watchdog_s: float = 0.25) -> dict:
     from dlfo.bus import Bus
     from dlfo.config import load_config
@@ -112,7 +138,11 @@ def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, wat
                                   str(clouds / cloud_hz + 90)], env=env, stdout=subprocess.PIPE,
                                  text=True, start_new_session=True)
         procs.append(probe)
-        return _measure(ros, cfg, probe, clouds, cloud_hz, commands)
+        bus_probe_proc = subprocess.Popen([sys.executable, "-m", "dlfo.services.ros2_bridge.bench", BUS_PROBE_FLAG,
+                                           str(clouds / cloud_hz + 90), *sets], env=env, stdout=subprocess.PIPE,
+                                          text=True, start_new_session=True)
+        procs.append(bus_probe_proc)
+        return _measure(ros, cfg, probe, bus_probe_proc, clouds, cloud_hz, commands)
     finally:
         for p in reversed(procs):
             if p.poll() is None:
@@ -123,7 +153,8 @@ def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, wat
                     p.kill()
 
 
-def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, clouds: int, cloud_hz: float, commands: int) -> dict:
+def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subprocess.Popen, clouds: int,
+             cloud_hz: float, commands: int) -> dict:
     from dlfo.bus import Bus
     from dlfo.introspect import wait_ready
 
@@ -146,22 +177,16 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, clouds: int, cloud_hz:
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
-    bus_lat: list[float] = []
     try:
         with Bus(cfg.bus, "bench-ros2", ready=True) as bus:
-            seen: list[str] = []
-
-            def on_points(c: m.PointCloud) -> None:
-                now = time.time_ns()
-                seen.append(c.frame_id)
-                if c.frame_id == "measure":
-                    bus_lat.append((now - c.stamp_ns) / 1e6)
-
-            bus.subscribe(topics.LIDAR_POINTS, on_points, newest_only=False)
+            seen: list[str] = []  # the warm-up: the bridge delivers to the bus
+            bus.subscribe(topics.LIDAR_POINTS, lambda c: seen.append(c.frame_id))
             cmd = bus.publisher(topics.CMD_WHEELS)
             wait_ready(bus, ["ros2_bridge"], timeout_s=60)
             assert probe.stdout is not None
+            assert bus_probe_proc.stdout is not None
             probe.stdout.readline()  # "probe ready"
+            bus_probe_proc.stdout.readline()
             msg, _enc = _cloud_template(ros)
             js = ros.JointState()
             js.name = list(rc.left_joints) + list(rc.right_joints)
@@ -189,6 +214,8 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, clouds: int, cloud_hz:
                 time.sleep(0.1)
             probe_out = probe.communicate(timeout=120)[0].strip().splitlines()
             rclpy_lat = json.loads(probe_out[-1]) if probe_out else []
+            bus_out = bus_probe_proc.communicate(timeout=120)[0].strip().splitlines()
+            bus_lat = json.loads(bus_out[-1]) if bus_out else []
             # -- commands: one at a time, each to its twist
             cmd_lat: list[float] = []
             for k in range(commands):
@@ -231,3 +258,5 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, clouds: int, cloud_hz:
 if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == PROBE_FLAG:
         rclpy_probe(sys.argv[2], float(sys.argv[3]))
+    elif len(sys.argv) > 2 and sys.argv[1] == BUS_PROBE_FLAG:
+        bus_probe(float(sys.argv[2]), sys.argv[3:])
