@@ -190,16 +190,11 @@ class StandinJackal:
             log.info("sim command %s done", c.action)
 
     def _set_payload(self, c: m.SimCommand) -> None:
-        from dlfo.sim import SimRobot
-        from dlfo.sim.params import PayloadParams
+        """Rebuild the robot with a payload, keeping its pose (the twist restarts at zero)."""
+        from dlfo.sim.robot import rebuild_with_payload
 
-        payload = PayloadParams(mass_kg=c.payload_mass_kg, offset_m=c.payload_offset_m) if c.payload_mass_kg > 0 else None
-        robot_params = self.params.robot.model_copy(update={"payload": payload})
-        self.params = self.params.model_copy(update={"robot": robot_params})
-        pose = (float(self.state.p[0]), float(self.state.p[1]), float(self.state.yaw))
-        self.robot.close()
-        self.robot = SimRobot(self.params, seed=self.cfg.seed)
-        self.state = self.robot.reset(*pose)
+        self.robot, self.params, self.state = rebuild_with_payload(
+            self.robot, self.params, c.payload_mass_kg, c.payload_offset_m, self.cfg.seed)
 
     def step(self) -> None:
         u = np.clip(self.setpoint - self.state.wheel_speeds, -self.limit, self.limit)  # Delta omega

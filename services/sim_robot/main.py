@@ -30,7 +30,7 @@ from dlfo.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.runtime import SteadyWallClock, run_periodic, run_service
 from dlfo.sim import SimError, SimParams, SimRobot, nominal_sim_params
-from dlfo.sim.params import PayloadParams, WorldParams
+from dlfo.sim.params import WorldParams
 
 log = logging.getLogger("dlfo.sim_robot")
 
@@ -149,13 +149,10 @@ class SimService:
 
     def _set_payload(self, c: m.SimCommand) -> None:
         """Rebuild the robot with a payload, keeping its pose (the twist restarts at zero)."""
-        payload = PayloadParams(mass_kg=c.payload_mass_kg, offset_m=c.payload_offset_m) if c.payload_mass_kg > 0 else None
-        robot_params = self.params.robot.model_copy(update={"payload": payload})
-        self.params = self.params.model_copy(update={"robot": robot_params})
-        pose = (float(self.state.p[0]), float(self.state.p[1]), float(self.state.yaw))
-        self.robot.close()
-        self.robot = SimRobot(self.params, seed=self.cfg.seed)
-        self.state = self.robot.reset(*pose)
+        from dlfo.sim.robot import rebuild_with_payload
+
+        self.robot, self.params, self.state = rebuild_with_payload(
+            self.robot, self.params, c.payload_mass_kg, c.payload_offset_m, self.cfg.seed)
 
     # -- output -----------------------------------------------------------------------
     def _stamp(self) -> int:

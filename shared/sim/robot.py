@@ -297,3 +297,19 @@ class SimRobot:
     ) -> tuple[float, float, float]:
         """A random free pose (x, y, yaw) in the current world (see :mod:`dlfo.sim.excitation`)."""
         return sample_start_pose(self.world, rng, clearance=clearance)
+
+
+def rebuild_with_payload(robot: "SimRobot", params: SimParams, mass_kg: float,
+                         offset_m: tuple[float, float, float], seed: int) -> tuple["SimRobot", SimParams, "SimState"]:
+    """A new robot carrying a payload of ``mass_kg`` [kg] at ``offset_m`` [m, body frame]
+    (none for mass 0), at the old robot's planar pose with zero twist (an experiment's
+    payload change); the old one is closed. Returns (robot, its parameters, its state)."""
+    from dlfo.sim.params import PayloadParams
+
+    payload = PayloadParams(mass_kg=mass_kg, offset_m=offset_m) if mass_kg > 0 else None
+    params = params.model_copy(update={"robot": params.robot.model_copy(update={"payload": payload})})
+    st = robot.state()
+    pose = (float(st.p[0]), float(st.p[1]), float(st.yaw))
+    robot.close()
+    new = SimRobot(params, seed=seed)
+    return new, params, new.reset(*pose)
