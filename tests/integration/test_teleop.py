@@ -18,7 +18,7 @@ from dlfo import topics
 from dlfo.bus import Bus
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
-pexpect = pytest.importorskip("pexpect")
+import pexpect  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

@@ -62,7 +62,7 @@ def test_generic_terms_path_equals_the_constant_path():
 
 
 def test_learned_model_prediction_matches_its_torch_rollout():
-    torch = pytest.importorskip("torch")
+    import torch
     from dlfo.model import (
         HamiltonianAdapter,
         IntegratorParams,
@@ -140,7 +140,7 @@ def test_straight_line_and_spin_in_place_match_the_closed_form(fn):
 
 
 def test_potential_sign_gravity_pulls_down_against_the_vertical_damping():
-    torch = pytest.importorskip("torch")
+    import torch
     from dlfo.model import HamiltonianAdapter, PortHamiltonianSE3, make_nominal
 
     adapter = HamiltonianAdapter(PortHamiltonianSE3(make_nominal(gravity=True),
@@ -158,7 +158,7 @@ def test_potential_sign_gravity_pulls_down_against_the_vertical_damping():
 
 
 def test_planar_prediction_with_the_true_model_reproduces_the_simulator():
-    pytest.importorskip("mujoco")
+    import mujoco  # noqa: F401 - the simulator is a core dependency
     from dlfo.sim.params import WorldParams, nominal_sim_params
     from dlfo.sim.robot import SimRobot
     from dlfo.sim.truth import TrueDiffDriveModel
@@ -198,7 +198,7 @@ def test_bad_shapes_are_refused():
 
 
 def test_planar_prediction_of_a_state_dependent_learned_model_uses_its_terms():
-    torch = pytest.importorskip("torch")
+    import torch
     from dlfo.model import HamiltonianAdapter, ModelOptions, PortHamiltonianSE3, make_nominal
 
     net = PortHamiltonianSE3(make_nominal(), ModelOptions(damping="state", gain="state"),

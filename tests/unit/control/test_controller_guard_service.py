@@ -8,7 +8,7 @@ import hashlib
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402
 
 from dlfo import messages as m  # noqa: E402
 from dlfo import topics  # noqa: E402

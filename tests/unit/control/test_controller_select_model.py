@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402
 
 from dlfo import messages as m  # noqa: E402
 from dlfo import topics  # noqa: E402
