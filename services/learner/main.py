@@ -141,16 +141,23 @@ class OnlineDataset:
             horizon = newest - grace_ns
             starts = [e for e in self.rec.events if e.event == "start"][-self.max_trajectories:]
             ends = {e.index: e.stamp_ns for e in self.rec.events if e.event == "end"}
-            windows = []
-            for e in starts:
-                t0 = e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns
-                windows.append((t0 - margin, ends.get(e.index, 2**62) + margin))
+            lo = np.array([(e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns) - margin
+                           for e in starts], np.int64)
+            hi = np.array([ends.get(e.index, 2**62) + margin for e in starts], np.int64)
+            order = np.argsort(lo)
+            lo, hi = lo[order], np.maximum.accumulate(hi[order]) if hi.size else hi
             dropped = 0
             for name in names:
                 lst = getattr(self.rec, name)
-                keep = [x for x in lst if x.stamp_ns >= horizon or any(a <= x.stamp_ns <= b for a, b in windows)]
-                dropped += len(lst) - len(keep)
-                setattr(self.rec, name, keep)
+                if not lst:
+                    continue
+                t = np.fromiter((x.stamp_ns for x in lst), np.int64, len(lst))
+                i = np.searchsorted(lo, t, side="right") - 1  # the last window starting before t
+                inside = (i >= 0) & (t <= hi[np.maximum(i, 0)]) if lo.size else np.zeros(t.size, bool)
+                keep = inside | (t >= horizon)
+                if not keep.all():
+                    setattr(self.rec, name, [x for x, k in zip(lst, keep) if k])
+                    dropped += int((~keep).sum())
             return dropped
 
     def _trim(self, t_min: int) -> None:
