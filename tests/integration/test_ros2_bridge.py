@@ -142,8 +142,11 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
             _alive, status = collect_status(cfg, 1.0)
             os.kill(status[f"{robot}/controller"].pid, signal.SIGKILL)
             killed_at = time.time()
-            wait_for(lambda: any(d.code == "watchdog" and d.source == "ros2_bridge" for d in diags), 10,
-                     what="the bridge's watchdog")
+            # the zero twist itself (a watchdog diagnostic may be an earlier one, from before
+            # the controller drove)
+            wait_for(lambda: any(t["t"] > killed_at and t["v"] == 0.0 and t["w"] == 0.0 for t in _twists(twist_log)),
+                     10, what="a zero twist after the controller died")
+            assert any(d.code == "watchdog" and d.source == "ros2_bridge" for d in diags)
             time.sleep(0.3)
     finally:
         _stop(launcher)
