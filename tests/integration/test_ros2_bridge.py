@@ -59,7 +59,7 @@ def _stop(proc) -> None:
 
 @pytest.mark.timeout(300)
 def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
-    pytest.importorskip("rclpy", reason="ROS 2 is not installed here (pip install -e '.[ros2]')")
+    import rclpy  # noqa: F401 - the ros2 extra, installed by make test
     robot = "r2" + uuid.uuid4().hex[:6]
     namespace = "/t" + uuid.uuid4().hex[:8]
     endpoint = f"tcp/127.0.0.1:{free_port()}"

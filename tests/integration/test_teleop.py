@@ -106,7 +106,7 @@ def test_teleop_drives_the_simulator_in_a_terminal(bus_sets, bus_cfg):
 
 
 def test_teleop_drives_a_ros2_robot_through_the_bridge(bus_sets, bus_cfg):
-    pytest.importorskip("rclpy", reason="ROS 2 is not installed here (pip install -e '.[ros2]')")
+    import rclpy  # noqa: F401 - the ros2 extra, installed by make test
     import uuid
 
     from tests.integration.test_ros2_bridge import ros2_test_env

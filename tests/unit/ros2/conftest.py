@@ -9,14 +9,14 @@ import pytest
 
 @pytest.fixture(scope="session")
 def ros():
-    """Namespace of rclpy and the message classes (:func:`dlfo.ros2.load_ros2`). Skipped only
-    where the ros2 extra is not installed; an installed ROS 2 that does not load fails."""
+    """Namespace of rclpy and the message classes (:func:`dlfo.ros2.load_ros2`). Fails, naming
+    the extra, where it is not installed (``make test`` installs it) or does not load."""
     from dlfo import ros2
 
     try:
         metadata.version("ros-jazzy-rclpy")
     except metadata.PackageNotFoundError:
-        pytest.skip("ROS 2 is not installed here (pip install -e '.[ros2]')")
+        pytest.fail("ROS 2 is not installed (make test installs the ros2 extra: pip install -e '.[ros2]')")
     try:
         return ros2.load_ros2()
     except ros2.Ros2Unavailable as exc:

@@ -23,7 +23,7 @@ def test_rclpy_loads_only_with_the_venv_libraries_and_the_bridge_sets_them():
     try:
         metadata.version("ros-jazzy-rclpy")
     except metadata.PackageNotFoundError:
-        pytest.skip("ROS 2 is not installed here (pip install -e '.[ros2]')")
+        pytest.fail("ROS 2 is not installed (make test installs the ros2 extra: pip install -e '.[ros2]')")
     plain = subprocess.run([sys.executable, "-c", "import rclpy; rclpy.init()"], env=_bare_env(),
                            capture_output=True, text=True, timeout=60)
     assert plain.returncode != 0 and "cannot open shared object file" in plain.stderr
