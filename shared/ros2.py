@@ -460,3 +460,16 @@ def twist_values(msg: Any) -> tuple[float, float]:
     """(v, omega) of a ``geometry_msgs/Twist`` or ``TwistStamped``."""
     tw = msg.twist if hasattr(msg, "twist") else msg
     return float(tw.linear.x), float(tw.angular.z)
+
+
+def shutdown_node(executor: Any, spin_thread: Any, node: Any, context: Any) -> None:
+    """Stop an executor and wait for its spinning thread before the node and the context
+    go (an rclpy thread still spinning when the interpreter exits aborts the process)."""
+    try:
+        executor.shutdown(timeout_sec=2.0)
+        spin_thread.join(2.0)
+        node.destroy_node()
+    finally:
+        if context.ok():
+            context.try_shutdown()
+

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dlfo.ros2 import shutdown_node
 import json
 import logging
 import threading
@@ -258,10 +259,4 @@ class Ros2Bridge:
     def close(self) -> None:
         """Stop the executor and wait for its thread before the node and context go (an
         rclpy thread still spinning when the interpreter exits aborts the process)."""
-        try:
-            self.executor.shutdown(timeout_sec=2.0)
-            self.spin_thread.join(2.0)
-            self.node.destroy_node()
-        finally:
-            if self.context.ok():
-                self.context.try_shutdown()
+        shutdown_node(self.executor, self.spin_thread, self.node, self.context)

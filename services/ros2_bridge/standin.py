@@ -32,6 +32,7 @@ would be taken for the next state by a driver that answers each one).
 
 from __future__ import annotations
 
+from dlfo.ros2 import shutdown_node
 import argparse
 import json
 import logging
@@ -289,12 +290,8 @@ class StandinJackal:
         """Stop the executor and wait for its thread before the node and context go (an
         rclpy thread still spinning when the interpreter exits aborts the process)."""
         try:
-            self.executor.shutdown(timeout_sec=2.0)
-            self.spin_thread.join(2.0)
-            self.node.destroy_node()
+            shutdown_node(self.executor, self.spin_thread, self.node, self.context)
         finally:
-            if self.context.ok():
-                self.context.try_shutdown()
             self.robot.close()
             if self.twist_log is not None:
                 self.twist_log.close()
