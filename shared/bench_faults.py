@@ -482,6 +482,9 @@ def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -
         alive = all(p.poll() is None for n, p in site.procs.items())
     with watch.lock:
         during = [(t, v) for t, v, _ in watch.cmds if t_cut + 1.0 <= t <= t_restore]
+    # the lease expiry may be seen just after the restore on a loaded machine (the check
+    # runs on the lease's own period): any drop after the cut counts, if a reopening follows
+    dropped = next((t for t, k in presence if t >= t_cut and "DELETE" in k), None)
     return {
         "recovery_s": round(recovery, 3),
         "cut_s": cut_s,
@@ -494,8 +497,8 @@ def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -
         "model_kept": {v for _, v in during} <= versions_before and bool(during),
         # the link was really lost (lease expired: the robot side saw the learner go) and
         # opened again (and saw it come back)
-        "link_dropped": any(t_cut <= t <= t_restore and "DELETE" in k for t, k in presence),
-        "link_reopened": any(t > t_restore and "PUT" in k for t, k in presence),
+        "link_dropped": dropped is not None,
+        "link_reopened": dropped is not None and any(t > dropped and "PUT" in k for t, k in presence),
         "services_survived": alive,
     }
 

@@ -20,6 +20,11 @@ server also broadcasts it, so the app's clock follows the simulator. Sensor topi
 taken newest-only: a slow link drops old clouds, never delays the newest. The latest
 reference and model are sent again every ``LATCH_PERIOD_S``, so a client that connects
 late still draws the reference path.
+
+Known limitation of ``foxglove-sdk`` 0.30: its server sends a channel's advertisement
+before it records the channel as advertised to that client, so a subscription that
+arrives in between (a loaded machine) is refused with "Unknown channel ID" and that panel
+stays empty. Reconnecting the app subscribes again; the test clients do so themselves.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 access-control lists, every service in client mode with its own identity).
 
 The scenarios are those of ``dlfo bench faults`` (:mod:`dlfo.bench_faults`), with a
-shorter link cut: 12 s, still longer than the 10 s link lease, so both routers drop the
+shorter link cut: 15 s, still half as long again as the 10 s link lease, so both routers drop the
 link and the workstation's has to open a new one.
 """
 
@@ -35,7 +35,7 @@ def test_robot_router_killed_and_restarted(tmp_path):
 
 
 def test_workstation_link_cut(tmp_path):
-    r = link_cut(tmp_path, cut_s=12.0)
+    r = link_cut(tmp_path, cut_s=15.0)
     assert r["services_survived"]
     # the cut outlasted the link lease: the robot's side saw the learner go, and come back
     assert r["link_dropped"] and r["link_reopened"], r

@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
+import re
 import shutil
 import struct
 import subprocess
@@ -35,6 +36,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 
 CLIENT = Path(__file__).parent / "ws_client"
 COUNT = 3
+#: foxglove-sdk's server sends a channel's advertisement before it records the channel as
+#: advertised to that client; a subscription that arrives in between (a loaded machine,
+#: a quick client) is refused with this status and never served. The clients here
+#: subscribe again when they see it.
+UNKNOWN_CHANNEL = re.compile(r"Unknown channel ID: (\d+)")
 
 
 @pytest.fixture(scope="module")
@@ -138,15 +144,21 @@ async def _protocol_client(port: int, wanted: set[str], count: int, log_times: l
             frame = await asyncio.wait_for(ws.recv(), 30)
             if isinstance(frame, str):
                 msg = json.loads(frame)
+                new = []
                 if msg["op"] == "advertise":
-                    new = []
                     for ch in msg["channels"]:
                         if ch["topic"] in wanted and ch["topic"] not in channels:
                             channels[ch["topic"]] = ch
                             subs[len(subs) + 1] = ch["topic"]
                             new.append({"id": len(subs), "channelId": ch["id"]})
-                    if new:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                elif msg["op"] == "status" and (lost := UNKNOWN_CHANNEL.search(msg.get("message", ""))):
+                    # the server's race (see UNKNOWN_CHANNEL): ask again under a new subscription id
+                    ch = next(c for c in channels.values() if c["id"] == int(lost.group(1)))
+                    await asyncio.sleep(0.05)
+                    subs[len(subs) + 1] = ch["topic"]
+                    new.append({"id": len(subs), "channelId": ch["id"]})
+                if new:
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
                 continue
             if frame[0] == 2:  # 2: time
                 times.append(struct.unpack_from("<Q", frame, 1)[0])

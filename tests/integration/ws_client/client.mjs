@@ -33,6 +33,19 @@ client.on("advertise", (channels) => {
             schemaEncoding: ch.schemaEncoding ?? null, schema: ch.schema });
   }
 });
+// foxglove-sdk's server sends an advertisement before it records the channel as advertised
+// to this client; a subscription that arrives in between is refused with "Unknown channel
+// ID: N" and never served. Subscribe again when that happens.
+client.on("status", (status) => {
+  const lost = /Unknown channel ID: (\d+)/.exec(status.message ?? "");
+  if (!lost) return;
+  for (const [subId, ch] of subscriptions) {
+    if (ch.id !== Number(lost[1])) continue;
+    subscriptions.delete(subId);
+    print({ op: "resubscribe", topic: ch.topic });
+    setTimeout(() => subscriptions.set(client.subscribe(ch.id), ch), 50);
+  }
+});
 client.on("message", ({ subscriptionId, timestamp, data }) => {
   const ch = subscriptions.get(subscriptionId);
   if (!ch || (received.get(ch.topic) ?? 0) >= count) return;
