@@ -9,7 +9,7 @@ ROS2_ENV = LD_LIBRARY_PATH="$(abspath $(VENV))/lib$${LD_LIBRARY_PATH:+:$$LD_LIBR
 
 .PHONY: demo test setup bench clean
 
-$(STAMP): pyproject.toml setup.py deploy/setup.sh
+$(STAMP): pyproject.toml deploy/setup.sh
 	VENV=$(VENV) ./deploy/setup.sh
 
 setup: $(STAMP)

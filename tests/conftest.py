@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from dlfo.netutil import free_port, wait_endpoint  # noqa: F401 - re-exported for tests
+from dlfo.runtime.netutil import free_port, wait_endpoint  # noqa: F401 - re-exported for tests
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -24,7 +24,7 @@ def wait_port(port: int, timeout_s: float = 10.0) -> None:
 
 
 def dlfo_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "dlfo.cli", *args]
+    return [sys.executable, "-m", "dlfo.apps.cli", *args]
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:

@@ -4,7 +4,7 @@
     .venv/bin/python deploy/foxglove/make_layout.py --robot jackal1 > jackal1-layout.json
 
 The same layout serves a live ``dlfo view`` connection and a recorded ``run.mcap``: both
-carry the topics named here (see ``dlfo.liveview.convert``). Built with foxglove-sdk's
+carry the topics named here (see ``dlfo.recording.views``). Built with foxglove-sdk's
 ``foxglove.layouts``.
 """
 

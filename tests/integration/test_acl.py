@@ -1,7 +1,7 @@
 """Every identity x every key, both directions, through the robot's secured router.
 
 The router runs the checked-in ``deploy/zenoh/robot-secure.json5`` (mutual TLS, the
-access-control list generated from :mod:`dlfo.graph`), with only its port and the
+access-control list generated from :mod:`dlfo.runtime.graph`), with only its port and the
 certificate folder substituted. One client session per identity of the graph, plus an
 ``intruder`` certified by the same CA: each subscribes to every key (those that read
 everything to ``dlfo/<robot>/**``, as the recorder does) and publishes a message tagged
@@ -27,10 +27,10 @@ from typing import Iterator
 import pytest
 import zenoh
 
-from dlfo import graph
-from dlfo.bus import zenoh_config
+from dlfo.runtime import graph
+from dlfo.runtime.bus import zenoh_config
 from dlfo.config import BusSection
-from dlfo.pki import make_dev_pki
+from dlfo.runtime.pki import make_dev_pki
 from tests.conftest import REPO, dlfo_argv, free_port, stop_process, wait_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

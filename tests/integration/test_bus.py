@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
 from tests.conftest import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -25,9 +25,9 @@ PUBLISHER = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from dlfo.bus import Bus
+    from dlfo.runtime.bus import Bus
     from dlfo.config import load_config
-    from dlfo import messages as m, topics
+    from dlfo.wire import messages as m, topics
     cfg = load_config(None, sys.argv[1:])
     with Bus(cfg.bus, "pubproc") as bus:
         pub = bus.publisher(topics.LIDAR_POINTS)
@@ -80,7 +80,7 @@ def test_weights_reach_a_late_joiner(bus_cfg):
 
 
 def test_liveliness_token_disappears_when_a_service_is_killed(bus_cfg, bus_sets):
-    script = "import sys, time\nfrom dlfo.bus import Bus\nfrom dlfo.config import load_config\n" \
+    script = "import sys, time\nfrom dlfo.runtime.bus import Bus\nfrom dlfo.config import load_config\n" \
              "b = Bus(load_config(None, sys.argv[1:]).bus, 'victim')\nprint('up', flush=True)\ntime.sleep(60)\n"
     proc = subprocess.Popen([sys.executable, "-c", script, *bus_sets], stdout=subprocess.PIPE, text=True)
     try:
@@ -129,7 +129,7 @@ SHM_PUBLISHER = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from dlfo.bus import Bus
+    from dlfo.runtime.bus import Bus
     from dlfo.config import load_config
     cfg = load_config(None, sys.argv[1:])
     with Bus(cfg.bus, "shm_tx", status=False) as bus:
@@ -145,7 +145,7 @@ SHM_PUBLISHER = textwrap.dedent(
 def test_large_payload_from_another_process_is_copied_out_of_shared_memory(bus_cfg, bus_sets):
     import numpy as np
 
-    from dlfo.bus import payload_bytes
+    from dlfo.runtime.bus import payload_bytes
 
     got = []
     with Bus(bus_cfg.bus, "shm_rx", status=False) as rx:

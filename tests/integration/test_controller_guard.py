@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
 from dlfo.control.references import CircleReference
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
@@ -39,7 +39,7 @@ def _procs(bus_sets):
 
 
 def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
-    """The untrained learned model (``dlfo.train.build_model`` of the default config: equal
+    """The untrained learned model (``dlfo.learning.train.build_model`` of the default config: equal
     to the nominal), published as the learner does; ``negate_gain`` flips the input gain
     g -> -g through its residual parameters: finite weights, the same damping, stable
     rollouts and finite terms, so only the guard can stop it."""
@@ -47,7 +47,7 @@ def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
 
     from dlfo.config import load_config
     from dlfo.model import check_stability, fingerprint, save_weights
-    from dlfo.train import build_model
+    from dlfo.learning.train import build_model
 
     model = build_model(load_config(None, []))
     if negate_gain:

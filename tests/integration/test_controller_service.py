@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
 from dlfo.control.references import CircleReference, LemniscateReference
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for

@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 import yaml
 
-from dlfo import codec, mcaplog
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
-from dlfo.collect import Collector, make_plans
+from dlfo.wire import codec
+
+from dlfo.recording import mcaplog
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import Collector, make_plans
 from dlfo.config import load_config
-from dlfo.introspect import collect_status
+from dlfo.runtime.introspect import collect_status
 from tests.conftest import dlfo_argv, free_port, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -1,7 +1,7 @@
 """Faults a deployment meets, on loopback, secured as deployed (mutual TLS, the generated
 access-control lists, every service in client mode with its own identity).
 
-The scenarios are those of ``dlfo bench faults`` (:mod:`dlfo.bench_faults`), with a
+The scenarios are those of ``dlfo bench faults`` (:mod:`dlfo.apps.bench_faults`), with a
 shorter link cut: 15 s, still half as long again as the 10 s link lease, so both routers drop the
 link and the workstation's has to open a new one.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from dlfo.bench_faults import link_cut, router_restart
+from dlfo.apps.bench_faults import link_cut, router_restart
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import yaml
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
-from dlfo.collect import collect
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import collect
 from dlfo.config import load_config
-from dlfo.dataset import Recording, build_trajectories
+from dlfo.learning.dataset import Recording, build_trajectories
 from tests.conftest import dlfo_argv, free_port, set_args, stop_process, wait_endpoint, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -28,10 +28,10 @@ PIPELINE = ["sim.clock=lockstep", "lidar_ingest.lossless=true", "registration.lo
 #: that does not wait for readiness loses its first trajectories.
 SLOW_LEARNER = """
 import sys, time
-from dlfo.services.learner import main as learner
+from dlfo_services.learner import main as learner
 slow = learner.Learner._resume
 learner.Learner._resume = lambda self: (time.sleep(8.0), slow(self))[1]
-from dlfo.cli import main
+from dlfo.apps.cli import main
 sys.exit(main(["run", "learner", *sys.argv[1:]]))
 """
 
@@ -128,7 +128,7 @@ def test_training_in_a_worker_loses_no_input_and_no_status_window(tmp_path, bus_
     try:
         with Bus(cfg.bus, "feeder", status=False) as bus:
             bus.subscribe(topics.status_topic("learner"), lambda s: statuses.append((time.monotonic(), s)))
-            from dlfo.introspect import wait_ready
+            from dlfo.runtime.introspect import wait_ready
 
             wait_ready(bus, ["learner"], timeout_s=60)
             events, applied, pairs = _synthetic_trajectories(4, 40, cfg.learner.correspondences, 0.05)

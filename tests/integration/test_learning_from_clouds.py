@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
-from dlfo.collect import collect
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import collect
 from dlfo.config import load_config
-from dlfo.dataset import Recording, build_trajectories
+from dlfo.learning.dataset import Recording, build_trajectories
 from dlfo.model import PortHamiltonianSE3, TrainParams, make_nominal, open_loop_error, train
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 

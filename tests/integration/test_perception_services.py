@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
-from dlfo.collect import Collector, make_plans
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import Collector, make_plans
 from dlfo.geometry import invert_transform, make_transform, quat_to_matrix
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 

@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from dlfo import codec, mcaplog
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
+from dlfo.wire import codec
+
+from dlfo.recording import mcaplog
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -25,9 +27,9 @@ TRAFFIC = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from dlfo.bus import Bus
+    from dlfo.runtime.bus import Bus
     from dlfo.config import load_config
-    from dlfo import messages as m, topics
+    from dlfo.wire import messages as m, topics
     n, period = int(sys.argv[1]), float(sys.argv[2])
     cfg = load_config(None, sys.argv[3:])
     with Bus(cfg.bus, "traffic", status=False) as bus:

@@ -14,8 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from dlfo import codec, mcaplog
-from dlfo import messages as m
+from dlfo.wire import codec
+
+from dlfo.recording import mcaplog
+from dlfo.wire import messages as m
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -24,9 +26,9 @@ TRAFFIC = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from dlfo.bus import Bus
+    from dlfo.runtime.bus import Bus
     from dlfo.config import load_config
-    from dlfo import messages as m, topics
+    from dlfo.wire import messages as m, topics
     cfg = load_config(None, sys.argv[1:])
     rng = np.random.default_rng(0)
     with Bus(cfg.bus, "traffic", status=False) as bus:

@@ -28,13 +28,13 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from dlfo import codec
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
-from dlfo.dataset import Recording
-from dlfo.introspect import wait_ready
-from dlfo.liveview.convert import WALL_MIN_NS
+from dlfo.wire import codec
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.learning.dataset import Recording
+from dlfo.runtime.introspect import wait_ready
+from dlfo.recording.views import WALL_MIN_NS
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import yaml
 
-from dlfo import messages as m
-from dlfo import topics
-from dlfo.bus import Bus
-from dlfo.collect import Collector, make_plans
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import Collector, make_plans
 from dlfo.config import load_config
-from dlfo.introspect import collect_status
+from dlfo.runtime.introspect import collect_status
 from tests.conftest import dlfo_argv, free_port, set_args, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -33,7 +33,7 @@ PERIOD_S = 0.05
 
 def ros2_test_env() -> dict[str, str]:
     """Loopback-only DDS discovery on a domain of its own (the namespace keeps tests apart too)."""
-    from dlfo.ros2 import ros2_env
+    from dlfo.wire.ros2 import ros2_env
 
     env = ros2_env()
     env.update(ROS_DOMAIN_ID=str(random.randint(1, 101)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
@@ -75,7 +75,7 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
             "learner.retrain_every_intervals=60", "learner.online_iterations=30", "learner.threads=1",
             "learner.min_train_trajectories=1", f"learner.checkpoint_dir={tmp_path / 'ckpt'}",
             "collect.trajectories=3", "collect.steps=50", "collect.state_timeout_s=10"]
-    standin = [sys.executable, "-m", "dlfo.services.ros2_bridge.standin", *set_args(sets),
+    standin = [sys.executable, "-m", "dlfo_services.ros2_bridge.standin", *set_args(sets),
                "--twist-log", str(twist_log)]
     profile = {"router": {"listen": [endpoint]}, "services": [
         {"name": "jackal", "command": standin, "restart": "never"},
@@ -99,7 +99,7 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
             ref = bus.publisher(topics.REFERENCE)
             ctl = bus.publisher(topics.CONTROLLER_COMMAND)
             wait_for(lambda: truth, 90, what="the stand-in's state through the bridge")
-            from dlfo.introspect import wait_ready
+            from dlfo.runtime.introspect import wait_ready
 
             # every service that takes the collection's data has declared its subscriptions
             wait_ready(bus, ["ros2_bridge", "lidar_ingest", "registration", "learner"], timeout_s=90)

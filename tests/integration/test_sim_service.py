@@ -10,10 +10,11 @@ import time
 import numpy as np
 import pytest
 
-from dlfo import messages as m
-from dlfo import mcaplog, topics
-from dlfo.bus import Bus
-from dlfo.collect import collect
+from dlfo.wire import messages as m
+from dlfo.recording import mcaplog
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import collect
 from dlfo.config import load_config
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
@@ -148,7 +149,7 @@ def test_collect_records_what_the_learner_needs(tmp_path, bus_cfg, bus_sets):
         topic = s.key.split("/", 2)[2]
         counts[topic] = counts.get(topic, 0) + 1
         if topic == "collect/events":
-            from dlfo import codec
+            from dlfo.wire import codec
             events.append(codec.decode(s.payload, m.TrajectoryEvent))
     assert counts["cmd/wheels"] >= 50 and counts["lidar/points"] >= 50 and counts["state/truth"] >= 50
     assert [(e.event, e.index) for e in events] == [("start", 0), ("end", 0), ("start", 1), ("end", 1)]

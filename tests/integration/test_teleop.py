@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from dlfo import topics
-from dlfo.bus import Bus
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 import pexpect  # noqa: E402
@@ -29,7 +29,7 @@ class Screen:
     """A teleop process in a pseudo-terminal, and what its status line says."""
 
     def __init__(self, sets: list[str], env: dict | None = None):
-        self.child = pexpect.spawn(sys.executable, ["-m", "dlfo.cli", "teleop", *set_args(sets)], env=env,
+        self.child = pexpect.spawn(sys.executable, ["-m", "dlfo.apps.cli", "teleop", *set_args(sets)], env=env,
                                    encoding="utf-8", timeout=30, dimensions=(24, 200))
         self.text = ""
 
@@ -114,7 +114,7 @@ def test_teleop_drives_a_ros2_robot_through_the_bridge(bus_sets, bus_cfg):
     env = ros2_test_env()
     sets = bus_sets + [f"ros2_bridge.namespace=/tele{uuid.uuid4().hex[:8]}", "ros2_bridge.truth_topic=sim/ground_truth",
                        "sim.input.mode=velocity", "sim.world=empty"]
-    procs = [subprocess.Popen([sys.executable, "-m", "dlfo.services.ros2_bridge.standin", *set_args(sets)], env=env,
+    procs = [subprocess.Popen([sys.executable, "-m", "dlfo_services.ros2_bridge.standin", *set_args(sets)], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True),
              subprocess.Popen(dlfo_argv("run", "ros2_bridge", *set_args(sets)), env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, start_new_session=True)]

@@ -196,7 +196,7 @@ def test_protocol_client_receives_decodable_cloud_transform_and_plot(sim_profile
 def test_lockstep_view_is_on_simulation_time(tmp_path, bus_sets):
     """With the lockstep simulator the view's log times and stamps are simulation time,
     and the server broadcasts it."""
-    from dlfo.liveview.convert import WALL_MIN_NS
+    from dlfo.recording.views import WALL_MIN_NS
 
     port = free_port()
     robot = next(s.split("=", 1)[1] for s in bus_sets if s.startswith("bus.robot_id="))

@@ -12,7 +12,7 @@ from dlfo.control.references import (
     CircleReference, LemniscateReference, PoseGoal, WaypointTrajectory,
 )
 from dlfo.control.so3 import log
-from dlfo.hamiltonian_api import HamiltonianModelLike
+from dlfo.physics.terms import HamiltonianModelLike
 
 
 def test_nominal_jackal_terms():

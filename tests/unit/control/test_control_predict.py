@@ -11,7 +11,7 @@ from dlfo.control.models import ConstantModel, heavy_jackal_model, nominal_jacka
 from dlfo.control.plant import PortHamiltonianPlant
 from dlfo.control.predict import constant_terms, predict, predict_planar
 from dlfo.control.so3 import rot_z
-from dlfo.robot_params import JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
+from dlfo.physics.params import JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
 
 DT = 0.05
 

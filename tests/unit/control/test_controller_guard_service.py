@@ -10,14 +10,14 @@ import pytest
 
 import torch  # noqa: E402
 
-from dlfo import messages as m  # noqa: E402
-from dlfo import topics  # noqa: E402
+from dlfo.wire import messages as m  # noqa: E402
+from dlfo.wire import topics  # noqa: E402
 from dlfo.config import load_config  # noqa: E402
 from dlfo.control.models import nominal_jackal_model  # noqa: E402
 from dlfo.control.plant import PortHamiltonianPlant  # noqa: E402
 from dlfo.control.references import CircleReference  # noqa: E402
 from dlfo.geometry import matrix_to_quat  # noqa: E402
-from dlfo.services.controller.main import ControllerService  # noqa: E402
+from dlfo_services.controller.main import ControllerService  # noqa: E402
 
 DT = 0.05
 
@@ -31,7 +31,7 @@ class _Pub:
 
 
 class _Bus:
-    """What the controller uses of :class:`dlfo.bus.Bus`, recording everything."""
+    """What the controller uses of :class:`dlfo.runtime.bus.Bus`, recording everything."""
 
     def __init__(self):
         self.out, self.subs, self.info, self.diags, self.counters = {}, {}, {}, [], {}

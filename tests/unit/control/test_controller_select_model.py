@@ -11,10 +11,10 @@ import pytest
 
 import torch  # noqa: E402
 
-from dlfo import messages as m  # noqa: E402
-from dlfo import topics  # noqa: E402
+from dlfo.wire import messages as m  # noqa: E402
+from dlfo.wire import topics  # noqa: E402
 from dlfo.config import load_config  # noqa: E402
-from dlfo.services.controller.main import ControllerService, ModelRejected, selectable_model  # noqa: E402
+from dlfo_services.controller.main import ControllerService, ModelRejected, selectable_model  # noqa: E402
 
 
 class _Bus:

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from dlfo import bench_demo
-from dlfo.bench_demo import aggregate, busy_load, run_bench, run_line
-from dlfo.cli import build_parser
-from dlfo.demo import evaluate_checks
+from dlfo.apps import bench_demo
+from dlfo.apps.bench_demo import aggregate, busy_load, run_bench, run_line
+from dlfo.apps.cli import build_parser
+from dlfo.apps.demo import evaluate_checks
 from tests.unit.core.test_demo_checks import passing_report
 
 
@@ -117,7 +117,7 @@ def test_run_bench_seeds_overrides_and_mcap(tmp_path: Path, monkeypatch: pytest.
     assert out["runs"] == 3 and out["runs_passed"] == 2 and out["load"] == 1
     assert out["failed_runs"] == "1:report_missing"
     for seed, cmd in enumerate(calls):
-        assert cmd[1:4] == ["-m", "dlfo.cli", "demo"]
+        assert cmd[1:4] == ["-m", "dlfo.apps.cli", "demo"]
         sets = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
         assert sets[0] == "collect.steps=40"
         assert f"seed={seed}" in sets and f"demo.run_name=seed-{seed}" in sets
@@ -163,7 +163,7 @@ def test_busy_loop_ends_when_its_parent_dies() -> None:
     import subprocess
     import sys
 
-    code = ("import os, subprocess, sys; from dlfo.bench_demo import BUSY_LOOP; "
+    code = ("import os, subprocess, sys; from dlfo.apps.bench_demo import BUSY_LOOP; "
             "p = subprocess.Popen([sys.executable, '-c', BUSY_LOOP, str(os.getpid())], stdout=subprocess.DEVNULL); "
             "print(p.pid, flush=True)")
     pid = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30).stdout)

@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from dlfo import codec
-from dlfo import messages as m
+from dlfo.wire import codec
+from dlfo.wire import messages as m
 
 finite32 = st.floats(-1e6, 1e6, allow_nan=False, width=32)
 

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from dlfo.demo import NO_HELDOUT_METRES, STARTS_DEG, evaluate_checks, heldout_metres, print_table
+from dlfo.apps.demo import NO_HELDOUT_METRES, STARTS_DEG, evaluate_checks, heldout_metres, print_table
 
 
 def passing_report() -> dict:

@@ -12,7 +12,7 @@ import pytest
 
 @pytest.mark.timeout(60)
 # the learner service trains in a worker process: the service process itself stays light
-@pytest.mark.parametrize("modules", [["dlfo.config", "dlfo.bus"], ["dlfo.services.learner.main"]])
+@pytest.mark.parametrize("modules", [["dlfo.config", "dlfo.runtime.bus"], ["dlfo_services.learner.main"]])
 def test_config_and_bus_load_no_mujoco_and_no_torch(modules):
     code = ("import json, sys\n" + "".join(f"import {m}\n" for m in modules)
             + "print(json.dumps({k: k in sys.modules for k in ('mujoco', 'torch')}))")

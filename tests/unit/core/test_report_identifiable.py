@@ -11,16 +11,16 @@ import pytest
 import torch
 
 from dlfo.config import load_config
-from dlfo.demo import identifiable
+from dlfo.apps.demo import identifiable
 from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal, save_weights
 from dlfo.model.identify import QUANTITIES, compare, model_quantities, planar_quantities, relative_errors
 from dlfo.model.nominal import NO_SLIP_DAMPING_NS_M, SIM_WHEEL_DAMPING_NMS
-from dlfo.report import write_report
-from dlfo.robot_params import JACKAL_INERTIA_KGM2, JACKAL_MASS_KG, JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
-from dlfo.services.sim_robot.main import sim_params
+from dlfo.apps.report import write_report
+from dlfo.physics.params import JACKAL_INERTIA_KGM2, JACKAL_MASS_KG, JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
+from dlfo_services.sim_robot.main import sim_params
 from dlfo.sim.params import mass_properties
 from dlfo.sim.truth import TrueDiffDriveModel
-from dlfo.train import build_model
+from dlfo.learning.train import build_model
 
 
 @pytest.fixture(autouse=True)

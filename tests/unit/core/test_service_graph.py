@@ -1,4 +1,4 @@
-"""The service graph (dlfo.graph) and the access-control lists generated from it (dlfo.acl)."""
+"""The service graph (dlfo.runtime.graph) and the access-control lists generated from it (dlfo.runtime.acl)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ import json
 
 import pytest
 
-from dlfo import acl, graph, topics
-from dlfo import messages as m
+from dlfo.runtime import acl, graph
+
+from dlfo.wire import topics
+from dlfo.wire import messages as m
 from tests.conftest import REPO
 
 
@@ -48,7 +50,7 @@ def test_every_topic_defined_anywhere_is_in_the_graph():
     defined = _topics_defined_in_sources()
     assert {"cmd/wheels", "state/odom"} <= defined  # the scan sees topics.py and the bridge
     known = {x.name for x in graph.all_topics()}
-    assert defined - known == set(), "declare the topic in dlfo.topics and its publisher in dlfo.graph"
+    assert defined - known == set(), "declare the topic in dlfo.wire.topics and its publisher in dlfo.runtime.graph"
 
 
 def test_the_checked_in_router_configs_are_generated_from_the_graph():
@@ -110,13 +112,13 @@ def test_zenoh_reads_the_rendered_config_as_generated(host):
 
 
 def test_pki_issues_one_identity_per_role_and_router():
-    from dlfo.pki import DEFAULT_SERVICES
+    from dlfo.runtime.pki import DEFAULT_SERVICES
 
     assert set(DEFAULT_SERVICES) == {r.name for r in graph.ROLES} | set(graph.ROUTER_IDENTITIES.values())
 
 
 def test_services_read_what_the_graph_says_they_read():
-    from dlfo.liveview.server import VIEW_TOPICS
+    from dlfo_services.view.server import VIEW_TOPICS
 
     assert {x.name for x in VIEW_TOPICS} | {"lidar/points"} == {x.name for x in graph.role("view").reads}
     ctl = graph.role("controller")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from dlfo.runtime import SteadyWallClock
+from dlfo.runtime.service import SteadyWallClock
 
 
 def test_stamps_keep_their_order_and_spacing_when_the_wall_clock_steps(monkeypatch):

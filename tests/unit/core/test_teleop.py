@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dlfo.teleop import TeleopCore
+from dlfo.apps.teleop import TeleopCore
 
 
 def test_keys_move_and_clip_the_setpoint():

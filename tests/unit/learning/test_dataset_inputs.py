@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from dlfo import messages as m
-from dlfo.dataset import Recording, build_trajectories
+from dlfo.wire import messages as m
+from dlfo.learning.dataset import Recording, build_trajectories
 from dlfo.geometry import yaw_to_quat
 from dlfo.model.synthetic import CorrespondenceData
 from dlfo.model.training import TrainParams, make_batch

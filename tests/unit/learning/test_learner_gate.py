@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dlfo.services.learner.main import usable_trajectories
-from dlfo.services.learner.worker import gate
+from dlfo_services.learner.main import usable_trajectories
+from dlfo_services.learner.worker import gate
 
 BASE = dict(nominal=0.5, published=None, held_out=2, min_held_out=2, finite=True, stable=True)
 
@@ -44,8 +44,8 @@ def test_trajectories_whose_pairs_lag_are_left_for_later():
 
 
 def test_the_learner_keeps_only_what_a_trajectory_can_use():
-    from dlfo import messages as m
-    from dlfo.services.learner.main import OnlineDataset
+    from dlfo.wire import messages as m
+    from dlfo_services.learner.main import OnlineDataset
 
     s = 10**9
     data = OnlineDataset(max_trajectories=2)

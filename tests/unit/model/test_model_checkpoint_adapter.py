@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from dlfo.hamiltonian_api import HamiltonianModelLike, ModelTerms
+from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
 from dlfo.model.adapter import HamiltonianAdapter
 from dlfo.model.blackbox import BlackBoxODE
 from dlfo.model.checkpoint import (

@@ -11,8 +11,8 @@ import orjson
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from dlfo import messages as m
-from dlfo.liveview.convert import (
+from dlfo.wire import messages as m
+from dlfo.recording.views import (
     WALL_MIN_NS,
     RunClock,
     ViewConverter,
@@ -45,7 +45,7 @@ SAMPLES = [
 
 
 def test_every_mirrored_type_has_a_sample_here():
-    from dlfo.liveview.convert import NO_MIRROR
+    from dlfo.recording.views import NO_MIRROR
 
     mirrored = {c for c in m.MESSAGE_TYPES.values() if not issubclass(c, NO_MIRROR)}
     assert mirrored == {type(s) for s in SAMPLES}

@@ -9,9 +9,9 @@ import pytest
 
 @pytest.fixture(scope="session")
 def ros():
-    """Namespace of rclpy and the message classes (:func:`dlfo.ros2.load_ros2`). Fails, naming
+    """Namespace of rclpy and the message classes (:func:`dlfo.wire.ros2.load_ros2`). Fails, naming
     the extra, where it is not installed (``make test`` installs it) or does not load."""
-    from dlfo import ros2
+    from dlfo.wire import ros2
 
     try:
         metadata.version("ros-jazzy-rclpy")

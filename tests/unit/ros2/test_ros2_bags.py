@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mcap_ros2.writer import Writer
 
-from dlfo.dataset import BagError, bag_dt, read_ros2_mcap
+from dlfo.learning.dataset import BagError, bag_dt, read_ros2_mcap
 from tests.unit.registration.test_reg_pointcloud2 import POINTCLOUD2_MSGDEF
 
 HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"
@@ -103,7 +103,7 @@ def test_what_does_not_fit_fails_naming_the_topic_field_or_setting(tmp_path):
 
 
 def test_train_on_a_missing_file_says_so_in_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "dlfo.cli", "train", "--mcap", str(tmp_path / "nonexistent.mcap")],
+    proc = subprocess.run([sys.executable, "-m", "dlfo.apps.cli", "train", "--mcap", str(tmp_path / "nonexistent.mcap")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert proc.stderr.strip() == f"dlfo train: {tmp_path / 'nonexistent.mcap'}: no such file"
@@ -113,7 +113,7 @@ def test_a_bag_with_no_usable_pairs_writes_no_model(tmp_path):
     """Random clouds register nowhere: the trainer stops before fitting, with the reason."""
     bag = _bag(tmp_path / "b.mcap", n=8)
     out = tmp_path / "train"
-    proc = subprocess.run([sys.executable, "-m", "dlfo.cli", "train", "--mcap", str(bag), "-o", str(out),
+    proc = subprocess.run([sys.executable, "-m", "dlfo.apps.cli", "train", "--mcap", str(bag), "-o", str(out),
                            "--set", "learner.ros2_cloud_topic=/j100_0000/sensors/lidar3d_0/points",
                            "--set", "learner.ros2_command_topic=/j100_0000/cmd_vel", "--set", "sim.input.mode=velocity",
                            "--set", "lidar_ingest.min_points=10"], capture_output=True, text=True, timeout=120)
@@ -126,7 +126,7 @@ def test_a_bag_with_no_usable_pairs_writes_no_model(tmp_path):
 def test_a_10hz_lidar_lowers_the_damping_bound_to_what_rk4_integrates():
     from dlfo.config import load_config
     from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
-    from dlfo.train import _rk4_safe_damping
+    from dlfo.learning.train import _rk4_safe_damping
 
     cfg = _rk4_safe_damping(load_config(None, ["collect.dt_s=0.1"]))
     bound = cfg.learner.model_options["max_damping_rate"]
@@ -136,8 +136,8 @@ def test_a_10hz_lidar_lowers_the_damping_bound_to_what_rk4_integrates():
 
 
 def test_a_continuous_bag_is_cut_into_trajectories_and_one_with_pauses_is_not():
-    from dlfo import messages as m
-    from dlfo.dataset import Recording, split_continuous
+    from dlfo.wire import messages as m
+    from dlfo.learning.dataset import Recording, split_continuous
 
     def rec_of(stamps):
         r = Recording()

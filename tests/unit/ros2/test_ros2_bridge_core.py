@@ -11,11 +11,11 @@ import sys
 import numpy as np
 import pytest
 
-from dlfo import messages as m
-from dlfo import ros2
+from dlfo.wire import messages as m
+from dlfo.wire import ros2
 from dlfo.config import load_config
 from dlfo.geometry import matrix_to_quat, rpy_to_matrix
-from dlfo.services.ros2_bridge.bridge import make_core
+from dlfo_services.ros2_bridge.bridge import make_core
 
 R, B = 0.098, 0.31
 
@@ -196,7 +196,7 @@ def test_the_bridge_without_ros2_exits_with_what_to_install(tmp_path):
     fake.mkdir()
     (fake / "__init__.py").write_text("raise ImportError('librcl.so: cannot open shared object file')\n")
     env = dict(os.environ, PYTHONPATH=str(tmp_path), DLFO_ROS2_ENV="1")
-    proc = subprocess.run([sys.executable, "-m", "dlfo.cli", "run", "ros2_bridge"], env=env, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "dlfo.apps.cli", "run", "ros2_bridge"], env=env, capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 2
     err = proc.stderr.strip().splitlines()[-1]

@@ -27,7 +27,7 @@ def test_rclpy_loads_only_with_the_venv_libraries_and_the_bridge_sets_them():
     plain = subprocess.run([sys.executable, "-c", "import rclpy; rclpy.init()"], env=_bare_env(),
                            capture_output=True, text=True, timeout=60)
     assert plain.returncode != 0 and "cannot open shared object file" in plain.stderr
-    probe = ("from dlfo import ros2; ros2.ensure_ros2_env(); import os, rclpy; rclpy.init(); "
+    probe = ("from dlfo.wire import ros2; ros2.ensure_ros2_env(); import os, rclpy; rclpy.init(); "
              "print(os.environ['DLFO_ROS2_ENV'], os.environ['AMENT_PREFIX_PATH'].split(os.pathsep)[0])")
     fixed = subprocess.run([sys.executable, "-c", probe], env=_bare_env(), capture_output=True, text=True, timeout=60)
     assert fixed.returncode == 0, fixed.stderr[-1500:]

@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-from dlfo import ros2
+from dlfo.wire import ros2
 
 
 def _cloud(n_rings=4, width=32, seed=0):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dlfo.robot_params import DiffDriveGeometry
+from dlfo.physics.params import DiffDriveGeometry
 from dlfo.sim.errors import InvalidCommandError, InvalidPoseError, SimDivergedError
 from dlfo.sim.params import InputParams, SimParams, mass_properties, nominal_sim_params
 from dlfo.sim.robot import SimRobot

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from dlfo.robot_params import JACKAL_MASS_KG, JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
+from dlfo.physics.params import JACKAL_MASS_KG, JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
 from dlfo.sim.mjcf import BASE_BODY, build_mjcf
 from dlfo.sim.params import (
     ChassisParams,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dlfo.hamiltonian_api import HamiltonianModelLike
+from dlfo.physics.terms import HamiltonianModelLike
 from dlfo.sim.params import InputParams, SimParams, loop_inertia, nominal_sim_params
 from dlfo.sim.truth import TrueDiffDriveModel
 

@@ -1,0 +1,371 @@
+"""The online learner: trains the port-Hamiltonian model while the robot drives.
+
+Run it::
+
+    dlfo run learner
+    dlfo run learner --set learner.online_iterations=100 --set learner.retrain_every_intervals=400
+
+Data. The learner's data set is built by the same function, from the same messages, as
+``build_trajectories`` of a recording (:mod:`dlfo.learning.dataset`): trajectory boundaries and x0
+(``collect/events``), correspondences (``registration/pairs``) and the inputs the robot
+applied (``robot/applied``, with the true state after each interval in simulation) all
+travel on the recoverable journal class, so a sample lost on the way is fetched again;
+``cmd/wheels`` and ``state/truth`` are used only for robots that publish no applied
+inputs. An interval whose input never arrived is masked, never zero-filled. The service
+announces readiness only once all of these subscriptions are declared, and drivers wait
+for it.
+
+Rounds. Each time ``learner.retrain_every_intervals`` new intervals with pairs have
+arrived, or once data has stopped arriving (one round with the full iteration budget), a
+round trains a candidate (warm start) in a worker process (:mod:`.worker`), so that
+subscriptions, status and liveliness never starve while torch trains. A round needs
+``min_train_trajectories`` + ``held_out`` complete trajectories with at least
+``min_pair_fraction`` of their intervals holding pairs (a trajectory whose registration
+still lags waits for a later round).
+
+Gate. A candidate is published on ``model/weights`` (safetensors plus version, sha256,
+architecture fingerprint, metrics and the data window) only when it is finite and stable
+(bounded M^-1 D, finite rollouts on probe states), was evaluated on at least two held-out
+trajectories, and beats both the nominal model and the published model on those same
+trajectories. Held-out figures name their unit: ``heldout_pos_err_m`` (metres, open-loop
+position error, only from complete true states) or ``heldout_obs_loss`` (the observation
+loss, no unit).
+
+Every published model is also written to ``learner.checkpoint_dir`` (``latest.safetensors``
+and ``latest.json``); after a restart the learner verifies and reloads it, publishes it
+again for late joiners, and continues from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import multiprocessing
+import threading
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.config import DlfoConfig
+from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories
+from dlfo.runtime.service import run_service
+from dlfo_services.learner import worker
+
+log = logging.getLogger("dlfo.learner")
+
+#: Messages of each kind kept before old ones (outside the data window) are trimmed.
+TRIM_AT = 20000
+
+
+class OnlineDataset:
+    """Thread-safe buffers of the messages the learner trains on."""
+
+    def __init__(self, max_trajectories: int) -> None:
+        self.rec = Recording()
+        self.max_trajectories = max_trajectories
+        self.new_intervals = 0
+        self.last_pair_t = 0.0
+        self._event_ids: set[tuple[str, int, int]] = set()
+        self.lock = threading.Lock()
+
+    def add_pair(self, p: m.Correspondences) -> None:
+        with self.lock:
+            self.rec.pairs.append(p)
+            last = self.rec.events[-1] if self.rec.events else None
+            if last is None or last.event == "start" or p.scan_stamps_ns[0] <= last.stamp_ns:
+                # inside a trajectory (or no trajectory marks at all, as on a real robot)
+                self.new_intervals += 1
+                self.last_pair_t = time.monotonic()
+
+    def add_command(self, c: m.WheelCommand) -> None:
+        with self.lock:
+            self.rec.commands.append(c)
+
+    def add_applied(self, a: m.AppliedInput) -> None:
+        with self.lock:
+            self.rec.applied.append(a)
+
+    def add_event(self, e: m.TrajectoryEvent) -> None:
+        with self.lock:
+            ident = (e.event, e.index, e.stamp_ns)
+            if ident not in self._event_ids:  # recovered or replayed twice
+                self._event_ids.add(ident)
+                self.rec.events.append(e)
+
+    def add_truth(self, s: m.RobotState) -> None:
+        with self.lock:
+            self.rec.truth.append(s)
+
+    def ends(self) -> int:
+        with self.lock:
+            return sum(1 for e in self.rec.events if e.event == "end")
+
+    def snapshot(self) -> Recording:
+        """Complete trajectories only (those with an end event), the newest
+        ``max_trajectories``, with every message from 1 s before the first of them."""
+        with self.lock:
+            ends = {e.index for e in self.rec.events if e.event == "end"}
+            starts = [e for e in self.rec.events if e.event == "start" and e.index in ends]
+            starts = starts[-self.max_trajectories:]
+            snap = Recording()
+            snap.events = list(starts)
+            first = starts[0] if starts else None
+            t0 = first.initial_state.stamp_ns if first is not None and first.initial_state is not None else (
+                first.stamp_ns if first is not None else 0)
+            t_min = max(t0 - 10**9, 0)
+            for name in ("pairs", "commands", "truth", "applied"):
+                setattr(snap, name, [x for x in getattr(self.rec, name) if x.stamp_ns >= t_min])
+            self.new_intervals = 0
+            self._trim(t_min)
+        snap.sort()
+        return snap
+
+    def prune(self, grace_ns: int = 10 * 10**9) -> int:
+        """Drop messages that no trajectory the learner keeps can use: outside every
+        window [start - 1 s, end + 1 s] of the newest ``max_trajectories`` trajectories and
+        older than ``grace_ns`` before the newest message (a late start event can still
+        claim what came after it). Returns how many were dropped. Keeps memory bounded
+        while the robot drives without collecting (tracking, teleop)."""
+        margin = 10**9
+        with self.lock:
+            names = ("pairs", "commands", "truth", "applied")
+            newest = max((getattr(self.rec, n)[-1].stamp_ns for n in names if getattr(self.rec, n)), default=0)
+            horizon = newest - grace_ns
+            starts = [e for e in self.rec.events if e.event == "start"][-self.max_trajectories:]
+            ends = {e.index: e.stamp_ns for e in self.rec.events if e.event == "end"}
+            lo = np.array([(e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns) - margin
+                           for e in starts], np.int64)
+            hi = np.array([ends.get(e.index, 2**62) + margin for e in starts], np.int64)
+            order = np.argsort(lo)
+            lo, hi = lo[order], np.maximum.accumulate(hi[order]) if hi.size else hi
+            dropped = 0
+            for name in names:
+                lst = getattr(self.rec, name)
+                if not lst:
+                    continue
+                t = np.fromiter((x.stamp_ns for x in lst), np.int64, len(lst))
+                i = np.searchsorted(lo, t, side="right") - 1  # the last window starting before t
+                inside = (i >= 0) & (t <= hi[np.maximum(i, 0)]) if lo.size else np.zeros(t.size, bool)
+                keep = inside | (t >= horizon)
+                if not keep.all():
+                    setattr(self.rec, name, [x for x, k in zip(lst, keep) if k])
+                    dropped += int((~keep).sum())
+            return dropped
+
+    def _trim(self, t_min: int) -> None:
+        for name in ("pairs", "commands", "truth", "applied"):
+            lst = getattr(self.rec, name)
+            if len(lst) > TRIM_AT:
+                setattr(self.rec, name, [x for x in lst if x.stamp_ns >= t_min])
+
+
+def usable_trajectories(ts: TrajectorySet, min_pair_fraction: float) -> np.ndarray:
+    """(D,) bool: trajectories with enough intervals holding correspondences."""
+    return ts.mask.any(-1).mean(axis=1) >= min_pair_fraction
+
+
+class Learner:
+    def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
+        self.bus, self.cfg, self.lc = bus, cfg, cfg.learner
+        self.data = OnlineDataset(self.lc.max_trajectories)
+        self.version = 0
+        self.rounds = 0
+        self._settled = False
+        self._full_round_done = False
+        self.start_blob: bytes | None = None  # weights the next round warm-starts from
+        self.published_blob: bytes | None = None  # the model last pushed (a bar to beat)
+        self.architecture = ""
+        self.ckpt = Path(self.lc.checkpoint_dir)
+        self._pool: ProcessPoolExecutor | None = None
+        self.pub = bus.publisher(topics.MODEL_WEIGHTS)
+        bus.subscribe(topics.REGISTRATION_PAIRS, self.data.add_pair)
+        bus.subscribe(topics.ROBOT_APPLIED, self.data.add_applied)
+        bus.subscribe(topics.COLLECT_EVENTS, self.data.add_event)
+        bus.subscribe(topics.CMD_WHEELS, self.data.add_command)
+        bus.subscribe(topics.STATE_TRUTH, self.data.add_truth)
+        self.bus.info.update(rounds=0, training=False, model_version=0)
+        self._resume()
+
+    # -- the worker process ------------------------------------------------------------
+    def _worker(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=worker.init_worker)
+        return self._pool
+
+    def start_worker(self, stop: threading.Event) -> None:
+        """Start the worker and wait until it has imported torch and the model code."""
+        version = self._call(stop, worker.warm_up)
+        log.info("training worker up (torch %s)", version)
+
+    def _call(self, stop: threading.Event, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` in the worker; None when told to stop. A crashed worker is
+        replaced for the next call."""
+        fut: Future = self._worker().submit(fn, *args)
+        while not fut.done():
+            if stop.wait(0.1):
+                fut.cancel()
+                return None
+        try:
+            return fut.result()
+        except BrokenProcessPool:
+            self._pool = None
+            raise
+
+    def close(self) -> None:
+        if self._pool is not None:
+            procs = list((getattr(self._pool, "_processes", None) or {}).values())
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:  # a round in progress is abandoned
+                proc.terminate()
+
+    # -- checkpoints -----------------------------------------------------------------
+    def _resume(self) -> None:
+        blob_path, meta_path = self.ckpt / "latest.safetensors", self.ckpt / "latest.json"
+        if not blob_path.exists() or not meta_path.exists():
+            return
+        try:
+            meta = json.loads(meta_path.read_text())
+            blob = blob_path.read_bytes()
+            sha = hashlib.sha256(blob).hexdigest()
+            if sha != meta["sha256"]:
+                raise ValueError(f"sha256 {sha[:12]} differs from the recorded {str(meta['sha256'])[:12]}")
+            architecture = self._call(threading.Event(), worker.verify_checkpoint, blob, sha)
+            self.version, self.architecture = int(meta["version"]), architecture
+            self.start_blob = self.published_blob = blob
+            log.info("resumed from checkpoint v%d", self.version)
+            self._publish(blob, sha, meta.get("metrics", {}), tuple(meta.get("data_window_ns", (0, 0))))
+        except Exception as exc:  # noqa: BLE001 - a bad checkpoint is reported, the learner starts fresh
+            self.bus.diagnostic("checkpoint_unreadable", f"{blob_path}: {exc}", level="error")
+
+    def _save(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int]) -> None:
+        self.ckpt.mkdir(parents=True, exist_ok=True)
+        tmp = self.ckpt / "latest.safetensors.tmp"
+        tmp.write_bytes(blob)
+        tmp.replace(self.ckpt / "latest.safetensors")
+        meta_tmp = self.ckpt / "latest.json.tmp"
+        meta_tmp.write_text(json.dumps({"version": self.version, "sha256": sha, "architecture": self.architecture,
+                                        "metrics": metrics, "data_window_ns": list(window)}))
+        meta_tmp.replace(self.ckpt / "latest.json")
+
+    def _publish(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int]) -> None:
+        flat = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and np.isfinite(v)}
+        self.pub.put(m.ModelWeights(version=self.version, sha256=sha, architecture=self.architecture, metrics=flat,
+                                    data_window_ns=window, blob=np.frombuffer(blob, np.uint8)))
+        self.bus.info.update(model_version=self.version, **{f"metric_{k}": v for k, v in flat.items()})
+        log.info("published model v%d %s", self.version, flat)
+
+    # -- training rounds ----------------------------------------------------------------
+    def due(self) -> bool:
+        """Enough new data, or data has stopped arriving and the full-budget round is owed."""
+        d = self.data
+        if self.data.ends() < self.lc.min_train_trajectories + self.lc.held_out or d.last_pair_t == 0.0:
+            return False
+        with d.lock:
+            if d.new_intervals >= self.lc.retrain_every_intervals:
+                self._settled = False
+                return True
+            # Once data stops arriving: one full-budget round on everything there is.
+            self._settled = time.monotonic() - d.last_pair_t > 1.0
+            return self._settled and (d.new_intervals > 0 or not self._full_round_done)
+
+    def dataset(self) -> TrajectorySet | None:
+        """This round's data set: the snapshot's trajectories with enough pairs."""
+        rec = self.data.snapshot()
+        try:
+            ts = build_trajectories(rec, dt=self._dt(rec), m_corr=self.lc.correspondences)
+        except ValueError as exc:
+            self.bus.diagnostic("no_training_data", str(exc))
+            return None
+        # what this round saw, before the minimum-data rule (drivers wait on it)
+        self.bus.info.update(last_round_seen_trajectories=int(ts.u.shape[0]),
+                             last_round_seen_pairs=int(ts.info["pairs_used"]))
+        if self.lc.dump_datasets:
+            out = self.ckpt / "datasets"
+            out.mkdir(parents=True, exist_ok=True)
+            np.savez(out / f"round_{self.rounds + 1:03d}.npz", **ts.arrays())
+        keep = usable_trajectories(ts, self.lc.min_pair_fraction)
+        self.bus.info.update(last_round_left_out=int((~keep).sum()))
+        need = self.lc.min_train_trajectories + self.lc.held_out
+        if keep.sum() < need:
+            self.bus.diagnostic("not_enough_data", f"{int(keep.sum())} of {ts.u.shape[0]} complete trajectories have "
+                                f"pairs on >= {self.lc.min_pair_fraction:.0%} of their intervals; {need} needed",
+                                level="info")
+            return None
+        if not keep.all():
+            log.info("round leaves out %d trajectories whose pairs have not all arrived", int((~keep).sum()))
+        return ts.select(keep)
+
+    def _dt(self, rec: Recording) -> float:
+        """The interval the trajectories were driven at (carried by their events)."""
+        dts = {round(e.dt_s, 9) for e in rec.events if e.event == "start"}
+        if len(dts) > 1:
+            self.bus.diagnostic("mixed_dt", f"trajectories driven at several intervals {sorted(dts)}; using the newest")
+        return rec.events[-1].dt_s if rec.events else self.cfg.collect.dt_s
+
+    def round(self, stop: threading.Event) -> bool:
+        """One training round; returns True when a new model was published."""
+        self._full_round_done = self._settled  # also when this round finds nothing to train on
+        full = self._settled
+        self.bus.info.update(last_round_full=False, last_round_trajectories=0, last_round_pairs=0)
+        ts = self.dataset()
+        if ts is None:
+            return False
+        self.bus.info.update(training=True)
+        req = {"config": self.cfg.model_dump(mode="json"), "arrays": ts.arrays(), "dt": ts.dt, "info": ts.info,
+               "start_blob": self.start_blob, "published_blob": self.published_blob,
+               "iterations": self.lc.iterations if full else self.lc.online_iterations,
+               "held_out": self.lc.held_out, "plot_dir": str(self.ckpt)}
+        res = self._call(stop, worker.train_round, req)
+        if res is None:
+            return False
+        self.bus.info.update(last_round_trajectories=int(ts.u.shape[0]), last_round_pairs=int(ts.info["pairs_used"]),
+                             last_round_full=full, last_round_unit=res["unit"])
+        if res["usable_for_warm_start"] and res["accept"]:
+            self.start_blob = res["blob"]
+        if not res["accept"]:
+            msg = f"candidate on {ts.u.shape[0]} trajectories not published: " + "; ".join(res["reasons"])
+            self.bus.diagnostic("model_not_published", msg, level="info")
+            return False
+        self.version += 1
+        self.architecture = res["architecture"]
+        self.published_blob = res["blob"]
+        window = (int(ts.stamps.min()), int(ts.stamps.max()))
+        self._save(res["blob"], res["sha256"], res["metrics"], window)
+        self._publish(res["blob"], res["sha256"], res["metrics"], window)
+        return True
+
+    def run(self, stop: threading.Event) -> None:
+        try:
+            self.start_worker(stop)
+            self.bus.set_ready()
+            last_prune = time.monotonic()
+            while not stop.wait(0.2):
+                if time.monotonic() - last_prune > 5.0:
+                    last_prune = time.monotonic()
+                    self.bus.count("messages_pruned", self.data.prune())
+                if not self.due():
+                    continue
+                t0 = time.monotonic()
+                try:
+                    self.round(stop)
+                except Exception as exc:  # noqa: BLE001 - the learner keeps serving its last model
+                    log.exception("training round failed")
+                    self.bus.diagnostic("training_error", repr(exc), level="error")
+                self.rounds += 1
+                # reported once the round (and any push from it) is complete
+                self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds, training=False)
+        finally:
+            self.close()
+
+
+def main(cfg: DlfoConfig) -> int:
+    return run_service("learner", cfg, lambda bus, c, stop: Learner(bus, c).run(stop))

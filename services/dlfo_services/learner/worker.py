@@ -1,0 +1,155 @@
+"""Training rounds of the online learner, run in a worker process.
+
+The learner service keeps its subscriptions, status and liveliness in its own process and
+hands each round to one long-lived worker process (``spawn``: the worker shares no Zenoh
+threads or locks with the service). A round request and its result are plain Python data
+(numpy arrays, bytes, numbers) passed over a local pipe between two processes of the same
+service; nothing received from the network is unpickled, and weights travel as
+safetensors bytes.
+
+A round:
+
+1. trains a candidate (warm-started from the given weights, else the nominal model) on
+   all but the last ``held_out`` trajectories;
+2. scores the candidate, the nominal model and the published model on the same held-out
+   trajectories: the mean open-loop position error over ``eval_horizon_s`` in metres when
+   every held-out trajectory has complete true states and inputs (simulation), else the
+   observation loss on their correspondences (no unit: never a distance);
+3. applies the gate (:func:`gate`): finite, stable, at least two held-out trajectories,
+   better than the nominal model and than the published model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dlfo.runtime.service import die_with_parent
+
+log = logging.getLogger("dlfo.learner.worker")
+
+#: Units of a held-out score.
+UNIT_METRES = "m"
+UNIT_OBS_LOSS = "observation_loss"
+
+
+def init_worker() -> None:
+    """Worker initialiser: exit when the service process dies, ignore SIGINT (a Ctrl-C in
+    the terminal reaches the whole process group; the service stops its worker itself)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()
+
+
+def warm_up() -> str:
+    """Import torch and the model code (the first round then starts at once)."""
+    import torch
+
+    import dlfo.learning.train  # noqa: F401
+
+    return torch.__version__
+
+
+@dataclasses.dataclass
+class GateResult:
+    accept: bool
+    reasons: list[str]
+
+
+def gate(*, candidate: float, nominal: float, published: float | None, held_out: int, min_held_out: int,
+         finite: bool, stable: bool, stability_reasons: list[str] | None = None, margin: float = 0.0) -> GateResult:
+    """Whether a candidate may be published. Scores are on the same held-out data, lower is
+    better; ``margin`` is the relative improvement required over each bar."""
+    reasons = []
+    if not finite:
+        reasons.append("training diverged or the held-out score is not finite")
+    if not stable:
+        reasons.append("fails the stability check: " + "; ".join(stability_reasons or []))
+    if held_out < min_held_out:
+        reasons.append(f"evaluated on {held_out} held-out trajectories, at least {min_held_out} needed")
+    if finite and not candidate < (1.0 - margin) * nominal:
+        reasons.append(f"held-out score {candidate:.4g} does not beat the nominal model's {nominal:.4g}")
+    if finite and published is not None and not candidate < (1.0 - margin) * published:
+        reasons.append(f"held-out score {candidate:.4g} does not beat the published model's {published:.4g}")
+    return GateResult(accept=not reasons, reasons=reasons)
+
+
+def train_round(req: dict[str, Any]) -> dict[str, Any]:
+    """One training round (see module docstring). ``req`` keys: ``config`` (the config tree),
+    ``arrays`` (:meth:`TrajectorySet.arrays`), ``dt``, ``info``, ``start_blob`` (weights to
+    warm-start from, or None), ``published_blob`` (or None), ``iterations``, ``held_out``,
+    ``plot_dir`` (or None)."""
+    import torch
+
+    from dlfo.config import validate_tree
+    from dlfo.learning.dataset import TrajectorySet
+    from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
+    from dlfo.learning.train import build_model, fit, heldout_score, plot_training
+
+    cfg = validate_tree(req["config"])
+    lc = cfg.learner
+    arrays = dict(req["arrays"])
+    ts = TrajectorySet(dt=req["dt"], info=dict(req["info"]), states=arrays.pop("states", None), **arrays)
+    H = int(req["held_out"])
+    start = load_weights(req["start_blob"]) if req.get("start_blob") else build_model(cfg)
+    t0 = time.perf_counter()
+    outcome = fit(cfg, ts, model=start, iterations=int(req["iterations"]), held_out=H)
+    candidate = outcome.model
+    held = ts.split(H)[1]
+    complete = held.complete_truth()
+    if complete is not None and complete.u.shape[0] == H:
+        unit, test = UNIT_METRES, complete.to_training_data(lc.dtype)
+    else:  # some held-out truth or input is missing: the observation loss, on all of them
+        unit, test = UNIT_OBS_LOSS, dataclasses.replace(held, states=None).to_training_data(lc.dtype)
+
+    def score(model: Any) -> float:
+        return heldout_score(model, test, cfg) if unit == UNIT_OBS_LOSS or test.states is not None else float("nan")
+
+    cand_score = score(candidate)
+    nominal_score = score(build_model(cfg))
+    published_score = score(load_weights(req["published_blob"])) if req.get("published_blob") else None
+    finite = (not outcome.metrics["diverged"]) and bool(np.isfinite(cand_score)) and all(
+        bool(torch.isfinite(p).all()) for p in candidate.parameters())
+    report = check_stability(candidate, ts.dt) if finite else None
+    verdict = gate(candidate=cand_score, nominal=nominal_score, published=published_score, held_out=H,
+                   min_held_out=2, finite=finite, stable=bool(report and report.ok),
+                   stability_reasons=list(report.reasons) if report else [], margin=lc.gate_margin)
+    blob = save_weights(candidate) if finite else b""
+    key = "heldout_pos_err" if unit == UNIT_METRES else "heldout_obs_loss"
+    unit_suffix = "_m" if unit == UNIT_METRES else ""
+    metrics: dict[str, float] = {
+        key + unit_suffix: cand_score,
+        key + "_nominal" + unit_suffix: nominal_score,
+        "heldout_trajectories": float(H), "trajectories": float(ts.u.shape[0]),
+        "train_trajectories": float(ts.u.shape[0] - H), "iterations": float(outcome.metrics["iterations"]),
+        "final_loss": float(outcome.metrics["final_loss"]), "train_wall_s": float(outcome.metrics["train_wall_s"]),
+        "intervals_with_pairs": float(ts.info.get("pairs_used", 0)),
+        "intervals": float(ts.info.get("intervals", 0)),
+    }
+    if published_score is not None:
+        metrics[key + "_published" + unit_suffix] = published_score
+    if verdict.accept and req.get("plot_dir"):
+        try:
+            plot_training(Path(req["plot_dir"]), outcome, test)
+        except Exception:  # noqa: BLE001 - plots never stop a round
+            log.debug("plots failed", exc_info=True)
+    return {
+        "accept": verdict.accept, "reasons": verdict.reasons, "unit": unit, "metrics": metrics,
+        "blob": blob, "sha256": weights_sha256(blob) if blob else "",
+        "architecture": fingerprint(candidate) if finite else "",
+        "usable_for_warm_start": finite and bool(report and report.ok),
+        "identifiable": outcome.metrics.get("identifiable", {}),
+        "round_wall_s": time.perf_counter() - t0,
+    }
+
+
+def verify_checkpoint(blob: bytes, sha256: str) -> str:
+    """Load checkpointed weights (raises on a bad file); returns the architecture fingerprint."""
+    from dlfo.model import fingerprint, load_weights
+
+    return fingerprint(load_weights(blob, expected_sha256=sha256))

@@ -1,0 +1,154 @@
+"""LiDAR ingest: raw sweeps in, filtered body-frame scans out (``lidar/scan``).
+
+Run it::
+
+    dlfo run lidar_ingest                                        # from the bus (lidar/points)
+    dlfo run lidar_ingest --set lidar_ingest.source=mcap \\
+        --set lidar_ingest.path=robot.mcap --set lidar_ingest.pointcloud2_topic=/ouster/points
+    dlfo run lidar_ingest --set lidar_ingest.source=folder --set lidar_ingest.path=scans/
+
+Sources: the bus; an MCAP file recorded on a ROS 2 robot holding
+``sensor_msgs/msg/PointCloud2`` (decoded with the mcap ROS 2 support library); a folder
+of ``.pcd``/``.ply`` files named by their timestamp in nanoseconds (or, failing that, in
+name order at ``lidar_ingest.folder_rate_hz``). Each sweep is cleaned (NaN/inf dropped,
+range and self-body crop, voxel downsampling) and moved to the body frame with the
+extrinsic the message carries, or the configured one. A cloud that is empty, too small
+after filtering, or malformed gives a diagnostic and is skipped.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.config import DlfoConfig
+from dlfo.geometry import make_transform, rpy_to_matrix
+from dlfo.registration.errors import RegistrationError
+from dlfo.registration.filtering import FilterParams, preprocess_scan
+from dlfo.runtime.service import run_service
+
+log = logging.getLogger("dlfo.lidar_ingest")
+
+
+def filter_params(cfg: DlfoConfig) -> FilterParams:
+    ic = cfg.lidar_ingest
+    box = ic.self_box
+    return FilterParams(min_range_m=ic.min_range_m, max_range_m=ic.max_range_m, body_box_min=box[:3],
+                        body_box_max=box[3:], voxel_size_m=ic.voxel_m or None, min_points=ic.min_points)
+
+
+def configured_extrinsic(cfg: DlfoConfig) -> np.ndarray:
+    ic = cfg.lidar_ingest
+    return make_transform(rpy_to_matrix(*ic.extrinsic_rpy), np.asarray(ic.extrinsic_xyz))
+
+
+class Ingest:
+    """Filters sweeps and publishes scans; counts what it had to skip."""
+
+    def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
+        self.bus, self.cfg = bus, cfg
+        self.params = filter_params(cfg)
+        self.extrinsic = configured_extrinsic(cfg)
+        self.pub = bus.publisher(topics.LIDAR_SCAN, lossless=cfg.lidar_ingest.lossless)
+        self.published = 0
+
+    def process(self, points: np.ndarray, stamp_ns: int, source_seq: int, extrinsic: np.ndarray | None) -> bool:
+        T = self.extrinsic if extrinsic is None or np.allclose(extrinsic, np.eye(4)) else extrinsic
+        try:
+            body = preprocess_scan(points, T, self.params)
+        except RegistrationError as exc:
+            self.bus.diagnostic("scan_skipped", str(exc), key=topics.LIDAR_POINTS.name)
+            return False
+        self.pub.put(m.Scan(stamp_ns=stamp_ns, points=body, source_seq=source_seq, source_stamp_ns=stamp_ns))
+        self.published += 1
+        return True
+
+    def on_cloud(self, msg: m.PointCloud) -> None:
+        self.process(msg.points, msg.stamp_ns, msg.seq, msg.extrinsic)
+
+
+def iter_mcap_pointcloud2(path: str, topic: str) -> Iterator[tuple[int, object]]:
+    """(log time [ns], decoded PointCloud2) of one topic of a ROS 2 MCAP recording."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, _channel, message, ros_msg in reader.iter_decoded_messages(topics=[topic]):
+            yield message.log_time, ros_msg
+
+
+def _ros_stamp(ros_msg: object, fallback: int) -> int:
+    try:
+        st = ros_msg.header.stamp  # type: ignore[attr-defined]
+        return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+    except AttributeError:
+        return fallback
+
+
+def iter_folder(path: str, rate_hz: float) -> Iterator[tuple[int, np.ndarray]]:
+    """(stamp [ns], points (N, 3)) of each .pcd/.ply file, ordered by the number in its name."""
+    import open3d as o3d
+
+    files = sorted(p for p in Path(path).iterdir() if p.suffix.lower() in (".pcd", ".ply"))
+    numbers = [re.findall(r"\d+", p.stem) for p in files]
+    stamped = all(numbers) and len({int(n[-1]) for n in numbers}) == len(files)
+    order = sorted(range(len(files)), key=lambda i: int(numbers[i][-1])) if stamped else range(len(files))
+    for k, i in enumerate(order):
+        stamp = int(numbers[i][-1]) if stamped else int(k * 1e9 / rate_hz)
+        pcd = o3d.io.read_point_cloud(str(files[i]))
+        yield stamp, np.asarray(pcd.points, dtype=np.float32)
+
+
+def _paced(items: Iterator[tuple[int, object]], speed: float, stop: threading.Event) -> Iterator[tuple[int, object]]:
+    t0_wall = time.monotonic()
+    t0_data = None
+    for stamp, item in items:
+        if stop.is_set():
+            return
+        t0_data = stamp if t0_data is None else t0_data
+        delay = t0_wall + (stamp - t0_data) / 1e9 / speed - time.monotonic()
+        if delay > 0 and stop.wait(delay):
+            return
+        yield stamp, item
+
+
+def run_ingest(bus: Bus, cfg: DlfoConfig, stop: threading.Event) -> None:
+    from dlfo.registration.errors import PointCloud2Error
+    from dlfo.registration.pointcloud2 import decode_pointcloud2
+
+    ic = cfg.lidar_ingest
+    ingest = Ingest(bus, cfg)
+    if ic.source == "bus":
+        bus.subscribe(topics.LIDAR_POINTS, ingest.on_cloud, newest_only=not ic.lossless)
+        bus.set_ready()
+        stop.wait()
+        return
+    bus.set_ready()  # a file source publishes only: nothing to miss
+    if ic.source == "mcap":
+        for seq, (log_time, ros_msg) in enumerate(_paced(iter_mcap_pointcloud2(ic.path, ic.pointcloud2_topic),
+                                                          ic.speed, stop)):
+            try:
+                points = decode_pointcloud2(ros_msg).xyz
+            except PointCloud2Error as exc:
+                bus.diagnostic("pointcloud2_malformed", str(exc), key=ic.pointcloud2_topic)
+                continue
+            ingest.process(points, _ros_stamp(ros_msg, log_time), seq, None)
+    else:
+        for seq, (stamp, points) in enumerate(_paced(iter_folder(ic.path, ic.folder_rate_hz), ic.speed, stop)):
+            ingest.process(points, stamp, seq, None)
+    log.info("source exhausted after %d scans", ingest.published)
+    stop.wait()
+
+
+def main(cfg: DlfoConfig) -> int:
+    return run_service("lidar_ingest", cfg, run_ingest)

@@ -1,0 +1,167 @@
+"""Registration: consecutive scans -> relative transform, correspondences, LiDAR odometry.
+
+Run it::
+
+    dlfo run registration
+    dlfo run registration --set registration.method=fgr+icp --set registration.correspondences=40
+
+For each consecutive pair of ``lidar/scan`` messages it estimates the relative transform
+(``registration.method``), draws M random inlier correspondences consistent with it
+(never zero-filled; fewer than M are published with their count and a quality flag), and
+publishes them on ``registration/pairs`` with the transform, its fitness and inlier RMSE,
+both scans' stamps and sequence numbers, and the wheel command that was active between
+them. The composed transforms go out as ``state/lidar_odom``. A failed registration
+(low fitness, degenerate geometry, implausible motion) gives a diagnostic and no pairs.
+A trajectory boundary (``collect/events``) or a reset of the simulator restarts the chain.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import queue
+import threading
+
+import numpy as np
+
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.config import DlfoConfig
+from dlfo.geometry import matrix_to_quat
+from dlfo.registration.correspondences import sample_correspondences
+from dlfo.registration.errors import RegistrationError
+from dlfo.registration.odometry import LidarOdometry
+from dlfo.registration.register import Registrar
+from dlfo.runtime.service import run_service
+
+log = logging.getLogger("dlfo.registration")
+
+#: Commands kept to look up the one active between two scans.
+COMMAND_HISTORY = 400
+
+
+class CommandHistory:
+    """Wheel commands by stamp, to find the one active over a scan interval."""
+
+    def __init__(self) -> None:
+        self._stamps: list[int] = []
+        self._cmds: list[m.WheelCommand] = []
+        self._lock = threading.Lock()
+
+    def add(self, cmd: m.WheelCommand) -> None:
+        with self._lock:
+            i = bisect.bisect_right(self._stamps, cmd.stamp_ns)
+            self._stamps.insert(i, cmd.stamp_ns)
+            self._cmds.insert(i, cmd)
+            if len(self._stamps) > COMMAND_HISTORY:
+                del self._stamps[0], self._cmds[0]
+
+    def active_before(self, stamp_ns: int) -> m.WheelCommand | None:
+        """The newest command stamped strictly before ``stamp_ns``."""
+        with self._lock:
+            i = bisect.bisect_left(self._stamps, stamp_ns)
+            return self._cmds[i - 1] if i > 0 else None
+
+
+class RegistrationService:
+    def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
+        self.bus, self.rc = bus, cfg.registration
+        params = self.rc.params
+        if params.sensor_origin_m is None:
+            # Enables the grazing-incidence test of the planar-voxel selection.
+            params = params.model_copy(update={"sensor_origin_m": tuple(cfg.lidar_ingest.extrinsic_xyz)})
+        self.registrar = Registrar(self.rc.method, params)
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 7]))
+        self.odometry = LidarOdometry()
+        self.commands = CommandHistory()
+        self.scans: queue.Queue[m.Scan] = queue.Queue(maxsize=0 if self.rc.lossless else self.rc.queue_size)
+        self.previous: m.Scan | None = None
+        self.prepared_previous = None
+        self.pub_pairs = bus.publisher(topics.REGISTRATION_PAIRS)
+        self.pub_odom = bus.publisher(topics.STATE_LIDAR_ODOM)
+        self._restart = threading.Event()
+        bus.subscribe(topics.LIDAR_SCAN, self._on_scan, newest_only=False)
+        bus.subscribe(topics.CMD_WHEELS, self.commands.add)
+        bus.subscribe(topics.COLLECT_EVENTS, self._on_event)
+        bus.subscribe(topics.SIM_COMMAND, lambda c: self._restart.set() if c.action in ("reset", "set_world") else None)
+
+    def _on_scan(self, scan: m.Scan) -> None:
+        try:
+            self.scans.put_nowait(scan)
+        except queue.Full:
+            self.scans.get_nowait()
+            self.scans.put_nowait(scan)
+            self.bus.count("dropped_pairs")
+
+    def _on_event(self, ev: m.TrajectoryEvent) -> None:
+        if ev.event == "start":
+            self._restart.set()
+
+    def restart_chain(self) -> None:
+        self.registrar.reset()
+        self.odometry.reset()
+        self.previous = None
+
+    def handle(self, scan: m.Scan) -> None:
+        if self._restart.is_set():
+            self._restart.clear()
+            self.restart_chain()
+        prev = self.previous
+        try:
+            prepared = self.registrar.prepare(scan.points)
+        except RegistrationError as exc:
+            self.bus.diagnostic("scan_unusable", str(exc), key=topics.LIDAR_SCAN.name)
+            return
+        scan_prev = self.registrar.previous
+        result = self.registrar.push(prepared)
+        self.previous = scan
+        if result is None or prev is None or scan_prev is None:
+            return
+        dt = (scan.stamp_ns - prev.stamp_ns) / 1e9
+        if dt <= 0:
+            self.bus.diagnostic("scan_out_of_order", f"scan {scan.seq} is not after scan {prev.seq}",
+                                key=topics.LIDAR_SCAN.name)
+            self.restart_chain()
+            return
+        step = self.odometry.update(result.T_n_next, dt, measured=result.ok)
+        self._publish_odometry(scan.stamp_ns, step)
+        if not result.ok:
+            self.bus.diagnostic("registration_failed", f"{result.quality}: {result.detail}",
+                                key=topics.REGISTRATION_PAIRS.name)
+            return
+        corr = sample_correspondences(scan_prev, prepared, result, self.rc.correspondences, self.rng, self.rc.pairing)
+        cmd = self.commands.active_before(scan.stamp_ns)
+        self.pub_pairs.put(m.Correspondences(
+            stamp_ns=scan.stamp_ns, src=corr.y_n, dst=corr.y_next, dst_normals=corr.normals_next,
+            requested=corr.requested, transform=result.T_n_next, fitness=result.fitness,
+            inlier_rmse_m=result.inlier_rmse_m, quality=str(corr.quality), method=result.method,
+            scan_stamps_ns=(prev.stamp_ns, scan.stamp_ns), scan_seqs=(prev.seq, scan.seq),
+            command=cmd.as_array() if cmd is not None else np.zeros(0), command_seq=cmd.seq if cmd else 0,
+        ))
+        self.bus.info.update(last_pair_ms=result.elapsed_ms, last_fitness=result.fitness)
+
+    def _publish_odometry(self, stamp_ns: int, step) -> None:  # type: ignore[no-untyped-def]
+        T = step.T_odom_body
+        self.pub_odom.put(m.RobotState(
+            stamp_ns=stamp_ns, frame_id="odom", position=T[:3, 3], orientation=matrix_to_quat(T[:3, :3]),
+            linear_velocity=step.twist[:3], angular_velocity=step.twist[3:],
+        ))
+
+    def run(self, stop: threading.Event) -> None:
+        self.bus.set_ready()
+        while not stop.is_set():
+            try:
+                scan = self.scans.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self.handle(scan)
+            except Exception as exc:  # noqa: BLE001 - one bad pair must not stop the service
+                log.exception("pair failed")
+                self.bus.diagnostic("registration_error", repr(exc), level="error")
+                self.restart_chain()
+
+
+def main(cfg: DlfoConfig) -> int:
+    return run_service("registration", cfg, lambda bus, c, stop: RegistrationService(bus, c).run(stop))

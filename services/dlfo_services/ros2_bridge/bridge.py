@@ -1,0 +1,262 @@
+"""The bridge process: one rclpy node and one dlfo bus client (see :mod:`.main`)."""
+
+from __future__ import annotations
+
+from dlfo.wire.ros2 import shutdown_node
+import json
+import logging
+import threading
+import time
+from collections import deque
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from dlfo.wire import messages as m
+from dlfo.wire import ros2, topics
+from dlfo.runtime.bus import Bus
+from dlfo.config import DlfoConfig
+from dlfo_services.ros2_bridge.core import BridgeCore, Decision, IntervalRecord
+
+log = logging.getLogger("dlfo.ros2_bridge")
+
+#: Closed intervals wait this long for the true state at their end (simulation) [s].
+TRUTH_WAIT_S = 1.0
+#: True states kept to find the one at an interval's end.
+TRUTH_HISTORY = 64
+
+
+def make_core(cfg: DlfoConfig) -> BridgeCore:
+    """The decision core from the ``ros2_bridge`` section."""
+    rc = cfg.ros2_bridge
+    limits = ros2.TwistLimits(max_linear_mps=rc.max_linear_mps, max_angular_radps=rc.max_angular_radps,
+                              max_linear_accel_mps2=rc.max_linear_accel_mps2,
+                              max_angular_accel_radps2=rc.max_angular_accel_radps2,
+                              max_wheel_speed_radps=rc.max_wheel_speed_radps)
+    shaper = ros2.TwistShaper(wheel_radius_m=rc.wheel_radius_m, track_m=rc.track_m, limits=limits)
+    return BridgeCore(shaper, period_s=rc.control_period_s, watchdog_s=rc.watchdog_s,
+                      refuse_delta_omega=rc.refuse_delta_omega_radps)
+
+
+class Ros2Bridge:
+    """Moves a ROS 2 robot's clouds, wheel states, odometry and e-stop onto the bus and
+    dlfo's wheel commands to the robot as twists (see :mod:`dlfo_services.ros2_bridge.main`)."""
+
+    def __init__(self, bus: Bus, cfg: DlfoConfig, ros: SimpleNamespace) -> None:
+        from dlfo_services.lidar_ingest.main import configured_extrinsic
+
+        self.bus, self.cfg, self.rc, self.ros = bus, cfg, cfg.ros2_bridge, ros
+        rc = self.rc
+        self.core = make_core(cfg)
+        self.lock = threading.Lock()
+        self.extrinsic = configured_extrinsic(cfg)
+        self.extrinsic_source = "config"
+        self.tf_static: dict[str, Any] = {}
+        self.truth: deque[m.RobotState] = deque(maxlen=TRUTH_HISTORY)
+        self.pending: list[tuple[IntervalRecord, float]] = []
+        self.names = {k: ros2.topic_name(rc.namespace, getattr(rc, k)) for k in (
+            "cloud_topic", "joint_states_topic", "odom_topic", "estop_topic", "cmd_vel_topic",
+            "truth_topic", "sim_command_topic") if getattr(rc, k)}
+        self.twists_sent = 0
+        # -- ROS 2
+        rclpy = ros.rclpy
+        self.context = rclpy.context.Context()
+        init_kw: dict[str, Any] = {"context": self.context,
+                                   "signal_handler_options": rclpy.signals.SignalHandlerOptions.NO}
+        if rc.domain_id is not None:
+            init_kw["domain_id"] = rc.domain_id
+        rclpy.init(**init_kw)
+        self.node = rclpy.create_node(rc.node_name, context=self.context)
+        qos = lambda kind: ros2.qos_profile(ros, kind, rc.qos_depth)  # noqa: E731
+        self.twist_cls = ros.TwistStamped if rc.cmd_vel_type == "TwistStamped" else ros.Twist
+        self.pub_twist = self.node.create_publisher(self.twist_cls, self.names["cmd_vel_topic"], qos(rc.cmd_vel_qos))
+        self.pub_sim = (self.node.create_publisher(ros.String, self.names["sim_command_topic"], qos("reliable"))
+                        if "sim_command_topic" in self.names else None)
+        # -- the bus (publishers before the ROS 2 subscriptions that feed them)
+        self.pub_points = bus.publisher(topics.LIDAR_POINTS, lossless=rc.lossless)
+        self.pub_wheels = bus.publisher(topics.WHEELS_ODOM, lossless=rc.lossless)
+        self.pub_odom = bus.publisher(topics.STATE_ODOM, lossless=rc.lossless)
+        self.pub_truth = bus.publisher(topics.STATE_TRUTH, lossless=rc.lossless)
+        self.pub_applied = bus.publisher(topics.ROBOT_APPLIED)
+        sub = self.node.create_subscription
+        sub(ros.PointCloud2, self.names["cloud_topic"], self._on_cloud, qos(rc.cloud_qos))
+        sub(ros.JointState, self.names["joint_states_topic"], self._on_joints, qos(rc.joint_states_qos))
+        sub(ros.Odometry, self.names["odom_topic"], self._on_odom, qos(rc.odom_qos))
+        sub(ros.Bool, self.names["estop_topic"], self._on_estop, qos(rc.estop_qos))
+        if "truth_topic" in self.names:
+            sub(ros.Odometry, self.names["truth_topic"], self._on_truth, qos("reliable"))
+        if rc.use_tf_static and ros.TFMessage is not None:
+            sub(ros.TFMessage, "/tf_static", self._on_tf_static, qos("transient_local"))
+        elif rc.use_tf_static:
+            log.info("tf2_msgs is not installed: /tf_static is not read; the LiDAR extrinsic comes from "
+                     "lidar_ingest.extrinsic_xyz/rpy")
+        bus.subscribe(topics.CMD_WHEELS, self._on_command)
+        if self.pub_sim is not None:
+            bus.subscribe(topics.SIM_COMMAND, self._on_sim_command)
+        bus.info.update(rmw=ros.rclpy.utilities.get_rmw_implementation_identifier(), estop=False,
+                        cmd_vel=self.names["cmd_vel_topic"], cmd_vel_type=rc.cmd_vel_type,
+                        cloud_topic=self.names["cloud_topic"], extrinsic_source=self.extrinsic_source,
+                        watchdog_tripped=False)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.spin_thread = threading.Thread(target=self._spin, name="rclpy", daemon=True)
+        self.spin_thread.start()
+
+    # -- ROS 2 -> bus (executor thread) ----------------------------------------------------
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception as exc:  # noqa: BLE001 - shutdown raises from a waiting executor
+            if self.context.ok():
+                log.exception("ROS 2 executor stopped: %r", exc)
+
+    def _bad(self, topic_key: str, exc: Exception) -> None:
+        self.bus.diagnostic("ros2_message_refused", str(exc), key=self.names.get(topic_key, topic_key))
+
+    def _on_cloud(self, msg: Any) -> None:
+        try:
+            cloud = ros2.cloud_from_pointcloud2(msg, self._extrinsic_for(msg.header.frame_id),
+                                                topic=self.names["cloud_topic"])
+        except ros2.Ros2MessageError as exc:
+            self._bad("cloud_topic", exc)
+            return
+        with self.lock:
+            self.core.on_interval_start(cloud.stamp_ns)
+        self.pub_points.put(cloud)
+        self._flush_applied()
+
+    def _on_joints(self, msg: Any) -> None:
+        rc = self.rc
+        try:
+            left, right = ros2.wheel_values(msg.name, msg.velocity, rc.left_joints, rc.right_joints,
+                                            what="velocity", topic=self.names["joint_states_topic"])
+        except ros2.Ros2MessageError as exc:
+            self._bad("joint_states_topic", exc)
+            return
+        stamp = ros2.stamp_to_ns(msg.header.stamp)
+        with self.lock:
+            self.core.on_wheels(stamp, left, right)
+        self.pub_wheels.put(m.WheelOdometry(stamp_ns=stamp, left=left, right=right))
+
+    def _on_odom(self, msg: Any) -> None:
+        try:
+            self.pub_odom.put(ros2.state_from_odometry(msg, frame="odom"))
+        except ros2.Ros2MessageError as exc:
+            self._bad("odom_topic", exc)
+
+    def _on_truth(self, msg: Any) -> None:
+        try:
+            state = ros2.state_from_odometry(msg, frame="world")
+        except ros2.Ros2MessageError as exc:
+            self._bad("truth_topic", exc)
+            return
+        with self.lock:
+            self.truth.append(state)
+        self.pub_truth.put(state)
+        self._flush_applied()
+
+    def _on_estop(self, msg: Any) -> None:
+        with self.lock:
+            decision = self.core.on_estop(bool(msg.data))
+        if decision.code:
+            self.bus.info.update(estop=self.core.estop)
+        self._act(decision, level="error" if decision.code == "emergency_stop" else "info")
+
+    def _on_tf_static(self, msg: Any) -> None:
+        for t in msg.transforms:
+            self.tf_static[str(t.child_frame_id).lstrip("/")] = t
+
+    def _extrinsic_for(self, frame_id: str) -> np.ndarray:
+        if self.tf_static:
+            T = ros2.extrinsic_from_transforms(self.tf_static.values(), self.rc.base_frame, frame_id)
+            if T is not None:
+                if self.extrinsic_source != "tf_static":
+                    self.extrinsic_source = "tf_static"
+                    self.bus.info.update(extrinsic_source="tf_static")
+                    log.info("LiDAR extrinsic from /tf_static (%s -> %s)", frame_id, self.rc.base_frame)
+                return T
+        return self.extrinsic
+
+    # -- bus -> ROS 2 (Zenoh callback threads) ---------------------------------------------
+    def _on_command(self, cmd: m.WheelCommand) -> None:
+        with self.lock:
+            decision = self.core.on_command(cmd, time.monotonic())
+        self._act(decision)
+
+    def _on_sim_command(self, cmd: m.SimCommand) -> None:
+        assert self.pub_sim is not None
+        out = self.ros.String()
+        out.data = json.dumps(cmd.model_dump(mode="json", include={"action", "pose", "world", "payload_mass_kg",
+                                                                    "payload_offset_m"}))
+        self.pub_sim.publish(out)
+
+    def _act(self, decision: Decision, level: str = "warn") -> None:
+        if decision.twist is not None:
+            self._publish_twist(*decision.twist)
+        if decision.code:
+            if decision.code == "watchdog":
+                self.bus.info.update(watchdog_tripped=True)
+            self.bus.diagnostic(decision.code, decision.refused, key=topics.CMD_WHEELS.name,
+                                level="error" if decision.code == "emergency_stop" else level)
+        elif decision.twist is not None and self.bus.info.get("watchdog_tripped"):
+            self.bus.info.update(watchdog_tripped=False)
+
+    def _publish_twist(self, v: float, w: float) -> None:
+        msg = ros2.fill_twist(self.twist_cls(), v, w)
+        if self.rc.cmd_vel_type == "TwistStamped":
+            ros2.set_stamp(msg.header.stamp, time.time_ns())
+            msg.header.frame_id = self.rc.cmd_vel_frame_id
+        self.pub_twist.publish(msg)
+        self.twists_sent += 1
+        self.bus.count("twists_sent")
+
+    # -- intervals -------------------------------------------------------------------------
+    def _truth_at(self, stamp_ns: int) -> m.RobotState | None:
+        tol = 0.25 * self.rc.control_period_s * 1e9
+        for s in reversed(self.truth):
+            if abs(s.stamp_ns - stamp_ns) <= tol:
+                return s
+        return None
+
+    def _flush_applied(self) -> None:
+        """Publish the closed intervals; with a truth topic, each once its end state is in."""
+        now = time.monotonic()
+        with self.lock:
+            self.pending += [(rec, now) for rec in self.core.take_closed()]
+            ready, waiting = [], []
+            for rec, t in self.pending:
+                after = self._truth_at(rec.end_ns) if "truth_topic" in self.names else None
+                if "truth_topic" in self.names and after is None and now - t < TRUTH_WAIT_S:
+                    waiting.append((rec, t))
+                else:
+                    ready.append((rec, after))
+            self.pending = waiting
+        for rec, after in ready:
+            msg = rec.applied(max((rec.end_ns - rec.start_ns) / 1e9, 1e-6), after)
+            if msg is None:
+                self.bus.count("intervals_without_wheel_state")
+                continue
+            self.pub_applied.put(msg)
+
+    # -- loop ------------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        """The watchdog at twice the control rate until ``stop``; then a last zero twist."""
+        period = self.rc.control_period_s / 2
+        while not stop.wait(period):
+            with self.lock:
+                decision = self.core.tick(time.monotonic())
+            self._act(decision)
+            self._flush_applied()
+        with self.lock:
+            sent_any = self.core.last_command_wall is not None and not self.core.tripped
+            twist = self.core.shaper.stop() if sent_any else None
+        if twist is not None:
+            self._publish_twist(*twist)
+            log.info("stopping: zero twist sent")
+            time.sleep(0.05)  # let it leave before the node goes
+
+    def close(self) -> None:
+        """Stop the executor and wait for its thread before the node and context go (an
+        rclpy thread still spinning when the interpreter exits aborts the process)."""
+        shutdown_node(self.executor, self.spin_thread, self.node, self.context)

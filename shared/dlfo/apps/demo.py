@@ -1,0 +1,669 @@
+"""``dlfo demo``: the whole pipeline in simulation, as separate processes, end to end.
+
+1. ``launch``: a Zenoh router and every service as its own process under the launcher:
+   sim_robot (off-nominal true robot, lockstep clock), lidar_ingest, registration,
+   learner, controller (inactive until the evaluation) and the recorder;
+2. ``collect``: D persistently exciting trajectories are driven over the bus while the
+   learner trains on the correspondences as they arrive and pushes models; the
+   controller verifies and takes each push live (reported by model version);
+3. ``learn``: once registration has caught up, the demo waits for the learner's model
+   trained on all trajectories;
+4. ``evaluate``: with the same gains, pose stabilisation from the five reference starts
+   and circle and lemniscate tracking, each with the nominal, the learned and (where the
+   simulator knows it) the true-parameter model;
+5. ``report``: ``out/<run>/report.json`` (every metric, the config, versions, seeds, the
+   identifiable quantities M^-1 g and M^-1 D of the learned, nominal and true model, the
+   checks), ``report.md`` with plots, and ``run.mcap`` (see below).
+
+The recording: the demo announces each phase on ``run/phase`` (``collect``, ``learn``,
+``evaluate``, ``report``; the payload-change scenario collects and evaluates again) and
+the recorder keeps what its rules for the phase say (``recorder.phases``): by default
+everything while collecting and, during
+the evaluation on an open floor, no raw sweeps and every 20th filtered scan
+(``--record-clouds`` keeps them all). Everything the demo publishes (references,
+experiment commands, phases) is stamped in simulation time, the clock of the whole run.
+
+The checks (limits in the ``demo`` section, see :func:`evaluate_checks`): the learned
+model's tracking RMSE at most ``check_learned_over_nominal_max`` of the nominal's on both
+references, learned-model stabilisation within ``check_stabilization_dist_m`` and
+``check_stabilization_yaw_deg`` from all five starts, the published model's held-out 2 s
+open-loop error (metres, from true states) at most ``check_heldout_pos_err_m``, and no
+phase stopped with an error. ``dlfo demo`` exits 0 when all pass, 1 otherwise.
+
+``--scenario payload-change`` adds a payload to the robot after the first evaluation and
+shows tracking before the change, right after it, and once the learner's new model is in
+use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import queue
+import threading
+import time
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from dlfo.runtime.bus import Bus
+from dlfo.apps.collect import PAPER_SHAPE, Collector, make_plans
+from dlfo.config import DlfoConfig, dump_config, validate_tree
+from dlfo.geometry import quat_to_matrix, yaw_of_matrix
+from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, ServiceSpec
+from dlfo.runtime.netutil import free_port, wait_endpoint
+from dlfo.runtime.service import install_stop_handlers, setup_logging
+from dlfo.config.sections import DemoSection
+
+log = logging.getLogger("dlfo.apps.demo")
+
+STARTS_DEG = [(-5.0, -5.0, 60.0), (-5.0, 5.0, 45.0), (5.0, -5.0, -120.0), (5.0, -5.0, 120.0), (6.0, 0.0, 90.0)]
+SERVICES = ["recorder", "sim_robot", "lidar_ingest", "registration", "learner", "controller"]
+#: ``--robot ros2``: the stand-in Jackal (a ROS 2 node, not on the bus) behind the ROS 2 bridge.
+ROS2_SERVICES = [s if s != "sim_robot" else "ros2_bridge" for s in SERVICES]
+
+
+class DemoError(RuntimeError):
+    """A phase of the demo could not complete."""
+
+
+def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_dir: Path) -> DlfoConfig:
+    """The demo's effective config: the user's, with the settings the demo needs."""
+    tree = cfg.model_dump(mode="json")
+    tree["bus"]["connect"] = [endpoint]
+    tree["sim"]["clock"] = "lockstep"
+    tree["lidar_ingest"]["lossless"] = True
+    tree["registration"]["lossless"] = True
+    tree["controller"].update(trigger="state", model="latest", autostart=False, model_dir=str(run_dir))
+    tree["learner"]["checkpoint_dir"] = str(run_dir / "learner")
+    # One core for the learner, one for the rest; training rounds slow the lockstep loop,
+    # which is not a loss of state.
+    tree["learner"]["threads"] = 1
+    tree["collect"]["state_timeout_s"] = max(tree["collect"]["state_timeout_s"], 10.0)
+    if getattr(args, "record_clouds", False):
+        evaluate = tree["recorder"]["phases"].setdefault("evaluate", {"classes": {}, "topics": {}})
+        evaluate["topics"].update({"lidar/points": {"payload": "all"}, "lidar/scan": {"view": "all"}})
+    if getattr(args, "scenario", "default") == "payload-change":
+        # The sliding window forgets the robot as it was once the new data fill it.
+        tree["learner"]["max_trajectories"] = tree["collect"]["trajectories"]
+    if getattr(args, "paper", False):
+        tree["collect"].update(PAPER_SHAPE)
+        tree["learner"].update(iterations=400, online_iterations=400, correspondences=40)
+        tree["registration"]["correspondences"] = 40
+    if getattr(args, "robot", "sim") == "ros2":
+        from dlfo_services.ros2_bridge.standin import demo_tree
+
+        demo_tree(tree)
+    return validate_tree(tree)
+
+
+def _run_dir(cfg: DlfoConfig) -> Path:
+    name = cfg.demo.run_name or datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    path = Path(cfg.demo.output_dir) / name
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _profile(run_dir: Path, endpoint: str, robot: str = "sim") -> Profile:
+    specs = [ServiceSpec(name="recorder", service="recorder", set=[f"recorder.output={run_dir / 'run.mcap'}"])]
+    specs += [ServiceSpec(name=n, service=n) for n in SERVICES[1:] if robot == "sim" or n != "sim_robot"]
+    if robot == "ros2":  # the stand-in reads the run's effective config, written before the launch
+        from dlfo_services.ros2_bridge.standin import demo_services
+
+        specs += demo_services(str(run_dir / "config.yaml"))
+    return Profile(router=RouterSpec(listen=[endpoint]), services=specs)
+
+
+def _wait_router(endpoint: str, timeout_s: float) -> None:
+    if not wait_endpoint(endpoint, timeout_s):
+        raise DemoError("the router did not come up")
+
+
+class Experiment:
+    """The demo's own bus client: drives collection and evaluation episodes."""
+
+    def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
+        self.bus, self.cfg = bus, cfg
+        self.states: queue.Queue[m.RobotState] = queue.Queue()
+        self.sim_ns = 0  # newest simulation stamp seen: the clock of everything the demo sends
+        self.weights: list[m.ModelWeights] = []
+        self.ctl_status: list[m.ControllerStatus] = []
+        self.pairs = 0
+        self.episode_versions: list[str] = []
+        self.learner: m.ServiceStatus | None = None
+        bus.subscribe(topics.status_topic("learner"), self._on_learner)
+        bus.subscribe(topics.STATE_TRUTH, self._on_state)
+        bus.subscribe(topics.MODEL_WEIGHTS, self.weights.append)
+        bus.subscribe(topics.CONTROLLER_STATUS, self._on_status)
+        bus.subscribe(topics.REGISTRATION_PAIRS, self._on_pair)
+        self.sim = bus.publisher(topics.SIM_COMMAND)
+        self.ref = bus.publisher(topics.REFERENCE)
+        self.ctl = bus.publisher(topics.CONTROLLER_COMMAND)
+        self.phase_pub = bus.publisher(topics.RUN_PHASE)
+        self.last_pair_t = 0.0
+
+    def _on_state(self, s: m.RobotState) -> None:
+        self.sim_ns = max(self.sim_ns, s.stamp_ns)
+        self.states.put(s)
+
+    def stamped(self, msg: Any) -> Any:
+        """``msg`` stamped on the simulator's clock (the run's one time base)."""
+        msg.stamp_ns = self.sim_ns
+        return msg
+
+    def phase(self, name: str, detail: str = "") -> None:
+        """Announce an experiment phase (the recorder applies its rules for it)."""
+        self.phase_pub.put(self.stamped(m.RunPhase(phase=name, detail=detail)))
+
+    def _on_status(self, s: m.ControllerStatus) -> None:
+        if len(self.ctl_status) > 5000:
+            del self.ctl_status[:2500]
+        self.ctl_status.append(s)
+        self.episode_versions.append(s.model_version)
+
+    def _on_learner(self, s: m.ServiceStatus) -> None:
+        self.learner = s
+
+    def _on_pair(self, _p: m.Correspondences) -> None:
+        self.pairs += 1
+        self.last_pair_t = time.monotonic()
+
+    def drain(self) -> None:
+        while not self.states.empty():
+            self.states.get_nowait()
+
+    def episode(self, start: tuple[float, float, float], reference: m.ReferenceTrajectory, steps: int,
+                model: str) -> tuple[list[m.RobotState], str]:
+        """Place the robot, select the model, run the controller for ``steps`` states."""
+        st = self.stamped
+        self.ctl.put(st(m.ControllerCommand(action="deactivate")))
+        self.ctl.put(st(m.ControllerCommand(action="select_model", model=model)))
+        self.sim.put(st(m.SimCommand(action="pause")))
+        self.sim.put(st(m.SimCommand(action="reset", pose=start)))
+        self.ref.put(st(reference.model_copy()))
+        time.sleep(0.4)
+        self.ctl.put(st(m.ControllerCommand(action="activate")))
+        time.sleep(0.3)
+        self.drain()
+        self.episode_versions = []
+        self.sim.put(st(m.SimCommand(action="resume")))
+        out = []
+        while len(out) < steps:
+            try:
+                out.append(self.states.get(timeout=20))
+            except queue.Empty:
+                raise DemoError("the closed loop stopped (no state for 20 s)") from None
+        self.ctl.put(self.stamped(m.ControllerCommand(action="deactivate")))
+        versions = list(self.episode_versions)
+        return out, (max(set(versions), key=versions.count) if versions else "")
+
+
+def _xy_yaw(states: list[m.RobotState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.array([s.stamp_ns for s in states]) / 1e9
+    xy = np.array([s.position[:2] for s in states])
+    yaw = np.array([yaw_of_matrix(quat_to_matrix(s.orientation)) for s in states])
+    return t - t[0], xy, yaw
+
+
+def stabilization_metrics(states: list[m.RobotState], start: tuple[float, float, float]) -> dict[str, Any]:
+    t, xy, yaw = _xy_yaw(states)
+    dist = np.linalg.norm(xy, axis=1)
+
+    def first_below(r: float) -> float | None:
+        idx = np.nonzero(dist < r)[0]
+        return float(t[idx[0]]) if idx.size else None
+
+    return {"start": list(start), "final_dist_m": float(dist[-1]), "final_yaw_deg": float(np.degrees(yaw[-1])),
+            "time_to_5cm_s": first_below(0.05), "time_to_2cm_s": first_below(0.02)}
+
+
+def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float) -> dict[str, Any]:
+    t, xy, yaw = _xy_yaw(states)
+    keep = t >= period
+    ref = [ref_obj.sample(float(ti)) for ti in t]
+    ref_xy = np.array([r.p[:2] for r in ref])
+    ref_yaw = np.array([r.yaw for r in ref])
+    e_pos = np.linalg.norm(xy - ref_xy, axis=1)
+    e_yaw = np.angle(np.exp(1j * (yaw - ref_yaw)))
+    return {"rmse_pos_m": float(np.sqrt(np.mean(e_pos[keep] ** 2))),
+            "rmse_yaw_rad": float(np.sqrt(np.mean(e_yaw[keep] ** 2))),
+            "path": xy[::4].tolist(), "ref_path": ref_xy[::4].tolist()}
+
+
+def _path_samples(ref_obj: Any, period: float, step_s: float = 0.25) -> np.ndarray:
+    """(K, 4) rows (t, x, y, yaw) of one period: the path Foxglove draws from the recording."""
+    rows = []
+    for t in np.arange(0.0, period + 1e-9, step_s):
+        s = ref_obj.sample(float(t))
+        rows.append([t, s.p[0], s.p[1], s.yaw])
+    return np.asarray(rows)
+
+
+def _references(cfg: DlfoConfig) -> dict[str, tuple[Any, m.ReferenceTrajectory, float]]:
+    from dlfo.control.references import CircleReference, LemniscateReference
+
+    circle, lemniscate = CircleReference(radius_m=2.0, period_s=20.0), LemniscateReference(a_m=2.0, period_s=30.0)
+    return {
+        "circle": (circle, m.ReferenceTrajectory(kind="circle", samples=_path_samples(circle, 20.0),
+                                                 params={"radius_m": 2.0, "period_s": 20.0}), 20.0),
+        "lemniscate": (lemniscate, m.ReferenceTrajectory(kind="lemniscate", samples=_path_samples(lemniscate, 30.0),
+                                                         params={"a_m": 2.0, "period_s": 30.0}), 30.0),
+    }
+
+
+def evaluate_models(ex: Experiment, cfg: DlfoConfig, models: dict[str, str], stop: threading.Event,
+                    report: dict, progress: Any) -> None:
+    dt = cfg.sim.physics.control_period_s
+    goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
+    report.setdefault("stabilization", {})
+    report.setdefault("tracking", {})
+    for label, model in models.items():
+        runs = []
+        for x, y, yaw in STARTS_DEG:
+            if stop.is_set():
+                return
+            states, version = ex.episode((x, y, np.radians(yaw)), goal, int(30.0 / dt), model)
+            runs.append(stabilization_metrics(states, (x, y, yaw)) | {"model_version": version})
+            progress(f"stabilisation {label} from {(x, y, yaw)}: {runs[-1]['final_dist_m'] * 100:.1f} cm")
+        report["stabilization"][label] = {"runs": runs}
+        for kind, (ref_obj, msg, period) in _references(cfg).items():
+            if stop.is_set():
+                return
+            s0 = ref_obj.sample(0.0)
+            states, version = ex.episode((float(s0.p[0]), float(s0.p[1]), float(s0.yaw)), msg,
+                                         int(2 * period / dt), model)
+            res = tracking_metrics(states, ref_obj, period) | {"model_version": version}
+            report["tracking"].setdefault(kind, {})[label] = res
+            progress(f"{kind} {label}: RMSE {res['rmse_pos_m'] * 100:.1f} cm")
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("dlfo", "eclipse-zenoh", "torch", "mujoco", "open3d", "mcap", "numpy", "pydantic"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "?"
+    return out
+
+
+def _wait_final_model(ex: Experiment, n_traj: int, n_pairs: int, timeout_s: float,
+                      stop: threading.Event) -> m.ModelWeights | None:
+    """The newest pushed model once the learner has finished a round on all trajectories."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        info = ex.learner.info if ex.learner is not None else {}
+        # the round saw every trajectory and nearly every pair (some of its trajectories may
+        # have been left out by the learner's minimum-data rule)
+        if info.get("last_round_seen_trajectories", 0) >= n_traj and info.get("last_round_seen_pairs", 0) >= n_pairs \
+                and info.get("last_round_full") and ex.weights:
+            time.sleep(1.0)  # a push from that round may still be in flight
+            return ex.weights[-1]
+        time.sleep(0.5)
+    return ex.weights[-1] if ex.weights else None
+
+
+def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
+    setup_logging("demo", level="WARNING")
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run_dir = _run_dir(cfg)
+    cfg = demo_config(cfg, args, endpoint, run_dir)
+    (run_dir / "config.yaml").write_text(dump_config(cfg))
+    report: dict[str, Any] = {"config": cfg.model_dump(mode="json"), "seed": cfg.seed, "versions": _versions(),
+                              "wall_s": {}, "run_dir": str(run_dir), "scenario": args.scenario, "checks": {}}
+    t_start = time.monotonic()
+
+    def say(text: str) -> None:
+        print(f"[demo {time.monotonic() - t_start:6.1f} s] {text}", flush=True)
+
+    robot = getattr(args, "robot", "sim")
+    services = ROS2_SERVICES if robot == "ros2" else SERVICES
+    report["robot_interface"] = _robot_interface(cfg, robot)
+    launcher = Launcher(_profile(run_dir, endpoint, robot), cfg, out=open(run_dir / "services.log", "w"))
+    thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
+    t0 = time.monotonic()
+    thread.start()
+    try:
+        _wait_router(endpoint, 30)
+        with Bus(cfg.bus, "demo") as bus:
+            ex = Experiment(bus, cfg)
+            from dlfo.runtime.introspect import wait_ready
+
+            try:  # ready, not just alive: every subscription declared, models loaded
+                wait_ready(bus, services, timeout_s=120)
+            except TimeoutError as exc:
+                raise DemoError(str(exc)) from None
+            report["wall_s"]["launch"] = time.monotonic() - t0
+            ex.phase("collect")
+            say(f"phase 1/5 launch: {', '.join(services)} ready (logs: {run_dir / 'services.log'})")
+
+            t0 = time.monotonic()
+            collector = Collector(bus, cfg)
+            plans = make_plans(cfg)
+            time.sleep(0.5)
+            steps = 0
+            for i, plan in enumerate(plans):
+                if stop.is_set():
+                    raise DemoError("interrupted")
+                steps += collector.drive(i, plan)
+                version = ex.ctl_status[-1].model_version if ex.ctl_status else "-"
+                say(f"phase 2/5 collect: trajectory {i + 1}/{len(plans)}, {ex.pairs} pairs, "
+                    f"models pushed {len(ex.weights)} (latest v{ex.weights[-1].version if ex.weights else 0})")
+            collector.stop_robot()
+            report["wall_s"]["collect"] = time.monotonic() - t0
+            report["collect"] = {"trajectories": len(plans), "steps": steps}
+
+            t0 = time.monotonic()
+            while ex.last_pair_t and time.monotonic() - ex.last_pair_t < 2.0 and not stop.is_set():
+                time.sleep(0.2)
+            ex.phase("learn")
+            say(f"phase 3/5 learn: registration done ({ex.pairs} pairs); waiting for the final model")
+            expected_pairs = int(0.9 * steps)
+            final = _wait_final_model(ex, len(plans), expected_pairs, cfg.demo.learn_timeout_s, stop)
+            if final is None:
+                raise DemoError("the learner published no model")
+            report["wall_s"]["learn"] = time.monotonic() - t0
+            report["model"] = {"version": final.version, "sha256": final.sha256, "architecture": final.architecture,
+                               "metrics": final.metrics, "pushes": [w.version for w in ex.weights]}
+            learned_err, nominal_err = heldout_metres(final.metrics)
+            obs_loss = final.metrics.get("heldout_obs_loss")
+            if obs_loss is None and learned_err is None:
+                obs_loss = final.metrics.get("heldout_score")  # older learners: a loss without true states
+            report["learning"] = {"heldout_pos_err_2s_m": {"nominal": nominal_err, "learned": learned_err},
+                                  "heldout_obs_loss": obs_loss}
+            if learned_err is not None:
+                nominal_text = f"{100 * nominal_err:.1f} cm" if nominal_err is not None else "-"
+                say(f"phase 3/5 learn: model v{final.version}, held-out 2 s error {100 * learned_err:.1f} cm "
+                    f"vs nominal {nominal_text}")
+            else:
+                loss_text = f"; held-out observation loss {obs_loss:.4g}" if obs_loss is not None else ""
+                say(f"phase 3/5 learn: model v{final.version}, no held-out error in metres{loss_text}")
+            model_path = run_dir / "model.safetensors"
+            model_path.write_bytes(final.blob.tobytes())
+
+            t0 = time.monotonic()
+            # Evaluate on an open floor: the references cross where the collection world
+            # has obstacles, and the controller uses the true state, not the LiDAR.
+            ex.phase("evaluate", cfg.demo.evaluation_world)
+            ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
+            time.sleep(0.5)
+            choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
+            if cfg.sim.input.mode == "velocity":  # the controller's own nominal takes torques
+                choices["nominal"] = str(_velocity_nominal(cfg, run_dir))
+            models = {k: choices[k] for k in cfg.demo.models}
+            evaluate_models(ex, cfg, models, stop, report, lambda s: say("phase 4/5 evaluate: " + s))
+            report["wall_s"]["evaluate"] = time.monotonic() - t0
+            if args.scenario == "payload-change":
+                report["adaptation"] = payload_change(ex, cfg, bus, stop, say)
+            ex.phase("report")
+    except DemoError as exc:
+        say(f"stopped: {exc}")
+        report["error"] = str(exc)
+    except Exception as exc:  # noqa: BLE001 - still write the report, then fail
+        log.exception("the demo failed")
+        say(f"stopped: {type(exc).__name__}: {exc}")
+        report["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        launcher.stop.set()
+        thread.join(20)
+    if stop.is_set() and not report.get("error"):
+        report["error"] = "interrupted"
+    try:
+        from dlfo.apps.bench_record import recording_figures
+
+        report["recording"] = recording_figures(run_dir / "run.mcap", cfg.sim.physics.control_period_s)
+    except Exception as exc:  # noqa: BLE001 - a missing or damaged file is reported, not fatal
+        report["recording"] = {"error": f"{type(exc).__name__}: {exc}"}
+    try:
+        report["identifiable"] = identifiable(cfg, run_dir / "model.safetensors")
+    except Exception as exc:  # noqa: BLE001 - the other numbers still count
+        log.exception("identifiable quantities failed")
+        report["identifiable"] = {"error": f"{type(exc).__name__}: {exc}"}
+    report["wall_s"]["total"] = time.monotonic() - t_start
+    checks(report)
+    from dlfo.apps.report import write_report
+
+    write_report(run_dir, report)
+    print_table(report)
+    rec = report["recording"]
+    size = f" ({rec['mcap_mb']:.0f} MB, {rec['driving_min']:.1f} min of driving)" if "mcap_mb" in rec else ""
+    say(f"done: {run_dir}/report.md, report.json, run.mcap{size}")
+    if not report["passed"]:
+        say("FAILED checks: " + ", ".join(report["failed_checks"]))
+    return 0 if report["passed"] else 1
+
+
+def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any) -> dict:
+    """Track the lemniscate before a payload change, right after it, and on the new model."""
+    ref_obj, msg, period = _references(cfg)["lemniscate"]
+    s0 = ref_obj.sample(0.0)
+    start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
+    steps = int(2 * period / cfg.sim.physics.control_period_s)
+    out: dict[str, Any] = {}
+    states, v = ex.episode(start, msg, steps, "latest")
+    out["before"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12))))
+    time.sleep(0.5)
+    states, v = ex.episode(start, msg, steps, "latest")
+    out["after_change"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    say("adaptation: payload added; re-collecting and waiting for a new model")
+    n_before = len(ex.weights)
+    ex.phase("collect", "adaptation")  # new training data: recorded whole
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.sim.world)))  # LiDAR needs structure
+    time.sleep(0.5)
+    collector = Collector(bus, cfg)
+    plans = make_plans(cfg.model_copy(update={"seed": cfg.seed + 1000}))
+    for i, plan in enumerate(plans):
+        if stop.is_set():
+            break
+        collector.drive(1000 + i, plan)
+    collector.stop_robot()
+    deadline = time.monotonic() + cfg.demo.learn_timeout_s
+    while len(ex.weights) == n_before and time.monotonic() < deadline and not stop.is_set():
+        time.sleep(0.5)
+    out["pushes_after_change"] = [w.version for w in ex.weights[n_before:]]
+    ex.phase("evaluate", "adaptation")
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
+    time.sleep(0.5)
+    states, v = ex.episode(start, msg, steps, "latest")
+    out["new_model"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    return out
+
+
+#: Check limits (``demo`` section keys) and their defaults, used where a report has no config.
+CHECK_LIMITS = {k: DemoSection.model_fields[k].default for k in (
+    "check_learned_over_nominal_max", "check_stabilization_dist_m", "check_stabilization_yaw_deg",
+    "check_heldout_pos_err_m")}
+NO_HELDOUT_METRES = "no held-out error in metres: the held-out trajectories had no complete true states"
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def heldout_metres(metrics: dict[str, Any]) -> tuple[float | None, float | None]:
+    """(learned, nominal) held-out 2 s open-loop position error [m] of a pushed model, or
+    None where the learner had no metre figure (no complete true states).
+
+    ``heldout_pos_err_m`` / ``heldout_pos_err_nominal_m`` are metres from true states.
+    Older learners sent ``heldout_score`` (metres only when ``heldout_error_nominal_m``
+    came with it, else an observation loss) and ``heldout_error_nominal_m``.
+    """
+    learned = _number(metrics.get("heldout_pos_err_m"))
+    nominal = _number(metrics.get("heldout_pos_err_nominal_m"))
+    old_nominal = _number(metrics.get("heldout_error_nominal_m"))
+    if learned is None:
+        learned = _number(metrics.get("heldout_error_m"))
+    if learned is None and old_nominal is not None:
+        learned = _number(metrics.get("heldout_score"))
+    if nominal is None:
+        nominal = old_nominal
+    return learned, nominal
+
+
+def _check(value: Any, limit: float | None, passed: bool | None, reason: str | None = None) -> dict[str, Any]:
+    return {"value": value, "limit": limit, "passed": passed, "reason": reason}
+
+
+def evaluate_checks(report: dict) -> dict[str, Any]:
+    """The demo's success criteria from a report dict alone (a pure function).
+
+    Returns ``{"checks": {name: {"value", "limit", "passed", "reason"}}, "failed_checks":
+    [names], "passed": bool}``. ``passed`` of one check is None when it does not apply
+    (``demo.models`` leaves out a model it needs); a check whose data is missing fails.
+    Limits come from the report's ``config.demo`` (defaults: :data:`CHECK_LIMITS`).
+    """
+    demo_cfg = (report.get("config") or {}).get("demo") or {}
+    lim = {k: float(demo_cfg.get(k, v)) for k, v in CHECK_LIMITS.items()}
+    models = demo_cfg.get("models", ["nominal", "learned", "oracle"])
+    out: dict[str, dict[str, Any]] = {}
+    error = report.get("error")
+    out["completed"] = _check(error or None, None, not error, f"the demo stopped: {error}" if error else None)
+
+    tr = report.get("tracking") or {}
+    ratio_lim = lim["check_learned_over_nominal_max"]
+    for kind in ("circle", "lemniscate"):
+        name = f"{kind}_learned_over_nominal"
+        if not {"nominal", "learned"} <= set(models):
+            out[name] = _check(None, ratio_lim, None, "not evaluated: demo.models needs nominal and learned")
+            continue
+        rows = tr.get(kind) or {}
+        learned = _number((rows.get("learned") or {}).get("rmse_pos_m"))
+        nominal = _number((rows.get("nominal") or {}).get("rmse_pos_m"))
+        if learned is None or nominal is None:
+            missing = [k for k, v in (("learned", learned), ("nominal", nominal)) if v is None]
+            out[name] = _check(None, ratio_lim, False, f"no {' and '.join(missing)} {kind} tracking in the report")
+            continue
+        ratio = learned / max(nominal, 1e-9)
+        ok = bool(ratio <= ratio_lim)
+        out[name] = _check(ratio, ratio_lim, ok, None if ok else
+                           f"learned {100 * learned:.2f} cm is {ratio:.2f} of nominal {100 * nominal:.2f} cm")
+
+    runs = ((report.get("stabilization") or {}).get("learned") or {}).get("runs") or []
+    for name, key, limit, unit in (
+            ("stabilization_learned_dist_m", "final_dist_m", lim["check_stabilization_dist_m"], "m"),
+            ("stabilization_learned_yaw_deg", "final_yaw_deg", lim["check_stabilization_yaw_deg"], "deg")):
+        if "learned" not in models:
+            out[name] = _check(None, limit, None, "not evaluated: demo.models has no learned model")
+            continue
+        vals = [abs(v) for v in (_number(r.get(key)) for r in runs) if v is not None]
+        if len(vals) < len(STARTS_DEG):
+            out[name] = _check(max(vals, default=None), limit, False,
+                               f"{len(vals)} of {len(STARTS_DEG)} learned stabilisation runs in the report")
+            continue
+        worst = max(vals) if all(np.isfinite(vals)) else float("nan")
+        ok = bool(worst <= limit)
+        out[name] = _check(worst, limit, ok, None if ok else f"worst of {len(vals)} starts {worst:.4g} {unit}")
+
+    limit = lim["check_heldout_pos_err_m"]
+    model = report.get("model")
+    if not model:
+        out["heldout_pos_err_m"] = _check(None, limit, False, "no published model")
+    else:
+        learned, _ = heldout_metres(model.get("metrics") or {})
+        if learned is None:
+            out["heldout_pos_err_m"] = _check(None, limit, False, NO_HELDOUT_METRES)
+        else:
+            ok = bool(learned <= limit)
+            out["heldout_pos_err_m"] = _check(learned, limit, ok, None if ok else f"{100 * learned:.2f} cm")
+    failed = [k for k, c in out.items() if c["passed"] is False]
+    return {"checks": out, "failed_checks": failed, "passed": not failed}
+
+
+def checks(report: dict) -> None:
+    """Record :func:`evaluate_checks` in the report (never tuned to the run)."""
+    report.update(evaluate_checks(report))
+
+
+def identifiable(cfg: DlfoConfig, model_path: Path) -> dict[str, Any]:
+    """M^-1 g and diag(M^-1 D) of the learned model (when saved), the nominal model and the
+    simulated true robot, with relative errors to the truth (see ``dlfo.model.identify``)."""
+    from dlfo.model import load_weights
+    from dlfo.model.identify import compare, model_quantities, planar_quantities
+    from dlfo_services.sim_robot.main import sim_params
+    from dlfo.sim.truth import TrueDiffDriveModel
+    from dlfo.learning.train import build_model
+
+    models: dict[str, dict[str, float]] = {}
+    if model_path.exists():
+        models["learned"] = model_quantities(load_weights(model_path.read_bytes()))
+    models["nominal"] = model_quantities(build_model(cfg))
+    true = TrueDiffDriveModel(sim_params(cfg))
+    out = compare(models, planar_quantities(true.M, true.D, true.g))
+    out["evaluated_at"] = "at rest (zero twist), identity pose"
+    out["true_robot"] = f"simulated ({true.version}), as configured at launch"
+    return out
+
+
+def _cells(values: list[Any], scale: float = 100.0) -> str:
+    return " ".join(f"{scale * v:10.2f}" if isinstance(v, (int, float)) else f"{'-':>10s}" for v in values)
+
+
+def _robot_interface(cfg: DlfoConfig, robot: str) -> dict[str, Any]:
+    """Which robot interface the run used (``report.json`` ``robot_interface``)."""
+    if robot == "ros2":
+        from dlfo_services.ros2_bridge.standin import interface_report
+
+        return interface_report(cfg)
+    return {"robot": "sim", "interface": "sim_robot (dlfo bus)", "input_mode": cfg.sim.input.mode}
+
+
+def _velocity_nominal(cfg: DlfoConfig, run_dir: Path) -> Path:
+    """The nominal model in the Delta-omega input (the learner's start), as a file the
+    controller loads: its built-in nominal model takes wheel torques."""
+    from dlfo.model import save_weights
+    from dlfo.learning.train import build_model
+
+    path = run_dir / "nominal.safetensors"
+    path.write_bytes(save_weights(build_model(cfg)))
+    return path
+
+
+def print_table(report: dict) -> None:
+    print()
+    ri = report.get("robot_interface") or {}
+    if ri:
+        where = f" {ri['namespace']} over {ri['rmw']}" if ri.get("robot") == "ros2" else ""
+        print(f"robot interface: {ri.get('interface')}{where} ({ri.get('input_mode')} input)")
+    print(f"{'metric':44s} {'nominal':>10s} {'learned':>10s} {'oracle':>10s}")
+    for kind in ("circle", "lemniscate"):
+        row = report.get("tracking", {}).get(kind, {})
+        vals = [row.get(k, {}).get("rmse_pos_m") for k in ("nominal", "learned", "oracle")]
+        print(f"{kind + ' position RMSE [cm]':44s} " + _cells(vals))
+    st = report.get("stabilization", {})
+    for key, name, scale in (("final_dist_m", "stabilisation worst final distance [cm]", 100.0),
+                             ("final_yaw_deg", "stabilisation worst final |yaw| [deg]", 1.0)):
+        vals = [max((abs(r[key]) for r in st.get(k, {}).get("runs", [])), default=None)
+                for k in ("nominal", "learned", "oracle")]
+        print(f"{name:44s} " + _cells(vals, scale))
+    lr = report.get("learning", {}).get("heldout_pos_err_2s_m", {})
+    print(f"{'held-out 2 s open-loop error [cm]':44s} " + _cells([lr.get("nominal"), lr.get("learned"), None]))
+    ident = report.get("identifiable") or {}
+    if "nominal" in ident:
+        from dlfo.model.identify import QUANTITIES
+
+        print()
+        print(f"{'identifiable (at rest, identity pose)':44s} {'nominal':>10s} {'learned':>10s} {'true':>10s}")
+        for q in QUANTITIES:
+            print(f"{q:44s} " + _cells([ident.get(k, {}).get(q) for k in ("nominal", "learned", "true")], 1.0))
+    print()
+    for name, c in report.get("checks", {}).items():
+        state = {True: "pass", False: "FAIL", None: "n/a"}[c.get("passed")]
+        value = c.get("value")
+        text = f"{value:.4g}" if isinstance(value, float) else ("-" if value is None else str(value))
+        limit = f" (limit {c['limit']:.4g})" if c.get("limit") is not None else ""
+        why = f": {c['reason']}" if c.get("reason") and c.get("passed") is not True else ""
+        print(f"check {name:36s} {state:4s} {text}{limit}{why}")
+    if "passed" in report:
+        failed = ", ".join(report.get("failed_checks", []))
+        print("checks: " + ("all passed" if report["passed"] else f"FAILED {failed}"))
+    print("wall time [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in report.get("wall_s", {}).items()))

@@ -1,0 +1,373 @@
+"""Configuration sections of the services (see :mod:`dlfo.config` for the root)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dlfo.control.guard import GuardParams
+from dlfo.control.ida_pbc import IdaPbcParams
+from dlfo.registration.correspondences import CorrespondenceParams
+from dlfo.registration.register import RegistrationParams
+from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class SimSection(_Section):
+    """The simulated robot service (true parameters: see ``dlfo.sim.params``)."""
+
+    #: ``realtime``: one control period per ``1 / speedup`` wall seconds; ``lockstep``:
+    #: one control period per received command (deterministic for a seed, as fast as the
+    #: controller answers). In lockstep, message stamps are simulation time.
+    clock: Literal["realtime", "lockstep"] = "realtime"
+    speedup: float = Field(default=1.0, gt=0, le=100)
+    #: In lockstep, advance with zero input after this long without a command [s] (0: wait).
+    lockstep_timeout_s: float = Field(default=0.0, ge=0)
+    world: str = "room"
+    world_seed: int = 0
+    #: No valid command for this long -> zero input and a diagnostic [s] (simulated time).
+    watchdog_s: float = Field(default=0.25, gt=0)
+    #: Refuse (do not saturate) commands beyond this multiple of the saturation limit.
+    refuse_factor: float = Field(default=3.0, ge=1.0)
+    #: Use the nominal robot (16 kg, wheel damping 0.1: the model a nominal controller
+    #: assumes) instead of the off-nominal default true robot.
+    nominal: bool = False
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    robot: RobotParams = Field(default_factory=RobotParams)
+    input: InputParams = Field(default_factory=InputParams)
+    physics: PhysicsParams = Field(default_factory=PhysicsParams)
+    lidar: LidarParams = Field(default_factory=LidarParams)
+
+    @property
+    def control_period_s(self) -> float:
+        return self.physics.control_period_s
+
+
+class CollectSection(_Section):
+    """Excitation and data collection (``dlfo collect``)."""
+
+    trajectories: int = Field(default=8, ge=1)
+    steps: int = Field(default=100, ge=2)
+    dt_s: float = Field(default=0.05, gt=0)
+    excitation: Literal["ou", "chirp", "steps", "mix"] = "mix"
+    #: Drive a real robot: no simulator resets, speed cap, stop on loss of state.
+    real_robot: bool = False
+    max_speed_mps: float = Field(default=1.5, gt=0)
+    #: Stop driving if no state arrives for this long [s].
+    state_timeout_s: float = Field(default=0.5, gt=0)
+    #: After the last trajectory, keep recording while registration pairs still arrive.
+    drain_timeout_s: float = Field(default=120.0, ge=0)
+    #: How long to wait for every live service to announce readiness before driving [s].
+    ready_timeout_s: float = Field(default=60.0, gt=0)
+
+
+class IngestSection(_Section):
+    """LiDAR ingest: sources and filtering."""
+
+    source: Literal["bus", "mcap", "folder"] = "bus"
+    path: str = ""
+    pointcloud2_topic: str = "/points"
+    #: Process every cloud instead of only the newest (data collection, lockstep clock).
+    lossless: bool = False
+    #: Replay speed of file sources (1: recorded timing).
+    speed: float = Field(default=1.0, gt=0)
+    #: Rate assumed for a folder whose file names carry no timestamps [Hz].
+    folder_rate_hz: float = Field(default=10.0, gt=0)
+    min_range_m: float = Field(default=0.3, ge=0)
+    max_range_m: float = Field(default=30.0, gt=0)
+    voxel_m: float = Field(default=0.1, ge=0)
+    min_points: int = Field(default=200, ge=1)
+    #: Axis-aligned box in the body frame removed as the robot's own body:
+    #: (xmin, ymin, zmin, xmax, ymax, zmax) [m].
+    self_box: tuple[float, float, float, float, float, float] = (-0.3, -0.25, -0.2, 0.3, 0.25, 0.5)
+    #: Sensor -> body translation [m] and roll/pitch/yaw [rad], used when the cloud carries
+    #: no extrinsic of its own (real sensors, files).
+    extrinsic_xyz: tuple[float, float, float] = (0.0, 0.0, 0.30)
+    extrinsic_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class RegistrationSection(_Section):
+    """Scan-to-scan registration, correspondences and LiDAR odometry."""
+
+    method: str = "icp"
+    #: M, correspondences per scan pair (the paper: 40).
+    correspondences: int = Field(default=40, ge=1)
+    #: Scans waiting for registration beyond this are dropped (and counted).
+    queue_size: int = Field(default=8, ge=1)
+    #: Register every scan, however far behind (data collection with a lockstep clock).
+    lossless: bool = False
+    params: RegistrationParams = Field(default_factory=RegistrationParams)
+    pairing: CorrespondenceParams = Field(default_factory=CorrespondenceParams)
+
+
+class LearnerSection(_Section):
+    """The learner (online service and ``dlfo train``); see ``dlfo.model.TrainParams``."""
+
+    scheme: Literal["multiple_shooting", "rollout"] = "multiple_shooting"
+    window: int = Field(default=10, ge=2)
+    stride: int = Field(default=2, ge=1)
+    initial_state: Literal["odometry", "true"] = "odometry"
+    supervision: Literal["observation", "state"] = "observation"
+    residual: Literal["point", "plane"] = "point"
+    penalty: Literal["squared", "huber", "geman_mcclure"] = "geman_mcclure"
+    penalty_scale_m: float = Field(default=0.02, gt=0)
+    g_l1: float = Field(default=1e-3, ge=0)
+    iterations: int = Field(default=150, ge=1)
+    lr: float = Field(default=0.03, gt=0)
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    dtype: Literal["float32", "float64"] = "float32"
+    threads: int = Field(default=2, ge=1)
+    #: Nominal model the residuals start from: the simulated robot or the paper's Jackal.
+    nominal_robot: Literal["sim", "jackal"] = "sim"
+    nominal_damping: Literal["physical", "paper"] = "physical"
+    #: Options of ``dlfo.model.ModelOptions`` (validated when the learner starts).
+    model_options: dict = Field(default_factory=dict)
+    #: M, correspondences per interval (must match ``registration.correspondences``).
+    correspondences: int = Field(default=40, ge=1)
+    #: Trajectories held out for evaluation (the last ones). The online learner publishes
+    #: only models evaluated on at least two.
+    held_out: int = Field(default=2, ge=1)
+    eval_horizon_s: float = Field(default=2.0, gt=0)
+    # -- online learner ---------------------------------------------------------------
+    #: Train again after this many new intervals with pairs arrived.
+    retrain_every_intervals: int = Field(default=200, ge=1)
+    #: Trajectories kept in the sliding data window.
+    max_trajectories: int = Field(default=64, ge=2)
+    #: Iterations of each online training round (warm-started from the last model).
+    online_iterations: int = Field(default=60, ge=1)
+    #: Minimum data for a round: trajectories to train on (besides the held-out ones) ...
+    min_train_trajectories: int = Field(default=3, ge=1)
+    #: ... each with at least this fraction of its intervals holding correspondences
+    #: (a trajectory whose registration lags is left for a later round).
+    min_pair_fraction: float = Field(default=0.8, ge=0, le=1)
+    #: Relative improvement a candidate needs over the nominal and the published model.
+    gate_margin: float = Field(default=0.0, ge=0, lt=1)
+    #: Save each round's data set (``<checkpoint_dir>/datasets/round_NNN.npz``).
+    dump_datasets: bool = False
+    checkpoint_dir: str = "out/learner"
+    # -- training from ROS 2 bags (dlfo train --mcap bag.mcap) -------------------------
+    #: PointCloud2 topic; when set, --mcap files are read as ROS 2 bags.
+    ros2_cloud_topic: str = ""
+    #: Wheel command topic and the field holding (left, right).
+    ros2_command_topic: str = "/cmd_wheels"
+    ros2_command_field: Literal["data", "effort", "velocity"] = "data"
+
+
+class ReferenceSection(_Section):
+    """The reference the controller follows until a planner publishes one."""
+
+    kind: Literal["pose", "circle", "lemniscate"] = "pose"
+    goal: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (x [m], y [m], yaw [rad])
+    radius_m: float = Field(default=2.0, gt=0)
+    a_m: float = Field(default=2.0, gt=0)
+    period_s: float = Field(default=20.0, gt=0)
+    center: tuple[float, float] = (0.0, 0.0)
+
+
+class ControllerSection(_Section):
+    """The IDA-PBC controller service."""
+
+    rate_hz: float = Field(default=20.0, gt=0)
+    #: ``timer``: tick at ``rate_hz`` on the newest state; ``state``: one tick per received
+    #: state (with the lockstep simulator: deterministic closed loop).
+    trigger: Literal["timer", "state"] = "timer"
+    state_source: Literal["truth", "lidar_odom", "estimator"] = "truth"
+    estimator_topic: str = "state/estimate"
+    #: ``nominal``; ``latest`` (nominal until the learner pushes weights, then hot-swap);
+    #: ``oracle`` (the simulator's true parameters); or a path to a model.safetensors file.
+    model: str = "latest"
+    #: ``select_model`` on ``controller/command`` may name a model file only under this
+    #: folder (a ``.safetensors`` file; the path as given, relative to the working
+    #: directory, must resolve inside it, links followed). ``model`` above is not limited.
+    model_dir: str = "out"
+    #: ``select_model oracle`` (the simulator's true parameters): simulation only; the
+    #: robot profile turns it off.
+    allow_oracle: bool = True
+    #: Refuse pushed models whose architecture fingerprint differs from this (empty: any).
+    expected_architecture: str = ""
+    max_state_age_s: float = Field(default=0.2, gt=0)
+    #: Command the robot from start-up; otherwise wait for ``activate`` on ``controller/command``.
+    autostart: bool = True
+    law: IdaPbcParams = Field(default_factory=lambda: IdaPbcParams(input_limit=10.0))
+    reference: ReferenceSection = Field(default_factory=ReferenceSection)
+    #: When a pushed model may take over and when a driving one is reverted
+    #: (``dlfo.control.guard.GuardParams``; see the controller's module docstring).
+    guard: GuardParams = Field(default_factory=GuardParams)
+
+
+class DemoSection(_Section):
+    """The end-to-end demo."""
+
+    output_dir: str = "out"
+    run_name: str = ""
+    #: Models compared in the evaluation (``nominal``, ``learned``, ``oracle``).
+    models: list[Literal["nominal", "learned", "oracle"]] = Field(default_factory=lambda: ["nominal", "learned", "oracle"])
+    #: World of the closed-loop evaluation (the collection uses ``sim.world``).
+    evaluation_world: str = "empty"
+    #: Longest wait for the learner's model trained on all trajectories [s].
+    learn_timeout_s: float = Field(default=300.0, gt=0)
+    # -- success checks (``dlfo demo`` exits 1 when one fails; recorded in report.json) --
+    #: Largest learned/nominal tracking position RMSE ratio, on each reference.
+    check_learned_over_nominal_max: float = Field(default=0.25, gt=0)
+    #: Largest final distance [m] and |yaw| [deg] of learned-model stabilisation, every start.
+    check_stabilization_dist_m: float = Field(default=0.02, gt=0)
+    check_stabilization_yaw_deg: float = Field(default=3.0, gt=0)
+    #: Largest held-out open-loop position error [m] of the published model (true states).
+    check_heldout_pos_err_m: float = Field(default=0.05, gt=0)
+
+
+#: How much of a stream to keep: ``all``, ``off``, or an integer k (every k-th message).
+Every = Literal["all", "off"] | Annotated[int, Field(ge=1)]
+
+
+class RecordRule(_Section):
+    """What the recorder keeps of one stream; a field left unset inherits (the order is
+    in :class:`dlfo.recording.mcaplog.RecordPolicy`)."""
+
+    #: The bus payload, byte for byte (``dlfo replay``, training, ``Recording.from_mcap``).
+    payload: Every | None = None
+    #: The channels Foxglove and the MCAP libraries read (JSON mirror, foxglove.* views).
+    view: Every | None = None
+
+
+class PhaseRules(_Section):
+    """Rules that apply while an experiment is in one phase (``run/phase``)."""
+
+    #: Delivery class (``command``, ``sensor``, ``state``, ``event``, ``artifact``,
+    #: ``journal``) -> rule.
+    classes: dict[str, RecordRule] = Field(default_factory=dict)
+    #: Topic name (``lidar/points``) -> rule; wins over the topic's class.
+    topics: dict[str, RecordRule] = Field(default_factory=dict)
+
+
+#: Built-in rules under the configured ones (a configured field wins over the built-in one):
+#: one copy of each sweep per topic, the raw clouds as the payload (training registers
+#: them offline), the filtered scan as the Foxglove point cloud.
+DEFAULT_RULES: dict[str, RecordRule] = {
+    "lidar/points": RecordRule(payload="all", view="off"),
+    "lidar/scan": RecordRule(payload="off", view="all"),
+}
+#: Built-in phase rules: closed-loop evaluations keep no raw sweeps and every 20th scan
+#: (one a second at 20 Hz): they are for tracking, not for learning.
+DEFAULT_PHASES: dict[str, PhaseRules] = {
+    "evaluate": PhaseRules(topics={"lidar/points": RecordRule(payload="off"), "lidar/scan": RecordRule(view=20)}),
+}
+
+
+class RecorderSection(_Section):
+    """The MCAP recorder (file layout: :mod:`dlfo.recording.mcaplog`)."""
+
+    output: Path = Path("out/recording.mcap")
+    #: Key expressions recorded; the default is every dlfo topic of every robot.
+    topics: list[str] = Field(default_factory=lambda: ["dlfo/**"])
+    #: Close the open chunk and flush the file at least this often [s]: the most data a
+    #: SIGKILL can lose.
+    flush_period_s: float = Field(default=1.0, gt=0, le=10)
+    chunk_size_bytes: int = Field(default=4 << 20, ge=1024)
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    #: Write the readable channels (JSON mirrors, foxglove.* views) at all.
+    foxglove_views: bool = True
+    #: Downsample clouds in the Foxglove view to at most this many points (0: all).
+    foxglove_max_points: int = Field(default=20000, ge=0)
+    #: Clock of log times and view stamps: ``sim`` (simulation time, the lockstep
+    #: simulator's stamps), ``wall`` (UNIX time), or ``auto``: ``sim`` when
+    #: ``sim.clock`` is ``lockstep``.
+    time_base: Literal["auto", "sim", "wall"] = "auto"
+    #: What to keep of each stream, per delivery class and per topic name, e.g.
+    #: ``--set recorder.rules.lidar/points.payload=5`` (every 5th raw sweep). Layered
+    #: over :data:`DEFAULT_RULES`; a field set nowhere keeps everything.
+    classes: dict[str, RecordRule] = Field(default_factory=dict)
+    rules: dict[str, RecordRule] = Field(default_factory=dict)
+    #: Rules per experiment phase (announced on ``run/phase``), over the rules above and
+    #: layered over :data:`DEFAULT_PHASES`, e.g. ``--set
+    #: recorder.phases.evaluate.topics.lidar/points.payload=all`` keeps raw sweeps there.
+    phases: dict[str, PhaseRules] = Field(default_factory=dict)
+
+
+class ViewSection(_Section):
+    """The live Foxglove view (``dlfo view``): a WebSocket server fed from the bus."""
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8765, ge=0, le=65535)
+    #: Send every k-th cloud of each cloud topic, with at most this many points.
+    cloud_every: int = Field(default=2, ge=1)
+    cloud_max_points: int = Field(default=8000, ge=0)
+    #: Raw sweeps (``lidar/points``) as well as the filtered scans.
+    raw_clouds: bool = False
+    #: Longest actual path kept and sent [poses], one pose per this many states.
+    path_poses: int = Field(default=600, ge=2)
+    path_every: int = Field(default=4, ge=1)
+    #: Clock of the stamps sent (as in ``recorder.time_base``); with ``sim`` the server
+    #: also broadcasts simulation time to the app.
+    time_base: Literal["auto", "sim", "wall"] = "auto"
+    #: Outgoing messages buffered per client; the oldest data is dropped beyond it.
+    backlog: int = Field(default=256, ge=16)
+
+
+Ros2Qos = Literal["sensor_data", "reliable", "transient_local", "system_default"]
+
+
+class Ros2BridgeSection(_Section):
+    """The ROS 2 bridge (``dlfo run ros2_bridge``): a ROS 2 robot's topics on the dlfo bus.
+
+    The defaults are a Clearpath Jackal on ROS 2 Jazzy (robot namespace ``/j100_0000``).
+    Topic names without a leading ``/`` are taken under ``namespace``.
+    """
+
+    namespace: str = "/j100_0000"
+    #: ROS_DOMAIN_ID of the robot (None: the environment's, else 0).
+    domain_id: int | None = Field(default=None, ge=0, le=232)
+    node_name: str = Field(default="dlfo_bridge", pattern=r"^[A-Za-z][A-Za-z0-9_]*$")
+    # -- in from ROS 2
+    cloud_topic: str = Field(default="sensors/lidar3d_0/points", min_length=1)
+    joint_states_topic: str = Field(default="platform/joint_states", min_length=1)
+    #: nav_msgs/Odometry published on ``state/odom`` (the controller takes it with
+    #: ``controller.state_source=estimator`` and ``controller.estimator_topic=state/odom``).
+    odom_topic: str = Field(default="platform/odom/filtered", min_length=1)
+    estop_topic: str = Field(default="platform/emergency_stop", min_length=1)
+    #: Wheel joints averaged into the left and right wheel speed, matched by name.
+    left_joints: list[str] = Field(default_factory=lambda: ["front_left_wheel_joint", "rear_left_wheel_joint"])
+    right_joints: list[str] = Field(default_factory=lambda: ["front_right_wheel_joint", "rear_right_wheel_joint"])
+    #: Take the LiDAR extrinsic from /tf_static (``base_frame`` -> the cloud's frame) when it
+    #: is published and tf2_msgs is installed; otherwise ``lidar_ingest.extrinsic_xyz/rpy``.
+    use_tf_static: bool = True
+    base_frame: str = "base_link"
+    # -- out to ROS 2
+    cmd_vel_topic: str = Field(default="cmd_vel", min_length=1)
+    #: ``TwistStamped`` (Jazzy) or ``Twist`` (Humble and older).
+    cmd_vel_type: Literal["TwistStamped", "Twist"] = "TwistStamped"
+    cmd_vel_frame_id: str = "base_link"
+    # -- QoS of each stream and the history depth of all
+    cloud_qos: Ros2Qos = "sensor_data"
+    joint_states_qos: Ros2Qos = "sensor_data"
+    odom_qos: Ros2Qos = "sensor_data"
+    estop_qos: Ros2Qos = "sensor_data"
+    cmd_vel_qos: Ros2Qos = "reliable"
+    qos_depth: int = Field(default=10, ge=1)
+    # -- the robot's geometry and the twist limits
+    wheel_radius_m: float = Field(default=0.098, gt=0)
+    track_m: float = Field(default=0.31, gt=0)
+    max_linear_mps: float = Field(default=2.0, gt=0)
+    max_angular_radps: float = Field(default=4.0, gt=0)
+    max_linear_accel_mps2: float = Field(default=20.0, gt=0)
+    max_angular_accel_radps2: float = Field(default=25.0, gt=0)
+    max_wheel_speed_radps: float = Field(default=20.0, gt=0)
+    #: Refuse (do not saturate) wheel-speed increments beyond this [rad/s].
+    refuse_delta_omega_radps: float = Field(default=60.0, gt=0)
+    #: Control period the rate limits assume when command stamps do not give one [s].
+    control_period_s: float = Field(default=0.05, gt=0)
+    #: No dlfo command for this long -> one zero twist and a diagnostic [s] (wall clock).
+    watchdog_s: float = Field(default=0.25, gt=0)
+    #: Publish clouds lossless on the bus (data collection with a lockstep stand-in).
+    lossless: bool = False
+    # -- simulation only (the stand-in Jackal; empty on a real robot)
+    #: Ground-truth nav_msgs/Odometry: published on ``state/truth`` and as the true state
+    #: after each interval in ``robot/applied``.
+    truth_topic: str = ""
+    #: std_msgs/String topic that ``sim/command`` is forwarded to (JSON).
+    sim_command_topic: str = ""

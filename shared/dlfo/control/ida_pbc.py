@@ -1,0 +1,470 @@
+"""IDA-PBC energy-shaping control of a port-Hamiltonian wheeled robot (DLFO Sec. 4).
+
+At the current state (p, R, zeta) with the model's terms M, D, g, dV at that state, and the
+reference (p*, R*, zeta*, dzeta*/dt), the law (DLFO eq. u_ES_DI) is u = u_ES + u_DI:
+
+    zeta_d  = (R_e^T v*, R_e^T omega*)          desired twist; desired momentum M zeta_d
+    b = q^xT dH/dq - p^x zeta + D zeta + d(M zeta_d)/dt - e - K_d (zeta - zeta_d)
+    u = g^+ b,   g^+ = (g^T g)^-1 g^T
+
+with q^xT dH/dq = (R^T dV/dp, sum_i hat(r_i)^T dV/dr_i) the model's potential wrench,
+p^x zeta = (p_v x w, p_v x v + p_w x w) the gyroscopic wrench of the momentum p = M zeta,
++D zeta cancelling the model's dissipation (the paper's sign), e = J_1^T dV_d/dq_e =
+(R^T dV_d/dp_e, sum_i hat(r_ei)^T dV_d/dr_ei) and K_d = diag(K_dv I3, K_dw I3). The term
+zeta - zeta_d = M^-1 (p - p*) is dH_d/dp_e, with H_d = V_d + 1/2 (p - p*)^T M^-1 (p - p*).
+
+Desired-momentum rate (M constant over a step): since R_e^T changes at -hat(w_e) R_e^T,
+    d(M zeta_d)/dt = M (R_e^T dv*/dt - hat(w_e) R_e^T v*,  R_e^T dw*/dt - hat(w_e) R_e^T w*),
+    w_e = w - R_e^T w*.
+The printed u_ES has "+ pdot*" (the reference position rate, a velocity) in its place:
+with zero feedback gains on the 2 m / 20 s circle that term drives the robot metres off
+within 20 s, while the desired-momentum rate keeps it within about 6 cm (lateral slip).
+On the exact trajectory the hat(w_e) terms vanish (the turning force then comes from the
+gyroscopic term -p^x zeta); off it, their first-order part is lateral.
+
+With two inputs, g^+ realises only the v_x and omega_z parts of b; the rest,
+(I - g g^+) b, is the violation of the matching condition g_perp(...) = 0 (DLFO eq.
+matching_condition_existence), reported as ``matching_residual``. The law then relies on
+the robot's lateral contact constraint (large lateral D) to keep H_d decreasing.
+
+Gains are physical: k_p = m omega_p^2, K_dv = 2 zeta_p m omega_p, k_R2 = k_psi =
+J_z omega_R^2, K_dw = 2 zeta_R J_z omega_R, k_R1 = bearing_ratio k_R2, with m = M[0, 0]
+and J_z = M[5, 5] read from the model, and re-derived whenever the model (its version)
+changes. Scaling M, D and g of a model together (its gauge freedom) then leaves u unchanged.
+Two sets: ``parking_gains`` (omega_p 0.8, omega_R 2.74 rad/s, zeta 1: k_p = 10.2 N/m,
+K_dv = 25.6 N s/m, k_R2 = 3 J, k_R1 = 12 J, K_dw = 2.2 N m s at 16 kg / 0.4 kg m^2) and
+``tracking_gains`` (omega_p 2.5, omega_R 4 rad/s, k_y 2 /m). Both keep K_d dt / m < 1 for
+the 20 Hz hold. The paper's simulation gains (1.2, 7, 3, diag(1.2 I, I)) are in units of a
+model with M = I: at m = 16 kg they damp the translation at zeta ~ 0.14.
+
+Integral action (pose goals only, "corrected" default): within ``integral_radius_m`` of the
+goal and while the robot is stalled, a body forward force f_I' = -k_I e_x (the forward
+force the shaped potential demands) is added to b (clamped; reset outside the radius and
+on ``reset``). Wheel dry friction otherwise holds the robot where k_p |p_e| falls below
+the friction force (2.5 cm on the simulated 22 kg Jackal with 0.02 N m per wheel); with
+k_I = 0.3 /s it ends within 1 cm in 30 s. Likewise for the heading: while the robot is
+also not turning, a body yaw torque tau_I = -k_psi M_wz int(psi_e) dt accumulates the
+yaw error psi_e itself (not the potential's torque: near the goal the faded bearing
+terms let the shaped potential's torque vanish away from psi_e = 0). Friction otherwise
+leaves up to 1.8 deg of heading error on the exact model, and 0.2 deg with it; scaling
+by the model's yaw inertia M_wz keeps the gain independent of the M, D, g gauge of a
+learned model.
+
+Variants: "corrected" (default) uses the corrected gradient, the fade, the full
+desired-momentum rate and picks the potential by reference kind (parking for a pose goal,
+tracking for a trajectory). "paper" is the law as printed: the appendix gradient,
+no fade, the parking potential for every reference, and the printed "+ pdot*" (the
+reference position rate) where the desired-momentum rate belongs. Individual choices
+can be overridden for ablations (``momentum_rate="naive"`` drops only the hat(w_e) terms;
+for a planar robot with inputs on v_x and omega_z those enter u only at second order in
+the tracking errors, since their first-order part is lateral and g^+ discards it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from dlfo.control.errors import ControlInputError
+from dlfo.control.potentials import (
+    PotentialValue,
+    body_torque,
+    parking_potential,
+    tracking_potential,
+)
+from dlfo.control.references import Reference, ReferenceSample
+from dlfo.control.so3 import cross
+from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
+
+#: Default translational natural frequency [rad/s] and damping ratio.
+DEFAULT_OMEGA_P = 0.8
+DEFAULT_ZETA_P = 1.0
+#: Default rotational natural frequency [rad/s]: J_z omega_R^2 = 3 J at J_z = 0.4 kg m^2.
+DEFAULT_OMEGA_R = math.sqrt(7.5)
+DEFAULT_ZETA_R = 1.0
+#: k_R1 / k_R2 of the parking potential. The paper uses 7 / 3, which at 20 Hz leaves up to
+#: 3.3 deg of final yaw error from the five standard starts; 4 leaves at most 1.4 deg.
+DEFAULT_BEARING_RATIO = 4.0
+#: Line-of-sight lateral gain k_y [1/m] of the tracking potential.
+DEFAULT_LATERAL_GAIN = 1.0
+#: Tracking defaults: stiffer, since without integral action a force error F of the model
+#: leaves a lag F / k_p (a 22 kg plant with 2.5x wheel damping under the nominal model:
+#: RMSE 1.7 m at omega_p = 0.8, 0.2 m at 2.5 rad/s; the exact model tracks to < 1 cm).
+TRACKING_OMEGA_P = 2.5
+TRACKING_OMEGA_R = 4.0
+TRACKING_LATERAL_GAIN = 2.0
+#: Radius [m] of the radial fade of the parking potential's bearing terms.
+DEFAULT_FADE_RADIUS_M = 0.3
+#: Wheel torque limit [N m] (units of u).
+DEFAULT_INPUT_LIMIT = 20.0
+#: Integral action at pose goals (see IdaPbcController._integral): k_I [1/s], active radius
+#: [m], clamp (fraction of the inputs' forward force) and stall speed [m/s]. For
+#: m x'' + c x' + k x + k k_I int(x) = 0 the loop is stable for k_I < c / m = 2 zeta_p omega_p
+#: (1.6 /s with the parking defaults).
+DEFAULT_INTEGRAL_GAIN_PER_S = 0.3
+DEFAULT_INTEGRAL_RADIUS_M = 0.15
+DEFAULT_INTEGRAL_LIMIT_FRACTION = 0.02
+DEFAULT_INTEGRAL_MAX_SPEED_MPS = 0.01
+#: Heading integral k_psi [1/s^2] (times the model's yaw inertia: N m per rad s) and the
+#: stall yaw rate [rad/s] below which it runs.
+DEFAULT_INTEGRAL_YAW_GAIN_PER_S2 = 0.25
+DEFAULT_INTEGRAL_MAX_RATE_RADPS = 0.01
+
+
+class GainParams(BaseModel):
+    """Closed-loop natural frequencies [rad/s] and damping ratios; gains follow from M."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    omega_p: float = Field(DEFAULT_OMEGA_P, ge=0.0)
+    zeta_p: float = Field(DEFAULT_ZETA_P, ge=0.0)
+    omega_R: float = Field(DEFAULT_OMEGA_R, ge=0.0)
+    zeta_R: float = Field(DEFAULT_ZETA_R, ge=0.0)
+    bearing_ratio: float = Field(DEFAULT_BEARING_RATIO, ge=0.0)
+    lateral_gain_per_m: float = Field(DEFAULT_LATERAL_GAIN, ge=0.0)
+
+
+class RawGains(BaseModel):
+    """Absolute gains, used as given (not rescaled with the model)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    k_p: float = Field(ge=0.0)            # [N/m]
+    k_R1: float = Field(ge=0.0)           # [J]
+    k_R2: float = Field(ge=0.0)           # [J]
+    k_psi: float = Field(ge=0.0)          # [J]
+    K_dv: float = Field(ge=0.0)           # [N s/m]
+    K_dw: float = Field(ge=0.0)           # [N m s/rad]
+    lateral_gain_per_m: float = Field(DEFAULT_LATERAL_GAIN, ge=0.0)
+
+
+#: The paper's simulation gains (k_p, k_R1, k_R2, K_d) = (1.2, 7, 3, diag(1.2 I, I)).
+PAPER_SIM_GAINS = RawGains(k_p=1.2, k_R1=7.0, k_R2=3.0, k_psi=3.0, K_dv=1.2, K_dw=1.0)
+
+
+class IdaPbcParams(BaseModel):
+    """Parameters of :class:`IdaPbcController`. ``None`` fields take the variant's choice."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    variant: Literal["corrected", "paper"] = "corrected"
+    potential: Literal["auto", "parking", "tracking"] = "auto"
+    #: Gains used with the parking potential (pose goals).
+    parking_gains: GainParams = Field(default_factory=GainParams)
+    #: Gains used with the tracking potential (trajectories).
+    tracking_gains: GainParams = Field(default_factory=lambda: GainParams(
+        omega_p=TRACKING_OMEGA_P, omega_R=TRACKING_OMEGA_R,
+        lateral_gain_per_m=TRACKING_LATERAL_GAIN))
+    #: Absolute gains for both potentials instead (not rescaled with the model).
+    raw_gains: RawGains | None = None
+    #: Radius rho_0 [m] of the radial fade of the parking potential's bearing terms.
+    fade_radius_m: float = Field(DEFAULT_FADE_RADIUS_M, gt=0.0)
+    #: Apply the fade (None: on for "corrected", off for "paper").
+    fade: bool | None = None
+    #: Use the printed appendix dR(p_e)/dp_e (None: only for "paper").
+    printed_gradient: bool | None = None
+    #: Desired-momentum rate term (None: "full" for "corrected", "printed" for "paper").
+    momentum_rate: Literal["full", "naive", "printed"] | None = None
+    #: Gradients of V_d: closed form, or torch autograd of V_d (slower; for checks).
+    gradient: Literal["analytic", "autograd"] = "analytic"
+    #: Symmetric saturation of each input (wheel torque [N m] in torque mode).
+    input_limit: float = Field(DEFAULT_INPUT_LIMIT, gt=0.0)
+    #: Largest change of each input per second (None: no rate limit).
+    rate_limit_per_s: float | None = Field(None, gt=0.0)
+    #: Integral action at pose goals: rate k_I [1/s] at which the forward force the shaped
+    #: potential demands is accumulated (0: off; None: on for "corrected", off for "paper").
+    integral_gain_per_s: float | None = Field(None, ge=0.0)
+    #: The integrator runs only within this distance [m] of the goal (reset outside it).
+    integral_radius_m: float = Field(DEFAULT_INTEGRAL_RADIUS_M, gt=0.0)
+    #: ... and only while the robot is (nearly) stalled, |v_x| below this [m/s]: the
+    #: integrator then acts on what holds the robot (friction), not on the approach.
+    integral_max_speed_mps: float = Field(DEFAULT_INTEGRAL_MAX_SPEED_MPS, gt=0.0)
+    #: Anti-windup: the integral force stays below this fraction of the largest forward
+    #: force the inputs can produce (``input_limit`` on every input).
+    integral_limit_fraction: float = Field(DEFAULT_INTEGRAL_LIMIT_FRACTION, gt=0.0, le=1.0)
+    #: Heading integral at pose goals: k_psi [1/s^2]; the yaw torque accumulates
+    #: -k_psi M_wz psi_e dt (0: off; None: on for "corrected", off for "paper").
+    integral_yaw_gain_per_s2: float | None = Field(None, ge=0.0)
+    #: ... only while |omega_z| is below this [rad/s] (and the forward gates hold).
+    integral_max_rate_radps: float = Field(DEFAULT_INTEGRAL_MAX_RATE_RADPS, gt=0.0)
+
+
+@dataclass(frozen=True)
+class ResolvedGains:
+    """Gains in physical units for one model (see module docstring)."""
+
+    k_p: float
+    k_R1: float
+    k_R2: float
+    k_psi: float
+    k_y: float
+    K_dv: float
+    K_dw: float
+    mass: float
+    inertia_z: float
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """Output of one control step.
+
+    Attributes:
+        u: (m,) input sent (saturated and rate limited).
+        u_unsat: (m,) input before saturation / rate limit.
+        saturated: True if ``u`` differs from ``u_unsat``.
+        position_error_m: |p - p*| [m].
+        yaw_error_rad: heading error yaw - yaw*, in (-pi, pi] [rad].
+        wrench: (6,) desired body wrench b.
+        matching_residual: (6,) part of b the inputs cannot produce, (I - g g^+) b.
+        matching_residual_norm: its norm.
+        V_d: shaped potential [J]; H_d: desired Hamiltonian [J].
+        potential: "parking" or "tracking".
+        model_version: version of the model used.
+    """
+
+    u: np.ndarray
+    u_unsat: np.ndarray
+    saturated: bool
+    position_error_m: float
+    yaw_error_rad: float
+    wrench: np.ndarray
+    matching_residual: np.ndarray
+    matching_residual_norm: float
+    V_d: float
+    H_d: float
+    potential: str
+    model_version: str
+
+
+def resolve_gains(params: IdaPbcParams, M: np.ndarray, kind: str = "parking") -> ResolvedGains:
+    """Physical gains for a model with generalized mass M (6, 6) and potential ``kind``."""
+    m, Jz = float(M[0, 0]), float(M[5, 5])
+    if params.raw_gains is not None:
+        r = params.raw_gains
+        return ResolvedGains(r.k_p, r.k_R1, r.k_R2, r.k_psi, r.lateral_gain_per_m,
+                             r.K_dv, r.K_dw, m, Jz)
+    gp = params.tracking_gains if kind == "tracking" else params.parking_gains
+    k_rot = Jz * gp.omega_R**2
+    return ResolvedGains(
+        k_p=m * gp.omega_p**2, k_R1=gp.bearing_ratio * k_rot, k_R2=k_rot, k_psi=k_rot,
+        k_y=gp.lateral_gain_per_m, K_dv=2.0 * gp.zeta_p * m * gp.omega_p,
+        K_dw=2.0 * gp.zeta_R * Jz * gp.omega_R, mass=m, inertia_z=Jz,
+    )
+
+
+def _check_state(p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> tuple[np.ndarray, ...]:
+    p, R, zeta = (np.asarray(x, dtype=np.float64) for x in (p, R, zeta))
+    if p.shape != (3,) or R.shape != (3, 3) or zeta.shape != (6,):
+        raise ControlInputError(
+            f"state must be p (3,), R (3, 3), zeta (6,); got {p.shape}, {R.shape}, {zeta.shape}")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R)) and np.all(np.isfinite(zeta))):
+        raise ControlInputError("state contains NaN or inf")
+    return p, R, zeta
+
+
+class IdaPbcController:
+    """The IDA-PBC law on a model; stateful only through the rate limiter and the integral
+    action at pose goals (both cleared by :meth:`reset`).
+
+    Args:
+        model: anything implementing HamiltonianModelLike (terms evaluated every step at
+            the current state).
+        params: IdaPbcParams (defaults: corrected law, physical gains).
+    """
+
+    def __init__(self, model: HamiltonianModelLike, params: IdaPbcParams | None = None):
+        self.params = params if params is not None else IdaPbcParams()
+        paper = self.params.variant == "paper"
+        self._fade = (not paper) if self.params.fade is None else self.params.fade
+        printed = self.params.printed_gradient
+        self._printed = paper if printed is None else printed
+        rate = self.params.momentum_rate
+        self._rate = ("printed" if paper else "full") if rate is None else rate
+        k_i = self.params.integral_gain_per_s
+        self._k_int = (0.0 if paper else DEFAULT_INTEGRAL_GAIN_PER_S) if k_i is None else k_i
+        k_y = self.params.integral_yaw_gain_per_s2
+        self._k_yaw = (0.0 if paper else DEFAULT_INTEGRAL_YAW_GAIN_PER_S2) if k_y is None else k_y
+        self._gains: dict[str, ResolvedGains] = {}
+        self._gains_version: str | None = None
+        self.set_model(model)
+        self.reset()
+
+    # -- model and gains --------------------------------------------------------------
+    @property
+    def model(self) -> HamiltonianModelLike:
+        return self._model
+
+    def set_model(self, model: HamiltonianModelLike) -> None:
+        """Swap the model (e.g. a new learned version); gains are re-derived on next step."""
+        if not isinstance(model, HamiltonianModelLike):
+            raise ControlInputError(f"model must implement HamiltonianModelLike, got {type(model)}")
+        self._model = model
+        self._gains_version = None
+
+    def gains_for(self, terms: ModelTerms, kind: str = "parking") -> ResolvedGains:
+        """Gains for the current model and potential kind, cached per model version."""
+        if self._gains_version != self._model.version:
+            self._gains, self._gains_version = {}, self._model.version
+        if kind not in self._gains:
+            self._gains[kind] = resolve_gains(self.params, terms.M, kind)
+        return self._gains[kind]
+
+    def reset(self) -> None:
+        """Forget the last output (rate limiter) and the integral action's state."""
+        self._u_last: np.ndarray | None = None
+        self._t_last: float | None = None
+        self._z: np.ndarray | None = None  # (6,) integral wrench at a pose goal
+        self._t_int: float | None = None
+
+    # -- the law ------------------------------------------------------------------------
+    def potential_kind(self, reference: Reference) -> str:
+        """Which potential this reference gets under the current parameters."""
+        kind = getattr(reference, "kind", None)
+        if kind not in ("pose", "trajectory"):
+            raise ControlInputError(f"reference.kind must be 'pose' or 'trajectory', got {kind!r}")
+        if self.params.potential != "auto":
+            return self.params.potential
+        if self.params.variant == "paper":
+            return "parking"
+        return "parking" if kind == "pose" else "tracking"
+
+    def shaped_potential(self, kind: str, p_e: np.ndarray, R_e: np.ndarray,
+                         R_star: np.ndarray, gains: ResolvedGains) -> PotentialValue:
+        """V_d and its gradients (analytic, or torch autograd if params.gradient says so).
+
+        Autograd differentiates the potential itself, so ``printed_gradient`` has no effect
+        there.
+        """
+        if self.params.gradient == "autograd":
+            from dlfo.control.autodiff import potential_autograd
+
+            return potential_autograd(kind, p_e, R_e, R_star, gains,
+                                      self.params.fade_radius_m if self._fade else None)
+        if kind == "parking":
+            return parking_potential(
+                p_e, R_e, R_star, gains.k_p, gains.k_R1, gains.k_R2,
+                fade_radius_m=self.params.fade_radius_m if self._fade else None,
+                printed_gradient=self._printed)
+        return tracking_potential(p_e, R_e, R_star, gains.k_p, gains.k_psi, gains.k_y)
+
+    def compute(self, t: float, p: np.ndarray, R: np.ndarray, zeta: np.ndarray,
+                reference: Reference) -> ControlResult:
+        """One control step at time t [s] and state p (3,), R (3, 3), zeta (6,)."""
+        p, R, zeta = _check_state(p, R, zeta)
+        ref = reference.sample(float(t))
+        terms = self._model.terms(p, R, zeta)
+        kind = self.potential_kind(reference)
+        gains = self.gains_for(terms, kind)
+        p_e = p - ref.p
+        R_e = ref.R.T @ R
+        pot = self.shaped_potential(kind, p_e, R_e, ref.R, gains)
+        b, dz, e = self._wrench(R, zeta, R_e, ref, terms, pot, gains)
+        yaw_err = math.atan2(R_e[1, 0], R_e[0, 0])
+        if (self._k_int > 0.0 or self._k_yaw > 0.0) and reference.kind == "pose":
+            b = b + self._integral(float(t), float(np.linalg.norm(p_e)), zeta, terms.g, e, yaw_err,
+                                   float(terms.M[5, 5]))
+        u_raw, u, residual = self._inputs(terms.g, b, float(t))
+        H_d = pot.V + 0.5 * float(dz @ terms.M @ dz)
+        return ControlResult(
+            u=u, u_unsat=u_raw, saturated=bool(np.any(u != u_raw)),
+            position_error_m=float(np.linalg.norm(p_e)),
+            yaw_error_rad=yaw_err, wrench=b,
+            matching_residual=residual, matching_residual_norm=float(np.linalg.norm(residual)),
+            V_d=float(pot.V), H_d=H_d, potential=kind, model_version=self._model.version,
+        )
+
+    def _wrench(self, R: np.ndarray, zeta: np.ndarray, R_e: np.ndarray, ref: ReferenceSample,
+                terms: ModelTerms, pot: PotentialValue, gains: ResolvedGains
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Desired body wrench b (6,), the twist error zeta - zeta_d (6,) and the shaped
+        potential's wrench e (6,)."""
+        M, D = terms.M, terms.D
+        v, w = zeta[:3], zeta[3:]
+        ReT = R_e.T
+        zeta_d = np.concatenate((ReT @ ref.v, ReT @ ref.omega))          # (6,)
+        rate = self.desired_momentum_rate(w, R_e, ref, M)
+        mom = M @ zeta                                                   # (6,) momentum
+        gyro = np.concatenate((cross(mom[:3], w),
+                               cross(mom[:3], v) + cross(mom[3:], w)))
+        pot_model = np.concatenate((R.T @ terms.dV_dp, body_torque(R, terms.dV_dR)))
+        e = np.concatenate((R.T @ pot.dV_dpe, body_torque(R_e, pot.dV_dRe)))
+        dz = zeta - zeta_d
+        Kd = np.array([gains.K_dv] * 3 + [gains.K_dw] * 3)
+        b = pot_model - gyro + D @ zeta + rate - e - Kd * dz
+        return b, dz, e
+
+    def _integral(self, t: float, dist: float, zeta: np.ndarray, g: np.ndarray, e: np.ndarray,
+                  yaw_err: float = 0.0, yaw_inertia: float = 0.0) -> np.ndarray:
+        """Integral action at a pose goal: a body forward force f_I and yaw torque tau_I
+        added to b, as (6,).
+
+        f_I accumulates k_I f_e dt, f_e = -e_x the forward force the shaped potential
+        demands: a constant disturbance in the driving direction (wheel dry friction, a
+        slope) that holds the robot short of the goal leaves f_e != 0 at rest, and f_I grows
+        until it is overcome. It runs only within ``integral_radius_m`` of the goal (reset
+        outside: no windup on the approach) and while |v_x| <= ``integral_max_speed_mps``
+        (the robot stalled), clamped to ``integral_limit_fraction`` of the largest forward
+        force of the inputs. Acting in the wrench, it reaches the wheels through g^+ like
+        the rest of b, so a learned g with a left/right asymmetry does not turn it into a
+        yaw torque. tau_I accumulates -k_psi M_wz psi_e dt [N m] under the same gates and
+        while |omega_z| <= ``integral_max_rate_radps``, clamped to the same fraction of the
+        inputs' largest yaw torque.
+        """
+        if dist > self.params.integral_radius_m:
+            self._z, self._t_int = None, None
+            return np.zeros(6)
+        if self._z is None:
+            self._z, self._t_int = np.zeros(6), t
+        dt = t - self._t_int if self._t_int is not None else 0.0
+        if 0.0 < dt <= 1.0 and abs(zeta[0]) <= self.params.integral_max_speed_mps:
+            frac = self.params.integral_limit_fraction * self.params.input_limit
+            reach = frac * float(np.abs(g[0]).sum())
+            self._z[0] = float(np.clip(self._z[0] - self._k_int * dt * float(e[0]), -reach, reach))
+            if abs(zeta[5]) <= self.params.integral_max_rate_radps:
+                reach = frac * float(np.abs(g[5]).sum())
+                self._z[5] = float(np.clip(self._z[5] - self._k_yaw * yaw_inertia * dt * yaw_err, -reach, reach))
+        self._t_int = t
+        return self._z
+
+    def desired_momentum_rate(self, w: np.ndarray, R_e: np.ndarray, ref: ReferenceSample,
+                              M: np.ndarray) -> np.ndarray:
+        """The (6,) term in place of the printed "pdot*" of u_ES.
+
+        "full": d/dt (M zeta_d) = M (R_e^T dzeta*/dt - hat(w_e) R_e^T zeta*) blockwise, the
+        exact rate of the desired momentum along the motion (M constant).
+        "naive": M R_e^T dzeta*/dt (R_e held fixed).
+        "printed": the reference position rate pdot* = R* v* (world frame, m/s) placed in
+        the force slots, literally as printed (dimensionally a velocity, not a force).
+        """
+        if self._rate == "printed":
+            out = np.zeros(6)
+            out[:3] = ref.R @ ref.v
+            return out
+        ReT = R_e.T
+        dzeta_d = np.concatenate((ReT @ ref.dv, ReT @ ref.domega))       # (6,)
+        if self._rate == "full":
+            w_e = w - ReT @ ref.omega
+            dzeta_d[:3] -= cross(w_e, ReT @ ref.v)
+            dzeta_d[3:] -= cross(w_e, ReT @ ref.omega)
+        return M @ dzeta_d
+
+    def _inputs(self, g: np.ndarray, b: np.ndarray, t: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """u = g^+ b, then saturation and rate limit; also (I - g g^+) b."""
+        u_raw = np.linalg.solve(g.T @ g, g.T @ b)                       # (g^T g)^-1 g^T b
+        residual = b - g @ u_raw
+        lim = self.params.input_limit
+        u = np.clip(u_raw, -lim, lim)
+        rate = self.params.rate_limit_per_s
+        if rate is not None and self._u_last is not None and self._t_last is not None \
+                and t >= self._t_last:             # time going backwards: a new run
+            step = rate * (t - self._t_last)
+            u = np.clip(u, self._u_last - step, self._u_last + step)
+        if not np.all(np.isfinite(u_raw)):
+            raise ControlInputError("non-finite control: model terms are ill-conditioned")
+        self._u_last, self._t_last = u, t
+        return u_raw, u, residual

@@ -1,0 +1,160 @@
+"""Constant-term port-Hamiltonian models and the Jackal's nominal torque-mode model.
+
+A :class:`ConstantModel` has state-independent body-frame M, D, g and zero potential
+(V = 0): the planar wheeled robot of DLFO Sec. 5.1 with the paper's "constant M" assumption
+(Sec. 4.2). It implements :class:`dlfo.physics.terms.HamiltonianModelLike`.
+
+Torque-mode input map (inputs u = (tau_L, tau_R) [N m]): only the v_x row (force) and the
+omega_z row (yaw torque) of g are non-zero, [1/r, 1/r] and [-w/(2r), w/(2r)].
+
+Dissipation sized physically (a small nominal D lets the robot slide sideways like a
+hovercraft under IDA-PBC, because the lateral no-slip constraint exists in this SE(3) model
+only as a large lateral damping):
+    D_vx = 2 b / r^2           (two wheels, viscous wheel damping b [N m s/rad])
+    D_wz = 2 b (w/2)^2 / r^2
+    D_vy = D_vz = 320 N s/m    (stand-in for the lateral / vertical contact constraint)
+    D_wx = D_wy = 1 N m s/rad
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from dlfo.control.errors import ControlInputError
+from dlfo.physics.terms import ModelTerms
+from dlfo.physics.params import (
+    JACKAL_INERTIA_KGM2,
+    JACKAL_MASS_KG,
+    JACKAL_TRACK_M,
+    JACKAL_WHEEL_RADIUS_M,
+)
+
+#: Nominal viscous damping of one wheel [N m s/rad].
+NOMINAL_WHEEL_DAMPING_NMS = 0.1
+#: Lateral and vertical translational damping standing in for the contact constraint [N s/m].
+CONSTRAINT_DAMPING_NSPM = 320.0
+#: Roll and pitch damping [N m s/rad].
+TILT_DAMPING_NMS = 1.0
+#: Tolerance on symmetry / definiteness checks (relative).
+_SYM_TOL = 1e-9
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+class ConstantModel:
+    """Port-Hamiltonian model with constant body-frame M (6, 6), D (6, 6), g (6, m) and V = 0.
+
+    Args:
+        M: (6, 6) symmetric positive-definite generalized mass [kg | kg m^2 blocks].
+        D: (6, 6) symmetric positive semi-definite dissipation [body wrench per body twist].
+        g: (6, m) input gain [body wrench per unit input], full column rank.
+        version: short version string carried into control results.
+
+    Raises:
+        ControlInputError: wrong shapes, non-symmetric or indefinite M / D, rank-deficient g.
+    """
+
+    def __init__(self, M: np.ndarray, D: np.ndarray, g: np.ndarray, version: str = "constant"):
+        M, D, g = (np.asarray(x, dtype=np.float64) for x in (M, D, g))
+        if M.shape != (6, 6) or D.shape != (6, 6):
+            raise ControlInputError(f"M and D must be (6, 6), got {M.shape} and {D.shape}")
+        if g.ndim != 2 or g.shape[0] != 6:
+            raise ControlInputError(f"g must be (6, m), got {g.shape}")
+        for name, A in (("M", M), ("D", D)):
+            if not np.allclose(A, A.T, atol=_SYM_TOL * max(1.0, np.abs(A).max())):
+                raise ControlInputError(f"{name} is not symmetric")
+        if np.linalg.eigvalsh(M).min() <= 0.0:
+            raise ControlInputError("M is not positive definite")
+        if np.linalg.eigvalsh(D).min() < -_SYM_TOL * max(1.0, np.abs(D).max()):
+            raise ControlInputError("D is not positive semi-definite")
+        if np.linalg.matrix_rank(g) < g.shape[1]:
+            raise ControlInputError("g does not have full column rank")
+        self.version = str(version)
+        self._terms = ModelTerms(
+            M=_readonly(M), D=_readonly(D), g=_readonly(g),
+            dV_dp=_readonly(np.zeros(3)), dV_dR=_readonly(np.zeros((3, 3))),
+        )
+        self.M_inv = _readonly(np.linalg.inv(M))
+
+    @property
+    def M(self) -> np.ndarray:
+        """(6, 6) generalized mass."""
+        return self._terms.M
+
+    @property
+    def D(self) -> np.ndarray:
+        """(6, 6) dissipation."""
+        return self._terms.D
+
+    @property
+    def g(self) -> np.ndarray:
+        """(6, m) input gain."""
+        return self._terms.g
+
+    def terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> ModelTerms:
+        """The constant terms (the state arguments are accepted and ignored)."""
+        return self._terms
+
+    def __repr__(self) -> str:
+        return f"ConstantModel(version={self.version!r}, m={self.M[0, 0]:g}, Jz={self.M[5, 5]:g})"
+
+
+class JackalTorqueParams(BaseModel):
+    """Physical parameters of a diff-drive robot driven by wheel torques (SI units)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mass_kg: float = Field(JACKAL_MASS_KG, gt=0.0)
+    #: Isotropic inertia [kg m^2], or (J_x, J_y, J_z).
+    inertia_kgm2: float | tuple[float, float, float] = JACKAL_INERTIA_KGM2
+    wheel_damping_nms: float = Field(NOMINAL_WHEEL_DAMPING_NMS, ge=0.0)
+    lateral_damping_nspm: float = Field(CONSTRAINT_DAMPING_NSPM, ge=0.0)
+    vertical_damping_nspm: float = Field(CONSTRAINT_DAMPING_NSPM, ge=0.0)
+    tilt_damping_nms: float = Field(TILT_DAMPING_NMS, ge=0.0)
+    wheel_radius_m: float = Field(JACKAL_WHEEL_RADIUS_M, gt=0.0)
+    track_m: float = Field(JACKAL_TRACK_M, gt=0.0)
+
+
+def jackal_input_map(wheel_radius_m: float, track_m: float) -> np.ndarray:
+    """(6, 2) torque-mode input gain: u = (tau_L, tau_R) [N m] -> body wrench."""
+    r, w = wheel_radius_m, track_m
+    g = np.zeros((6, 2))
+    g[0] = [1.0 / r, 1.0 / r]
+    g[5] = [-w / (2.0 * r), w / (2.0 * r)]
+    return g
+
+
+def jackal_torque_model(
+    params: JackalTorqueParams | None = None, version: str = "jackal-torque"
+) -> ConstantModel:
+    """Constant model of a torque-driven diff-drive base with physically sized damping."""
+    prm = params if params is not None else JackalTorqueParams()
+    J = np.broadcast_to(np.asarray(prm.inertia_kgm2, dtype=float), (3,))
+    if np.any(J <= 0.0):
+        raise ControlInputError(f"inertia must be positive, got {prm.inertia_kgm2}")
+    r, half_w, b = prm.wheel_radius_m, 0.5 * prm.track_m, prm.wheel_damping_nms
+    M = np.diag([prm.mass_kg] * 3 + list(J))
+    D = np.diag([
+        2.0 * b / r**2, prm.lateral_damping_nspm, prm.vertical_damping_nspm,
+        prm.tilt_damping_nms, prm.tilt_damping_nms, 2.0 * b * half_w**2 / r**2,
+    ])
+    return ConstantModel(M, D, jackal_input_map(prm.wheel_radius_m, prm.track_m), version)
+
+
+def nominal_jackal_model() -> ConstantModel:
+    """The nominal simulated Jackal: m = 16 kg, J = 0.4 I, b = 0.1 N m s/rad per wheel."""
+    return jackal_torque_model(JackalTorqueParams(), version="nominal")
+
+
+#: A robustness plant: 38 % heavier, 1.5x inertia, 2.5x wheel damping.
+HEAVY_JACKAL_PARAMS = JackalTorqueParams(mass_kg=22.0, inertia_kgm2=0.6, wheel_damping_nms=0.25)
+
+
+def heavy_jackal_model() -> ConstantModel:
+    """A heavier Jackal (22 kg, 0.6 I, 0.25 N m s/rad wheels) for model-mismatch tests."""
+    return jackal_torque_model(HEAVY_JACKAL_PARAMS, version="heavy")

@@ -1,0 +1,598 @@
+"""Training data from the bus or from recordings: trajectories of correspondences.
+
+A data set is D trajectories of N control intervals at a fixed ``dt`` (DLFO paper,
+Problem 1). For interval n of trajectory d it holds the wheel input u held over the
+interval, up to M correspondences (y_n, y_n+1) with target normals, a validity mask (a
+missing or failed registration leaves the whole interval masked, never zero-filled), the
+initial state x0, and, in simulation, the true states for evaluation.
+
+Where the inputs come from: ``robot/applied`` when the recording has it (what the robot
+applied over each interval, published on the recoverable journal class; in simulation it
+also carries the true state at the interval's end); otherwise the newest ``cmd/wheels``
+sent within the interval. An interval whose input is unknown (no applied record, or no
+command for longer than one interval) is flagged in ``u_mask`` and its pairs are masked:
+an input is never guessed, reused past its interval or filled with zeros.
+
+Where the trajectories come from:
+
+- ``collect/events`` (``dlfo collect``): each start event carries x0 and the length;
+- otherwise contiguous runs of scans (gaps over 2.5 dt split them), x0 = rest at the
+  identity pose, as for a real robot that starts each run standing still.
+
+Where the correspondences come from: recorded ``registration/pairs``; or, for a
+recording of raw clouds only (``lidar/points``, or ROS 2 ``sensor_msgs/msg/PointCloud2``
+with topics mapped in config), registration is run offline with the same core the
+service uses.
+
+State vectors are (18,): p (3) [m], R (9, row-major, body to world), v (3) [m/s],
+omega (3) [rad/s], as in :mod:`dlfo.model`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from dlfo.wire import codec
+from dlfo.wire import messages as m
+from dlfo.geometry import quat_to_matrix
+
+log = logging.getLogger(__name__)
+
+#: Scans closer in time than this fraction of dt are the same sample.
+STAMP_TOLERANCE = 0.25
+
+
+def state_vector(s: m.RobotState) -> np.ndarray:
+    """(18,) state of a RobotState message."""
+    R = quat_to_matrix(s.orientation)
+    return np.concatenate([s.position, R.reshape(9), s.linear_velocity, s.angular_velocity])
+
+
+def rest_state() -> np.ndarray:
+    """(18,) identity pose, zero twist."""
+    return np.concatenate([np.zeros(3), np.eye(3).reshape(9), np.zeros(6)])
+
+
+@dataclass
+class TrajectorySet:
+    """Arrays of a data set (numpy; see :meth:`to_training_data` for the model's type).
+
+    Shapes: u (D, N, 2); src, tgt, normals (D, N, M, 3); mask (D, N, M) bool;
+    x0 (D, 18); states (D, N + 1, 18) or None (NaN where unknown); stamps (D, N + 1)
+    int64 [ns]; u_mask (D, N) bool, False where the input is unknown (u is 0 there).
+    """
+
+    u: np.ndarray
+    src: np.ndarray
+    tgt: np.ndarray
+    normals: np.ndarray
+    mask: np.ndarray
+    x0: np.ndarray
+    dt: float
+    stamps: np.ndarray
+    states: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+    u_mask: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.u_mask is None:
+            self.u_mask = np.ones(self.u.shape[:2], bool)
+
+    def select(self, index: slice | np.ndarray) -> "TrajectorySet":
+        """The trajectories picked by ``index`` (a slice or a boolean/integer array)."""
+        mask = self.mask[index]
+        with_pairs = mask.any(-1)
+        u_mask = self.u_mask[index]
+        info = dict(self.info, trajectories=int(mask.shape[0]), intervals=int(with_pairs.size),
+                    pairs_used=int(with_pairs.sum()), correspondences=int(mask.sum()),
+                    intervals_missing_input=int((~u_mask).sum()),
+                    pair_fraction=[round(float(f), 4) for f in with_pairs.mean(axis=1)] if with_pairs.size else [])
+        return TrajectorySet(
+            u=self.u[index], src=self.src[index], tgt=self.tgt[index], normals=self.normals[index],
+            mask=mask, x0=self.x0[index], dt=self.dt, stamps=self.stamps[index],
+            states=None if self.states is None else self.states[index], info=info, u_mask=u_mask,
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every array by name (states only when present): for saving and comparing."""
+        out = {k: getattr(self, k) for k in ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "u_mask")}
+        if self.states is not None:
+            out["states"] = self.states
+        return out
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.src.shape[:3])  # type: ignore[return-value]
+
+    def split(self, held_out: int) -> tuple["TrajectorySet", "TrajectorySet"]:
+        """(training, held-out): the last ``held_out`` trajectories are held out."""
+        if not 0 < held_out < self.u.shape[0]:
+            raise ValueError(f"cannot hold out {held_out} of {self.u.shape[0]} trajectories")
+        k = self.u.shape[0] - held_out
+        return self.select(slice(0, k)), self.select(slice(k, None))
+
+    def to_training_data(self, dtype: str = "float32"):  # type: ignore[no-untyped-def]
+        """The model's :class:`dlfo.model.CorrespondenceData` (torch tensors)."""
+        import torch
+
+        from dlfo.model import CorrespondenceData
+
+        t = getattr(torch, dtype)
+        states = self.states
+        if states is not None and np.isnan(states).any():
+            states = None  # incomplete truth: see :meth:`complete_truth`
+        return CorrespondenceData(
+            u=torch.as_tensor(self.u, dtype=t), src=torch.as_tensor(self.src, dtype=t),
+            tgt=torch.as_tensor(self.tgt, dtype=t), dt=self.dt, mask=torch.as_tensor(self.mask),
+            normals=torch.as_tensor(self.normals, dtype=t), x0=torch.as_tensor(self.x0, dtype=t),
+            states=None if states is None else torch.as_tensor(states, dtype=t),
+            u_mask=None if self.u_mask.all() else torch.as_tensor(self.u_mask),
+        )
+
+    def complete_truth(self) -> "TrajectorySet | None":
+        """The trajectories whose true states and inputs are all known (for an open-loop
+        evaluation in metres), or None."""
+        if self.states is None:
+            return None
+        keep = np.isfinite(self.states).all(axis=(1, 2)) & self.u_mask.all(axis=1)
+        if not keep.any():
+            return None
+        return self.select(keep)
+
+
+class Recording:
+    """Decoded dlfo messages of one robot, grouped by topic, sorted by stamp."""
+
+    def __init__(self) -> None:
+        self.events: list[m.TrajectoryEvent] = []
+        self.pairs: list[m.Correspondences] = []
+        self.commands: list[m.WheelCommand] = []
+        self.truth: list[m.RobotState] = []
+        self.applied: list[m.AppliedInput] = []
+        self.clouds: list[m.PointCloud] = []
+        self.skipped = 0
+
+    def add(self, topic: str, payload: bytes) -> None:
+        wanted = {"collect/events": self.events, "registration/pairs": self.pairs, "cmd/wheels": self.commands,
+                  "state/truth": self.truth, "robot/applied": self.applied, "lidar/points": self.clouds}
+        target = wanted.get(topic)
+        if target is None:
+            return
+        try:
+            target.append(codec.decode(payload))
+        except codec.DecodeError:
+            self.skipped += 1
+
+    def sort(self) -> None:
+        for lst in (self.events, self.pairs, self.commands, self.truth, self.applied, self.clouds):
+            lst.sort(key=lambda x: (x.stamp_ns, x.seq))
+
+    @classmethod
+    def from_mcap(cls, paths: Iterable[str | Path], robot_id: str | None = None) -> "Recording":
+        from dlfo.recording.mcaplog import iter_samples
+
+        rec = cls()
+        for path in paths:
+            for s in iter_samples(path):
+                parts = s.key.split("/", 2)
+                if len(parts) < 3 or (robot_id and parts[1] != robot_id):
+                    continue
+                rec.add(parts[2], s.payload)
+        rec.sort()
+        return rec
+
+
+class BagError(ValueError):
+    """A ROS 2 bag that cannot give training data; the text names the topic, field or setting."""
+
+
+#: Command message types that carry a body twist (v = linear.x, omega = angular.z).
+TWIST_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
+
+
+@dataclass
+class BagTopics:
+    """Where each stream of a ROS 2 bag is (topic names as in the bag)."""
+
+    cloud: str
+    command: str
+    command_field: str = "data"
+    joint_states: str = ""
+    left_joints: tuple[str, ...] = ("front_left_wheel_joint", "rear_left_wheel_joint")
+    right_joints: tuple[str, ...] = ("front_right_wheel_joint", "rear_right_wheel_joint")
+    base_frame: str = "base_link"
+
+
+def _bag_channels(paths: list[Path]) -> dict[str, str]:
+    """topic -> message type over all files; :class:`BagError` for a missing or unreadable file."""
+    from mcap.reader import make_reader
+
+    out: dict[str, str] = {}
+    for path in paths:
+        try:
+            with open(path, "rb") as f:
+                summary = make_reader(f).get_summary()
+        except OSError as exc:
+            raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
+        except Exception as exc:  # noqa: BLE001 - mcap raises its own errors for bad files
+            raise BagError(f"{path} is not a readable MCAP file: {exc}") from None
+        if summary is None:
+            raise BagError(f"{path} has no MCAP summary (was the recording closed?)")
+        schemas = summary.schemas
+        for ch in summary.channels.values():
+            schema = schemas.get(ch.schema_id)
+            out[ch.topic] = schema.name if schema is not None else ""
+    return out
+
+
+def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_topic: str,
+                   command_field: str = "data", extrinsic: np.ndarray | None = None,
+                   command_mode: str = "torque", joint_states_topic: str = "",
+                   left_joints: Iterable[str] | None = None, right_joints: Iterable[str] | None = None,
+                   wheel_radius_m: float = 0.098, track_m: float = 0.31,
+                   base_frame: str = "base_link") -> Recording:
+    """A :class:`Recording` from a ROS 2 bag (MCAP): PointCloud2 sweeps and wheel commands.
+
+    Commands (``command_topic``), by message type:
+
+    - ``std_msgs/msg/Float64MultiArray``: ``data[0:2]`` (left, right) in the robot's input
+      units (``command_mode``);
+    - ``sensor_msgs/msg/JointState``: ``command_field`` ``effort`` (torques: torque mode) or
+      ``velocity`` (wheel-speed set-points: velocity mode), the wheel joints matched by name
+      (``left_joints`` / ``right_joints``, averaged), never by position;
+    - ``geometry_msgs/msg/Twist`` / ``TwistStamped`` (a Jackal's ``cmd_vel``): (v, omega)
+      turned into wheel-speed set-points with ``wheel_radius_m`` and ``track_m``.
+
+    Set-points become the Delta-omega input (set-point minus the wheel speed measured on
+    ``joint_states_topic`` at the command): they need ``command_mode == "velocity"`` and
+    that topic. The LiDAR extrinsic comes from ``/tf_static`` (``base_frame`` -> the clouds'
+    frame) when the bag has it, else ``extrinsic``. Stamps come from the message headers
+    when present, else from the log time.
+
+    Raises :class:`BagError` naming the file, topic, field or setting when the bag cannot
+    give clouds and commands (a missing file, an absent topic, a field the messages do not
+    have, a command type that does not fit ``command_mode``, no command at all).
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from dlfo.registration.errors import PointCloud2Error
+    from dlfo.registration.pointcloud2 import decode_pointcloud2
+
+    files = [Path(p) for p in paths]
+    channels = _bag_channels(files)
+    known = ", ".join(f"{t} ({channels[t]})" for t in sorted(channels)) or "none"
+    for what, topic in (("learner.ros2_cloud_topic", cloud_topic), ("learner.ros2_command_topic", command_topic)):
+        if topic not in channels:
+            raise BagError(f"{what}={topic!r} is not in the bag; its topics: {known}")
+    cmd_type = channels[command_topic]
+    setpoints = cmd_type in TWIST_TYPES or (cmd_type == "sensor_msgs/msg/JointState" and command_field == "velocity")
+    if cmd_type == "sensor_msgs/msg/JointState" and command_field not in ("effort", "velocity"):
+        raise BagError(f"{command_topic} holds JointState: learner.ros2_command_field must be effort (torques) "
+                       f"or velocity (wheel-speed set-points), not {command_field!r}")
+    if cmd_type == "sensor_msgs/msg/JointState" and command_field == "effort" and command_mode != "torque":
+        raise BagError(f"{command_topic}.effort holds torques: set sim.input.mode=torque")
+    if setpoints:
+        if command_mode != "velocity":
+            raise BagError(f"{command_topic} ({cmd_type}{'.velocity' if 'Joint' in cmd_type else ''}) holds "
+                           "wheel-speed set-points, not torques: set sim.input.mode=velocity")
+        if joint_states_topic not in channels:
+            raise BagError(f"wheel-speed set-points on {command_topic} need the measured wheel speeds: "
+                           f"ros2_bridge.joint_states_topic={joint_states_topic!r} is not in the bag; its topics: "
+                           f"{known}")
+    left = tuple(left_joints or BagTopics("", "").left_joints)
+    right = tuple(right_joints or BagTopics("", "").right_joints)
+    T = np.eye(4) if extrinsic is None else np.asarray(extrinsic, dtype=float)
+    wanted = [cloud_topic, command_topic] + ([joint_states_topic] if setpoints else [])
+    wanted += ["/tf_static"] if "/tf_static" in channels else []
+    rec = Recording()
+    raw: list[tuple[int, float, float, bool]] = []  # (stamp, left, right, is set-point)
+    measured: list[tuple[int, float, float]] = []
+    clouds: list[tuple[int, np.ndarray, str]] = []
+    static: list = []
+    problems: dict[str, str] = {}
+    for path in files:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _s, channel, message, ros in reader.iter_decoded_messages(topics=wanted):
+                topic = channel.topic
+                if topic == "/tf_static":
+                    static += list(getattr(ros, "transforms", []))
+                    continue
+                stamp = _ros_header_stamp(ros, message.log_time)
+                if topic == cloud_topic:
+                    try:
+                        dec = decode_pointcloud2(ros)
+                    except PointCloud2Error as exc:
+                        rec.skipped += 1
+                        problems.setdefault(topic, str(exc))
+                        continue
+                    clouds.append((stamp, dec.xyz, dec.frame_id))
+                    continue
+                try:
+                    if topic == joint_states_topic and topic != command_topic:
+                        measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
+                        continue
+                    values = _command_values(ros, cmd_type, command_field, left, right, topic, wheel_radius_m, track_m)
+                except BagError as exc:
+                    rec.skipped += 1
+                    problems.setdefault(topic, str(exc))
+                    continue
+                raw.append((stamp, values[0], values[1], setpoints))
+                if topic == joint_states_topic:
+                    measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
+    if not raw:
+        why = problems.get(command_topic, "no message")
+        raise BagError(f"no usable command on {command_topic} ({cmd_type}): {why}")
+    if not clouds:
+        raise BagError(f"no usable cloud on {cloud_topic}: {problems.get(cloud_topic, 'no message')}")
+    frame = clouds[0][2]
+    if static:
+        from dlfo.wire.ros2 import extrinsic_from_transforms
+
+        T_tf = extrinsic_from_transforms(static, base_frame, frame)
+        if T_tf is not None:
+            T = T_tf
+            log.info("LiDAR extrinsic from /tf_static (%s -> %s)", frame, base_frame)
+        else:
+            log.warning("/tf_static has no chain from %s to %s: the configured extrinsic is used", frame, base_frame)
+    rec.clouds = [m.PointCloud(stamp_ns=st, points=xyz, extrinsic=T) for st, xyz, _f in clouds]
+    if setpoints and not measured:
+        why = problems.get(joint_states_topic, "no message")
+        raise BagError(f"no usable wheel speed on {joint_states_topic}: {why} (ros2_bridge.left_joints/right_joints)")
+    rec.commands = _commands(raw, sorted(measured), command_mode)
+    if not rec.commands:
+        raise BagError(f"no command on {command_topic} has a wheel speed measured on {joint_states_topic} before it")
+    rec.sort()
+    return rec
+
+
+def _wheels(ros: object, what: str, left: tuple[str, ...], right: tuple[str, ...], topic: str) -> tuple[float, float]:
+    from dlfo.wire.ros2 import Ros2MessageError, wheel_values
+
+    try:
+        return wheel_values(list(getattr(ros, "name", [])), list(getattr(ros, what, []) or []), left, right,
+                            what=what, topic=topic)
+    except Ros2MessageError as exc:
+        raise BagError(str(exc)) from None
+
+
+def _command_values(ros: object, cmd_type: str, field_name: str, left: tuple[str, ...], right: tuple[str, ...],
+                    topic: str, r: float, b: float) -> tuple[float, float]:
+    """(left, right) of one command message: inputs, or wheel-speed set-points [rad/s]."""
+    if cmd_type in TWIST_TYPES:
+        tw = getattr(ros, "twist", ros)
+        v, w = float(tw.linear.x), float(tw.angular.z)
+        if not (np.isfinite(v) and np.isfinite(w)):
+            raise BagError(f"{topic}: twist is not finite")
+        return (v - w * b / 2) / r, (v + w * b / 2) / r
+    if cmd_type == "sensor_msgs/msg/JointState":
+        return _wheels(ros, field_name, left, right, topic)
+    if not hasattr(ros, field_name):
+        raise BagError(f"{topic} ({cmd_type}) has no field {field_name!r} (learner.ros2_command_field)")
+    values = list(getattr(ros, field_name) or [])
+    if len(values) < 2 or not np.all(np.isfinite(values[:2])):
+        raise BagError(f"{topic}.{field_name} holds {len(values)} values, not a finite (left, right) pair")
+    return float(values[0]), float(values[1])
+
+
+def _commands(raw: list[tuple[int, float, float, bool]], measured: list[tuple[int, float, float]],
+              mode: str) -> list[m.WheelCommand]:
+    """WheelCommands; set-points become Delta omega against the newest wheel speed measured
+    at or before each command (commands before the first measurement are dropped)."""
+    stamps = np.array([s for s, _l, _r in measured], dtype=np.int64)
+    out = []
+    for stamp, a, c, is_setpoint in raw:
+        if is_setpoint:
+            i = int(np.searchsorted(stamps, stamp, side="right")) - 1
+            if i < 0:
+                continue
+            a, c = a - measured[i][1], c - measured[i][2]
+        out.append(m.WheelCommand(stamp_ns=stamp, mode=mode, left=float(a), right=float(c)))
+    return out
+
+
+def bag_dt(rec: Recording) -> float | None:
+    """The LiDAR period of a recording [s]: the median interval between clouds within runs
+    (pauses of more than 2.5 periods are not intervals)."""
+    stamps = np.array(sorted(c.stamp_ns for c in rec.clouds), dtype=np.int64)
+    if stamps.size < 3:
+        return None
+    gaps = np.diff(stamps) / 1e9
+    gaps = gaps[gaps > 0]
+    if gaps.size == 0:
+        return None
+    first = float(np.median(gaps))
+    return float(np.median(gaps[gaps < 2.5 * first]))
+
+
+def split_continuous(rec: Recording, *, dt: float, steps: int, min_trajectories: int) -> int:
+    """Cut a recording without trajectory marks whose runs of scans (pauses of more than
+    2.5 dt split them) are fewer than ``min_trajectories`` into trajectories of ``steps``
+    intervals, as ``collect/events`` start marks (x0 unknown: rest). Returns how many
+    trajectories it made (0: the recording has marks or enough runs, nothing changed)."""
+    if rec.events:
+        return 0
+    stamps = sorted({c.stamp_ns for c in rec.clouds})
+    runs: list[list[int]] = []
+    for st in stamps:
+        if runs and (st - runs[-1][-1]) / 1e9 <= 2.5 * dt:
+            runs[-1].append(st)
+        else:
+            runs.append([st])
+    runs = [r for r in runs if len(r) > 2]
+    if len(runs) >= min_trajectories:
+        return 0
+    events = []
+    for run in runs:
+        for k in range(0, len(run) - steps, steps):  # whole chunks of steps intervals only
+            events.append(m.TrajectoryEvent(stamp_ns=run[k], event="start", index=len(events), steps=steps, dt_s=dt))
+    rec.events = events
+    return len(events)
+
+
+def _ros_header_stamp(ros: object, fallback: int) -> int:
+    header = getattr(ros, "header", None)
+    st = getattr(header, "stamp", None)
+    if st is None:
+        return int(fallback)
+    ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+    return ns if ns > 0 else int(fallback)
+
+
+def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
+    """(start stamp, N, x0) per trajectory."""
+    starts = [e for e in rec.events if e.event == "start"]
+    if starts:
+        out = []
+        for e in starts:
+            x0 = state_vector(e.initial_state) if e.initial_state is not None else rest_state()
+            stamp = e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns
+            out.append((stamp, e.steps, x0))
+        return out
+    stamps = sorted({p.scan_stamps_ns[0] for p in rec.pairs} | {p.scan_stamps_ns[1] for p in rec.pairs})
+    stamps = stamps or [c.stamp_ns for c in rec.clouds]
+    out, run = [], [stamps[0]] if stamps else []
+    for s in stamps[1:]:
+        if (s - run[-1]) / 1e9 > 2.5 * dt:
+            if len(run) > 2:
+                out.append((run[0], len(run) - 1, rest_state()))
+            run = [s]
+        else:
+            run.append(s)
+    if len(run) > 2:
+        out.append((run[0], len(run) - 1, rest_state()))
+    return out
+
+
+def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | None = None) -> TrajectorySet:
+    """Arrange a recording into a :class:`TrajectorySet` (see module docstring).
+
+    Trajectories are cut to a common N: ``steps``, or the shortest trajectory.
+    """
+    if not rec.pairs and rec.clouds:
+        rec.pairs = register_offline(rec.clouds, m_corr=m_corr)
+    segs = _segments(rec, dt)
+    if not segs:
+        raise ValueError("the recording holds no trajectory (no collect events, pairs or clouds)")
+    n = steps or min(s[1] for s in segs)
+    segs = [s for s in segs if s[1] >= n]
+    D = len(segs)
+    u = np.zeros((D, n, 2))
+    u_mask = np.zeros((D, n), bool)
+    src = np.zeros((D, n, m_corr, 3), np.float32)
+    tgt = np.zeros_like(src)
+    normals = np.zeros_like(src)
+    mask = np.zeros((D, n, m_corr), bool)
+    x0 = np.stack([s[2] for s in segs])
+    stamps = np.zeros((D, n + 1), np.int64)
+    # Inputs and truth: the robot's own record of what it applied, when there is one.
+    applied = rec.applied
+    truth_src = [a.state_after for a in applied if a.state_after is not None] if applied else rec.truth
+    states = np.full((D, n + 1, 18), np.nan) if truth_src else None
+    pair_by_start = {p.scan_stamps_ns[0]: p for p in rec.pairs}
+    pair_starts = np.array(sorted(pair_by_start), dtype=np.int64)
+    cmd_stamps = np.array([c.stamp_ns for c in rec.commands], dtype=np.int64)
+    applied_stamps = np.array([a.stamp_ns for a in applied], dtype=np.int64)
+    truth_stamps = np.array([s.stamp_ns for s in truth_src], dtype=np.int64)
+    tol = int(STAMP_TOLERANCE * dt * 1e9)
+    interval_ns = int(round(dt * 1e9))
+    for d, (t0, _, _) in enumerate(segs):
+        for k in range(n + 1):
+            t = t0 + int(round(k * dt * 1e9))
+            stamps[d, k] = t
+            if states is not None:
+                j = _nearest(truth_stamps, t, tol)
+                if k == 0:
+                    states[d, k] = x0[d]
+                elif j is not None:
+                    states[d, k] = state_vector(truth_src[j])
+            if k == n:
+                break
+            if applied:
+                j = _nearest(applied_stamps, t, tol)
+                if j is not None:
+                    u[d, k], u_mask[d, k] = applied[j].as_array(), True
+            else:
+                # The newest command sent by the end of the interval's first quarter, if it
+                # was sent for this interval (not one held over from an earlier one).
+                i = np.searchsorted(cmd_stamps, t + tol, side="right") - 1
+                if i >= 0 and cmd_stamps[i] > t - interval_ns + tol:
+                    u[d, k], u_mask[d, k] = rec.commands[i].as_array(), True
+            j = _nearest(pair_starts, t, tol)
+            if j is not None and u_mask[d, k]:
+                p = pair_by_start[int(pair_starts[j])]
+                c = min(p.count, m_corr)
+                ok = p.quality != "poor" and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt
+                if ok and c:
+                    src[d, k, :c], tgt[d, k, :c] = p.src[:c], p.dst[:c]
+                    if p.dst_normals.shape[0] >= c:
+                        normals[d, k, :c] = p.dst_normals[:c]
+                    mask[d, k, :c] = True
+    if states is not None and np.isnan(states[:, 1:]).all():
+        states = None  # no truth at all (a real robot); partial truth keeps its NaN gaps
+    with_pairs = mask.any(-1)
+    info = {"trajectories": D, "steps": n, "pairs_used": int(with_pairs.sum()),
+            "intervals": D * n, "correspondences": int(mask.sum()),
+            "intervals_missing_input": int((~u_mask).sum()),
+            "input_source": "robot/applied" if applied else "cmd/wheels",
+            "pair_fraction": [round(float(f), 4) for f in with_pairs.mean(axis=1)]}
+    log.info("data set: %(trajectories)d trajectories x %(steps)d steps, %(pairs_used)d/%(intervals)d intervals "
+             "with pairs, %(intervals_missing_input)d without a known input", info)
+    if info["intervals_missing_input"]:
+        log.warning("%d of %d intervals have no known input (%s): masked", info["intervals_missing_input"],
+                    D * n, info["input_source"])
+    return TrajectorySet(u=u, src=src, tgt=tgt, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
+                         states=states, info=info, u_mask=u_mask)
+
+
+def _nearest(sorted_stamps: np.ndarray, t: int, tol: int) -> int | None:
+    if sorted_stamps.size == 0:
+        return None
+    i = int(np.searchsorted(sorted_stamps, t))
+    best = None
+    for j in (i - 1, i):
+        if 0 <= j < sorted_stamps.size and abs(int(sorted_stamps[j]) - t) <= tol:
+            if best is None or abs(int(sorted_stamps[j]) - t) < abs(int(sorted_stamps[best]) - t):
+                best = j
+    return best
+
+
+def register_offline(clouds: list[m.PointCloud], *, m_corr: int, method: str = "icp",
+                     seed: int = 0, filter_kwargs: dict | None = None) -> list[m.Correspondences]:
+    """Run ingest filtering + registration + correspondence sampling over recorded clouds."""
+    from dlfo.registration.correspondences import sample_correspondences
+    from dlfo.registration.errors import RegistrationError
+    from dlfo.registration.filtering import FilterParams, preprocess_scan
+    from dlfo.registration.register import Registrar, RegistrationParams
+
+    fp = FilterParams(**(filter_kwargs or {"min_range_m": 0.3, "max_range_m": 30.0, "voxel_size_m": 0.1,
+                                           "body_box_min": (-0.3, -0.25, -0.2), "body_box_max": (0.3, 0.25, 0.5)}))
+    rng = np.random.default_rng(seed)
+    out: list[m.Correspondences] = []
+    reg: Registrar | None = None
+    prev_stamp = None
+    for cloud in clouds:
+        if reg is None:
+            reg = Registrar(method, RegistrationParams(sensor_origin_m=tuple(cloud.extrinsic[:3, 3])))
+        try:
+            pts = preprocess_scan(cloud.points, cloud.extrinsic, fp)
+            prepared = reg.prepare(pts)
+        except RegistrationError:
+            reg.reset()
+            prev_stamp = None
+            continue
+        scan_prev = reg.previous
+        res = reg.push(prepared)
+        if res is not None and res.ok and scan_prev is not None and prev_stamp is not None:
+            c = sample_correspondences(scan_prev, prepared, res, m_corr, rng)
+            out.append(m.Correspondences(stamp_ns=cloud.stamp_ns, src=c.y_n, dst=c.y_next, dst_normals=c.normals_next,
+                                         requested=m_corr, transform=res.T_n_next, quality=str(c.quality),
+                                         scan_stamps_ns=(prev_stamp, cloud.stamp_ns), method=method))
+        prev_stamp = cloud.stamp_ns
+    return out

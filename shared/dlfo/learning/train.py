@@ -1,0 +1,341 @@
+"""Offline training from recordings (``dlfo train --mcap FILE... -o DIR``).
+
+The workflow for a real robot: record on the robot (``dlfo record`` or ``dlfo collect``),
+train on a workstation, push the model back (``dlfo run controller --set
+controller.model=DIR/model.safetensors``, or publish it on ``model/weights``).
+
+Writes ``DIR/model.safetensors`` (safetensors weights with the architecture in the
+header), ``DIR/metrics.json`` (held-out errors of nominal and learned models, the
+identifiable quantities M^-1 g and M^-1 D, the loss curve, timings, the effective config),
+``DIR/config.yaml`` and plots in the spirit of the paper's figures 3-4: ``loss.png``,
+``so3_drift.png`` and ``terms.png`` (M^-1, g, D_v, D_omega and V along a held-out
+trajectory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dlfo.config import DlfoConfig, dump_config
+from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories
+from dlfo.runtime.service import setup_logging
+
+log = logging.getLogger("dlfo.learning.train")
+
+
+def build_model(cfg: DlfoConfig):  # type: ignore[no-untyped-def]
+    """The untrained model (equal to the nominal) the learner starts from."""
+    import torch
+
+    from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal
+
+    lc = cfg.learner
+    input_mode = "torque" if cfg.sim.input.mode == "torque" else "delta_omega"
+    nominal = make_nominal(robot=lc.nominal_robot, input_mode=input_mode, damping=lc.nominal_damping)
+    dtype = torch.float64 if lc.dtype == "float64" else torch.float32
+    return PortHamiltonianSE3(nominal, ModelOptions(**lc.model_options), dtype=dtype)
+
+
+def train_params(cfg: DlfoConfig, iterations: int | None = None):  # type: ignore[no-untyped-def]
+    from dlfo.model import TrainParams
+
+    lc = cfg.learner
+    return TrainParams(
+        scheme=lc.scheme, window=lc.window, stride=lc.stride, initial_state=lc.initial_state,
+        supervision=lc.supervision, penalty=lc.penalty, penalty_scale=lc.penalty_scale_m, residual=lc.residual,
+        g_l1=lc.g_l1, iterations=iterations or lc.iterations, lr=lc.lr, device=lc.device, dtype=lc.dtype,
+    )
+
+
+@dataclass
+class TrainOutcome:
+    model: Any
+    metrics: dict[str, Any] = field(default_factory=dict)
+    losses: list[float] = field(default_factory=list)
+
+
+def evaluate(model: Any, data: Any, horizon_s: float) -> dict[str, float] | None:
+    """Held-out open-loop position error, when the data carries true states."""
+    from dlfo.model import open_loop_error
+
+    if data.states is None:
+        return None
+    horizon = min(horizon_s, data.u.shape[1] * data.dt)
+    return open_loop_error(model, data.states, data.u, data.dt, horizon_s=horizon)
+
+
+def heldout_score(model: Any, data: Any, cfg: DlfoConfig) -> float:
+    """Held-out score, lower is better: the open-loop position error [m] when true states
+    exist (simulation), else the observation loss on the held-out correspondences."""
+    import torch
+
+    from dlfo.model import IntegratorParams
+    from dlfo.model.training import batch_loss, make_batch
+
+    err = evaluate(model, data, cfg.learner.eval_horizon_s)
+    if err is not None:
+        return float(err["mean_m"])
+    params = train_params(cfg)
+    dtype = next(model.parameters()).dtype
+    with torch.no_grad():
+        loss, _ = batch_loss(model, make_batch(data.to(torch.device("cpu"), dtype), params), data.dt, params,
+                             IntegratorParams())
+    return float(loss)
+
+
+def fit(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iterations: int | None = None,
+        held_out: int | None = None) -> TrainOutcome:
+    """Train on all but the held-out trajectories and evaluate against the nominal model."""
+    import torch
+
+    from dlfo.model import train
+
+    torch.set_num_threads(cfg.learner.threads)
+    torch.manual_seed(cfg.seed)
+    held = held_out if held_out is not None else cfg.learner.held_out
+    if trajectories.u.shape[0] > held:
+        train_set, test_set = trajectories.split(held)
+    else:
+        train_set, test_set = trajectories, trajectories
+    dtype = cfg.learner.dtype
+    d_train = train_set.to_training_data(dtype)
+    d_test = (test_set.complete_truth() or test_set).to_training_data(dtype)
+    model = model if model is not None else build_model(cfg)
+    t0 = time.perf_counter()
+    result = train(model, d_train, train_params(cfg, iterations))
+    wall = time.perf_counter() - t0
+    nominal = build_model(cfg)
+    metrics: dict[str, Any] = {
+        "train_wall_s": wall, "iterations": result.iterations, "diverged": result.diverged,
+        "final_loss": result.losses[-1] if result.losses else float("nan"),
+        "data": trajectories.info, "held_out_trajectories": int(test_set.u.shape[0]),
+    }
+    learned_err, nominal_err = evaluate(model, d_test, cfg.learner.eval_horizon_s), evaluate(nominal, d_test, cfg.learner.eval_horizon_s)
+    if learned_err is not None and nominal_err is not None:
+        metrics["heldout_pos_err_m"] = {"learned": learned_err["mean_m"], "nominal": nominal_err["mean_m"]}
+        metrics["heldout_improvement"] = nominal_err["mean_m"] / max(learned_err["mean_m"], 1e-9)
+    ident = {k: np.asarray(v).tolist() for k, v in (result.identifiable or {}).items()}
+    metrics["identifiable"] = ident
+    return TrainOutcome(model=model, metrics=metrics, losses=list(result.losses))
+
+
+def so3_drift(model: Any, data: Any) -> np.ndarray:
+    """||R R^T - I|| along open-loop rollouts of the held-out data (per step)."""
+    import torch
+
+    from dlfo.model import rollout
+
+    with torch.no_grad():
+        x0 = data.states[:, 0] if data.states is not None else data.x0
+        X = rollout(model, x0, data.u, data.dt)
+        R = X[..., 3:12].reshape(*X.shape[:-1], 3, 3)
+        err = (R @ R.transpose(-1, -2) - torch.eye(3, dtype=R.dtype)).flatten(-2).norm(dim=-1)
+    return err.max(0).values.double().cpu().numpy()
+
+
+def write_outputs(out_dir: str | Path, cfg: DlfoConfig, outcome: TrainOutcome, test_data: Any) -> Path:
+    """model.safetensors, metrics.json, config.yaml and the plots."""
+    from dlfo.model import fingerprint, save_weights, weights_sha256
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    blob = save_weights(outcome.model)
+    (out / "model.safetensors").write_bytes(blob)
+    metrics = dict(outcome.metrics, sha256=weights_sha256(blob), architecture=fingerprint(outcome.model),
+                   losses=outcome.losses, seed=cfg.seed)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    (out / "config.yaml").write_text(dump_config(cfg))
+    try:
+        plot_training(out, outcome, test_data)
+    except Exception:  # noqa: BLE001 - plots are a convenience; the model is written
+        log.exception("plotting failed")
+    return out
+
+
+def plot_training(out: Path, outcome: TrainOutcome, data: Any) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.semilogy(outcome.losses)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("training loss")
+    ax.set_title("observation-space loss")
+    fig.tight_layout()
+    fig.savefig(out / "loss.png", dpi=110)
+    plt.close(fig)
+
+    drift = so3_drift(outcome.model, data)
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.semilogy(np.arange(len(drift)) * data.dt, np.maximum(drift, 1e-17))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("max ||R R^T - I||")
+    ax.set_title("SO(3) constraint along held-out rollouts")
+    fig.tight_layout()
+    fig.savefig(out / "so3_drift.png", dpi=110)
+    plt.close(fig)
+
+    model = outcome.model
+    x = (data.states[0] if data.states is not None else data.x0[:1].expand(data.u.shape[1] + 1, -1))
+    n = len(x)
+
+    def per_step(a: torch.Tensor) -> np.ndarray:  # constant terms come as (6, k): repeat them
+        a = a.double()
+        return (a.expand(n, *a.shape) if a.dim() == 2 else a).cpu().numpy()
+
+    with torch.no_grad():
+        q = torch.cat([x[:, :3], x[:, 3:12]], -1)
+        L = model.mass_factor(q)
+        M = per_step(model.mass(q))
+        Minv = np.linalg.inv(M)
+        g = per_step(model.gain(q))
+        P = torch.as_tensor(M @ x[:, 12:18, None].double().cpu().numpy()).squeeze(-1).to(x.dtype)
+        D = per_step(model.bound_damping(model.raw_damping(q, P), L))
+    t = np.arange(n) * data.dt
+    fig, axes = plt.subplots(2, 3, figsize=(11, 6))
+    for i, (name, val) in enumerate([("M^-1 (v_x, v_x)", Minv[:, 0, 0]), ("M^-1 (w_z, w_z)", Minv[:, 5, 5]),
+                                     ("g (v_x, left)", g[:, 0, 0]), ("g (w_z, right)", g[:, 5, 1])]):
+        axes.flat[i].plot(t, val)
+        axes.flat[i].set_title(name)
+    axes.flat[4].plot(t, D[:, 0, 0], label="D_v x")
+    axes.flat[4].plot(t, D[:, 5, 5], label="D_w z")
+    axes.flat[4].legend()
+    axes.flat[4].set_title("D_v, D_omega")
+    with torch.no_grad():
+        V = model.potential(q).double().cpu().numpy() if hasattr(model, "potential") else np.zeros(len(t))
+    axes.flat[5].plot(t, np.broadcast_to(V, t.shape))
+    axes.flat[5].set_title("V [J]")
+    for a in axes.flat:
+        a.set_xlabel("time [s]")
+    fig.suptitle("learned terms along a held-out trajectory")
+    fig.tight_layout()
+    fig.savefig(out / "terms.png", dpi=110)
+    plt.close(fig)
+
+
+def _train_error(text: str) -> SystemExit:
+    """One line on stderr, exit code 2, no model written."""
+    return SystemExit(f"dlfo train: {text}")
+
+
+def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoConfig]:
+    """A ROS 2 bag as a recording, registered offline with the live path's filter and
+    registration settings, and the config with ``collect.dt_s`` set to the LiDAR's period."""
+    from dlfo.learning.dataset import BagError, bag_dt, read_ros2_mcap, register_offline, split_continuous
+    from dlfo.wire.ros2 import topic_name
+    from dlfo_services.lidar_ingest.main import configured_extrinsic, filter_params
+
+    lc, rb = cfg.learner, cfg.ros2_bridge
+    try:
+        rec = read_ros2_mcap(paths, cloud_topic=lc.ros2_cloud_topic, command_topic=lc.ros2_command_topic,
+                             command_field=lc.ros2_command_field, extrinsic=configured_extrinsic(cfg),
+                             command_mode=cfg.sim.input.mode,
+                             joint_states_topic=topic_name(rb.namespace, rb.joint_states_topic),
+                             left_joints=rb.left_joints, right_joints=rb.right_joints,
+                             wheel_radius_m=rb.wheel_radius_m, track_m=rb.track_m, base_frame=rb.base_frame)
+    except BagError as exc:
+        raise _train_error(str(exc)) from None
+    print(f"read {len(rec.clouds)} clouds and {len(rec.commands)} commands from the ROS 2 bag")
+    dt = bag_dt(rec)
+    if dt is not None and abs(dt - cfg.collect.dt_s) > 0.1 * cfg.collect.dt_s:
+        print(f"the LiDAR period in the bag is {dt:.4g} s: training with collect.dt_s={dt:.4g} "
+              f"(configured {cfg.collect.dt_s:g})")
+        cfg = cfg.model_copy(update={"collect": cfg.collect.model_copy(update={"dt_s": round(dt, 6)})})
+        cfg = _rk4_safe_damping(cfg)
+    lc = cfg.learner
+    if lc.initial_state == "odometry" and lc.scheme == "multiple_shooting":
+        # windows start from registration odometry, so a trajectory may start in motion
+        made = split_continuous(rec, dt=cfg.collect.dt_s, steps=cfg.collect.steps, min_trajectories=lc.held_out + 1)
+        if made:
+            print(f"the bag holds fewer than {lc.held_out + 1} driving runs (pauses of more than 2.5 dt split "
+                  f"them): cut into {made} trajectories of collect.steps={cfg.collect.steps} intervals")
+    fp = filter_params(cfg)
+    rec.pairs = register_offline(rec.clouds, m_corr=lc.correspondences, method=cfg.registration.method,
+                                 seed=cfg.seed, filter_kwargs=fp.model_dump())
+    return rec, cfg
+
+
+def _rk4_safe_damping(cfg: DlfoConfig) -> DlfoConfig:
+    """At a long LiDAR period the model's damping bound (``max_damping_rate``, 50 1/s) can
+    be beyond what fixed-step RK4 integrates stably over one interval (2.785 / dt: 27.9 1/s
+    at 0.1 s): lower it to 90 % of that limit, and say so."""
+    from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT, ModelOptions
+
+    opts = dict(cfg.learner.model_options)
+    bound = opts.get("max_damping_rate", ModelOptions().max_damping_rate)
+    limit = RK4_STABILITY_LIMIT / cfg.collect.dt_s
+    if bound is None or bound < limit:
+        return cfg
+    opts["max_damping_rate"] = round(0.9 * limit, 3)
+    print(f"learner.model_options.max_damping_rate {bound:g} 1/s is beyond the RK4 limit {limit:.1f} 1/s at "
+          f"dt {cfg.collect.dt_s:g} s: training with {opts['max_damping_rate']:g} 1/s")
+    return cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"model_options": opts})})
+
+
+def _check_data(ts: TrajectorySet, cfg: DlfoConfig) -> None:
+    """Refuse data that cannot give a model worth writing (the reason names what to fix)."""
+    info = ts.info
+    if info["pairs_used"] == 0:
+        raise _train_error(f"no interval of the {info['trajectories']} trajectories has both registration pairs "
+                           f"and a known input ({info['intervals_missing_input']} of {info['intervals']} without an "
+                           f"input, from {info['input_source']}): no model written")
+    if info["trajectories"] <= cfg.learner.held_out:
+        raise _train_error(f"the recording holds {info['trajectories']} trajectory(ies) (runs of scans split by "
+                           f"pauses of more than 2.5 x collect.dt_s={cfg.collect.dt_s:g} s), and "
+                           f"learner.held_out={cfg.learner.held_out} are kept for the held-out check: record "
+                           "pauses between driving runs, or lower learner.held_out")
+
+
+def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
+    setup_logging("train")
+    if not args.mcap:
+        raise SystemExit("dlfo train needs --mcap FILE [FILE ...]")
+    for path in args.mcap:
+        if not Path(path).is_file():
+            raise _train_error(f"{path}: no such file")
+    out = args.output or "out/train"
+    if args.paper:
+        cfg = cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"iterations": 400})})
+    if cfg.learner.ros2_cloud_topic:
+        rec, cfg = _read_ros2_bag(cfg, args.mcap)
+    else:
+        try:
+            rec = Recording.from_mcap(args.mcap, robot_id=None)
+        except Exception as exc:  # noqa: BLE001 - a damaged file: one line, not a traceback
+            raise _train_error(f"cannot read {' '.join(args.mcap)}: {exc} (dlfo record --recover repairs a "
+                               "recording cut off by a crash)") from None
+    try:
+        ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences)
+    except ValueError as exc:
+        raise _train_error(str(exc)) from None
+    print(f"data: {ts.info}")
+    _check_data(ts, cfg)
+    from tqdm import tqdm
+
+    from dlfo.model import TrainingError
+
+    with tqdm(total=1, desc="train", unit="run") as bar:
+        try:
+            outcome = fit(cfg, ts)
+        except TrainingError as exc:
+            raise _train_error(f"{exc} (see learner.model_options)") from None
+        bar.update(1)
+    test = ts.split(cfg.learner.held_out)[1] if ts.u.shape[0] > cfg.learner.held_out else ts
+    write_outputs(out, cfg, outcome, test.to_training_data(cfg.learner.dtype))
+    err = outcome.metrics.get("heldout_pos_err_m")
+    if err:
+        print(f"held-out {cfg.learner.eval_horizon_s:g} s position error: nominal {err['nominal'] * 100:.1f} cm, "
+              f"learned {err['learned'] * 100:.1f} cm ({outcome.metrics['heldout_improvement']:.1f}x)")
+    print(f"wrote {out}/model.safetensors, metrics.json, loss.png, so3_drift.png, terms.png")
+    return 0

@@ -1,0 +1,297 @@
+"""Message models: one pydantic model per topic family.
+
+Every message carries a :class:`Header`-like set of fields: ``stamp_ns`` (source time in
+nanoseconds since the UNIX epoch, or simulation time for simulated sources, see
+``clock``), ``seq`` (per-publisher sequence number) and ``robot_id``.
+
+Frames: ``world`` (fixed, z up), ``body`` (x forward, y left, z up, origin at the axle
+centre), ``lidar`` (the sensor frame; ``extrinsic`` maps it into ``body``), ``odom``
+(LiDAR odometry's fixed frame, the body frame at its first scan).
+Units: SI (m, s, rad, N m). Quaternions are (w, x, y, z).
+
+Array fields are numpy arrays of fixed little-endian dtype (see :mod:`dlfo.wire.arrays`);
+an absent array is an empty one, never ``None``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from dlfo.wire.arrays import Array
+
+SCHEMA_VERSION = 1
+
+
+class Message(BaseModel):
+    """Base of every message on the bus."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, frozen=False)
+
+    #: Bumped when a message's fields change incompatibly.
+    schema_version: ClassVar[int] = SCHEMA_VERSION
+
+    stamp_ns: int = Field(default_factory=time.time_ns, ge=0, description="source stamp [ns]")
+    seq: int = Field(default=0, ge=0, description="per-publisher sequence number")
+    robot_id: str = Field(default="jackal0", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")
+
+    @classmethod
+    def type_name(cls) -> str:
+        return cls.__name__
+
+
+def _eye4() -> np.ndarray:
+    return np.eye(4)
+
+
+def _empty(cols: int, dtype: str = "<f4") -> Any:
+    return lambda: np.zeros((0, cols), dtype=dtype)
+
+
+class PointCloud(Message):
+    """A raw LiDAR sweep in the sensor frame (``lidar/points``)."""
+
+    frame_id: str = "lidar"
+    #: (N, 3) [m], sensor frame; NaN rows (no return) are allowed, as in organised clouds.
+    points: Array("<f4", (None, 3), allow_nonfinite=True)
+    intensity: Array("<f4", (None,)) = Field(default_factory=lambda: np.zeros(0, "<f4"))
+    extrinsic: Array("<f8", (4, 4)) = Field(default_factory=_eye4)  # sensor -> body
+    scan_index: int = Field(default=0, ge=0)
+
+
+class Scan(Message):
+    """A filtered, downsampled scan in the body frame (``lidar/scan``)."""
+
+    frame_id: str = "body"
+    points: Array("<f4", (None, 3))  # (N, 3) [m], body frame
+    normals: Array("<f4", (None, 3)) = Field(default_factory=_empty(3))  # (N, 3) or (0, 3)
+    source_seq: int = Field(default=0, ge=0)
+    source_stamp_ns: int = Field(default=0, ge=0)
+
+
+class Correspondences(Message):
+    """Point correspondences between two consecutive scans (``registration/pairs``).
+
+    ``src[m]`` is a point of scan n and ``dst[m]`` its match in scan n+1, both in their own
+    body frames; ``transform`` maps body(n+1) coordinates into body(n). ``count`` may be
+    below the requested M when too few inliers exist; the learner masks the rest.
+    """
+
+    src: Array("<f4", (None, 3))  # (M, 3) [m], body frame of scan n
+    dst: Array("<f4", (None, 3))  # (M, 3) [m], body frame of scan n+1
+    dst_normals: Array("<f4", (None, 3)) = Field(default_factory=_empty(3))  # (M, 3) unit
+    requested: int = Field(default=0, ge=0)
+    transform: Array("<f8", (4, 4)) = Field(default_factory=_eye4)
+    fitness: float = Field(default=0.0, ge=0.0)
+    inlier_rmse_m: float = Field(default=0.0, ge=0.0)
+    quality: Literal["good", "few_inliers", "poor"] = "good"
+    method: str = ""
+    scan_stamps_ns: tuple[int, int] = (0, 0)
+    scan_seqs: tuple[int, int] = (0, 0)
+    command: Array("<f8", (None,)) = Field(default_factory=lambda: np.zeros(0))  # active u
+    command_seq: int = Field(default=0, ge=0)
+
+    @property
+    def count(self) -> int:
+        return int(self.src.shape[0])
+
+
+class WheelCommand(Message):
+    """Wheel input (``cmd/wheels``): torques [N m] or wheel-speed increments [rad/s]."""
+
+    mode: Literal["torque", "velocity"] = "torque"
+    left: float = Field(allow_inf_nan=False)
+    right: float = Field(allow_inf_nan=False)
+    model_version: str = ""
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.left, self.right])
+
+
+class RobotState(Message):
+    """A pose and body twist (``state/truth``, ``state/lidar_odom``)."""
+
+    frame_id: Literal["world", "odom"] = "world"
+    position: Array("<f8", (3,))  # [m]
+    orientation: Array("<f8", (4,))  # (w, x, y, z), body -> frame_id
+    linear_velocity: Array("<f8", (3,)) = Field(default_factory=lambda: np.zeros(3))  # body [m/s]
+    angular_velocity: Array("<f8", (3,)) = Field(default_factory=lambda: np.zeros(3))  # body [rad/s]
+    sim_time_s: float = 0.0
+
+
+class AppliedInput(Message):
+    """The input the robot actually applied over one control interval (``robot/applied``).
+
+    Published by whatever drives the wheels (the simulator, a robot bridge), once per
+    interval, on the journal class: a trainer that misses one gets it again. ``stamp_ns``
+    is the interval's start t_k (the stamp of the state the input answers); the input is
+    held until t_k + ``dt_s``. ``source`` says where it came from: a command received for
+    this interval (``command``), the last command held because none arrived (``hold``), or
+    zero after the command watchdog tripped (``watchdog``). ``command_seq`` is the applied
+    command's sequence number (0 for ``watchdog``). In simulation ``state_after`` is the
+    true state at t_k + ``dt_s``.
+    """
+
+    mode: Literal["torque", "velocity"] = "torque"
+    left: float = Field(allow_inf_nan=False)
+    right: float = Field(allow_inf_nan=False)
+    dt_s: float = Field(default=0.05, gt=0)
+    source: Literal["command", "hold", "watchdog"] = "command"
+    command_seq: int = Field(default=0, ge=0)
+    model_version: str = ""
+    state_after: RobotState | None = None
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.left, self.right])
+
+
+class WheelOdometry(Message):
+    """Measured wheel speeds (``wheels/odom``) [rad/s]."""
+
+    left: float = Field(allow_inf_nan=False)
+    right: float = Field(allow_inf_nan=False)
+
+
+class ModelWeights(Message):
+    """A trained model (``model/weights``): safetensors bytes plus provenance.
+
+    Receivers verify ``sha256`` and ``architecture`` before loading. The payload is
+    safetensors, which holds tensors only: loading it never executes code.
+    """
+
+    version: int = Field(ge=0)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    architecture: str = Field(min_length=1, max_length=256)
+    format: Literal["safetensors"] = "safetensors"
+    metrics: dict[str, float] = Field(default_factory=dict)
+    data_window_ns: tuple[int, int] = (0, 0)
+    options: dict[str, Any] = Field(default_factory=dict)
+    blob: Array("|u1", (None,))
+
+
+class Diagnostic(Message):
+    """A problem report (``diagnostics``)."""
+
+    level: Literal["info", "warn", "error"] = "warn"
+    source: str
+    code: str
+    detail: str = ""
+    key: str = ""
+    count: int = Field(default=1, ge=0)
+
+
+class ReferenceTrajectory(Message):
+    """A reference (``reference/trajectory``): a goal pose or time-stamped waypoints.
+
+    ``samples`` rows are (t [s], x [m], y [m], yaw [rad]) in the world frame; for
+    ``kind == "pose"`` one row (t ignored).
+    """
+
+    kind: Literal["pose", "circle", "lemniscate", "waypoints"] = "waypoints"
+    samples: Array("<f8", (None, 4))
+    params: dict[str, float] = Field(default_factory=dict)
+    start_time_ns: int = Field(default=0, ge=0)
+
+
+class ServiceStatus(Message):
+    """Periodic self-report of a service (``status/<service>``)."""
+
+    service: str
+    state: Literal["starting", "running", "degraded", "stopping"] = "running"
+    #: Every subscription and queryable is declared and the service's model or state is
+    #: loaded: the service will not miss what is sent to it from now on.
+    ready: bool = False
+    pid: int = 0
+    uptime_s: float = 0.0
+    rates_hz: dict[str, float] = Field(default_factory=dict)
+    counters: dict[str, int] = Field(default_factory=dict)
+    info: dict[str, Any] = Field(default_factory=dict)
+
+
+class ControllerStatus(Message):
+    """Per-tick report of the controller (``controller/status``)."""
+
+    model_version: str = ""
+    reference_kind: str = ""
+    position_error_m: float = 0.0
+    yaw_error_rad: float = 0.0
+    saturated: bool = False
+    matching_residual: float = 0.0
+    compute_ms: float = 0.0
+
+
+class SimCommand(Message):
+    """An experiment command to the simulator (``sim/command``)."""
+
+    action: Literal["reset", "set_world", "set_payload", "pause", "resume"]
+    pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (x [m], y [m], yaw [rad])
+    world: str = ""
+    payload_mass_kg: float = 0.0
+    payload_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class ControllerCommand(Message):
+    """An experiment command to the controller (``controller/command``).
+
+    ``activate``/``deactivate`` start and stop commanding the robot (an inactive controller
+    publishes nothing on ``cmd/wheels``); ``select_model`` switches to ``nominal``,
+    ``oracle`` (simulation only), ``latest`` (the newest pushed weights) or a file path.
+    """
+
+    action: Literal["activate", "deactivate", "select_model"]
+    model: str = ""
+
+
+class TrajectoryEvent(Message):
+    """Marks the start or end of a data-collection trajectory (``collect/events``)."""
+
+    event: Literal["start", "end"]
+    index: int = Field(ge=0)
+    steps: int = Field(default=0, ge=0)
+    dt_s: float = Field(default=0.05, gt=0)
+    initial_state: RobotState | None = None
+
+
+class RunPhase(Message):
+    """The phase an experiment enters (``run/phase``), e.g. ``collect`` or ``evaluate``.
+
+    Recorders apply their rules for that phase (``recorder.phases``) from this message on.
+    """
+
+    phase: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")
+    detail: str = ""
+
+
+class Tick(Message):
+    """A simulated-clock tick in lockstep mode (``sim/clock``)."""
+
+    sim_time_s: float = 0.0
+    step: int = 0
+
+
+#: Every message type, by name, for the codec and the recorder.
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (
+        PointCloud,
+        Scan,
+        Correspondences,
+        WheelCommand,
+        RobotState,
+        WheelOdometry,
+        AppliedInput,
+        ModelWeights,
+        Diagnostic,
+        ReferenceTrajectory,
+        ServiceStatus,
+        ControllerStatus,
+        SimCommand,
+        ControllerCommand,
+        TrajectoryEvent,
+        RunPhase,
+        Tick,
+    )
+}
