@@ -9,8 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.guard import GuardParams
 from dlfo.control.ida_pbc import IdaPbcParams
-from dlfo.registration.correspondences import CorrespondenceParams
-from dlfo.registration.register import RegistrationParams
+from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
 

@@ -27,14 +27,8 @@ Example::
             step = odo.update(result.T_n_next, dt=0.05, measured=result.ok)
 """
 
-from dlfo.registration.correspondences import (
-    CorrespondenceParams,
-    CorrespondenceQuality,
-    Correspondences,
-    fit_rigid_transform,
-    implied_transform,
-    sample_correspondences,
-)
+from typing import TYPE_CHECKING
+
 from dlfo.registration.errors import (
     EmptyCloudError,
     InvalidCloudError,
@@ -55,22 +49,53 @@ from dlfo.registration.filtering import (
     voxel_downsample,
 )
 from dlfo.registration.odometry import LidarOdometry, OdometryStep, body_twist
+from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.registration.pointcloud2 import DecodedCloud, decode_pointcloud2
-from dlfo.registration.register import (
-    DEFAULT_METHOD,
-    REGISTRATION_METHODS,
-    PreparedScan,
-    Registrar,
-    RegistrationParams,
-    RegistrationQuality,
-    RegistrationResult,
-    get_method,
-    gicp_available,
-    method_available,
-    prepare_scan,
-    register_method,
-    register_scans,
-)
+
+#: Names that load SciPy (k-d trees) are imported on first use, so that code needing only
+#: the parameter models (the configuration tree) does not load it.
+_LAZY = {
+    **dict.fromkeys(("CorrespondenceQuality", "Correspondences", "fit_rigid_transform", "implied_transform",
+                     "sample_correspondences"), "dlfo.registration.correspondences"),
+    **dict.fromkeys(("DEFAULT_METHOD", "REGISTRATION_METHODS", "PreparedScan", "Registrar", "RegistrationQuality",
+                     "RegistrationResult", "get_method", "gicp_available", "method_available", "prepare_scan",
+                     "register_method", "register_scans"), "dlfo.registration.register"),
+}
+
+if TYPE_CHECKING:
+    from dlfo.registration.correspondences import (
+        CorrespondenceQuality,
+        Correspondences,
+        fit_rigid_transform,
+        implied_transform,
+        sample_correspondences,
+    )
+    from dlfo.registration.register import (
+        DEFAULT_METHOD,
+        REGISTRATION_METHODS,
+        PreparedScan,
+        Registrar,
+        RegistrationQuality,
+        RegistrationResult,
+        get_method,
+        gicp_available,
+        method_available,
+        prepare_scan,
+        register_method,
+        register_scans,
+    )
+
+
+def __getattr__(name: str):  # PEP 562 module attribute hook
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dlfo.registration' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "DEFAULT_METHOD",

@@ -46,34 +46,15 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
 
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.filtering import as_points, check_transform
+from dlfo.registration.params import CorrespondenceParams
 from dlfo.registration.register import PreparedScan, RegistrationResult
 from dlfo.registration.transforms import invert, make_transform
-
-
-class CorrespondenceParams(BaseModel):
-    """Parameters of :func:`sample_correspondences` (distances in metres)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    pairing: Literal["plane_projection", "nearest_point"] = "plane_projection"
-    max_neighbour_distance_m: float = Field(
-        default=0.3, gt=0.0, description="max |p - q| to the scan n+1 plane anchor"
-    )
-    max_plane_distance_m: float = Field(
-        default=0.05, gt=0.0, description="max point-to-plane distance of an inlier"
-    )
-    candidates_per_pair: float = Field(
-        default=3.0, ge=1.0, description="candidates evaluated per requested pair per round"
-    )
-    min_candidates: int = Field(default=256, ge=1)
 
 
 class CorrespondenceQuality(enum.StrEnum):

@@ -1,5 +1,6 @@
 """Processes that only talk on the bus (recorder, teleop, ``dlfo status``) load neither
-MuJoCo nor torch: importing the configuration tree and the bus must not pull them in."""
+MuJoCo nor torch: importing the configuration tree and the bus must not pull them in (nor
+Open3D or SciPy: the registration parameters live in ``dlfo.registration.params``)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,32 @@ def test_config_and_bus_load_no_mujoco_and_no_torch(modules):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=50, check=True)
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
     assert not any(loaded.values()), f"importing {modules} loads {[k for k, v in loaded.items() if v]}"
+
+
+def _loaded_after_import(modules: list[str], heavy: tuple[str, ...]) -> list[str]:
+    code = ("import json, sys\n" + "".join(f"import {m}\n" for m in modules)
+            + f"print(json.dumps([k for k in {heavy!r} if k in sys.modules]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=50, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.timeout(60)
+def test_config_and_bus_load_no_numerical_stack():
+    heavy = ("mujoco", "torch", "open3d", "scipy")
+    assert _loaded_after_import(["dlfo.config", "dlfo.runtime.bus"], heavy) == []
+    # the factories that build the cores from the tree are a separate module
+    assert "dlfo.config.factories" not in _loaded_after_import(["dlfo.config"], ("dlfo.config.factories",))
+
+
+def test_the_registration_names_still_resolve_on_first_use():
+    import dlfo.registration
+    from dlfo.registration import params, register
+
+    assert dlfo.registration.Registrar is register.Registrar
+    assert dlfo.registration.RegistrationParams is register.RegistrationParams is params.RegistrationParams
+    assert dlfo.registration.sample_correspondences.__name__ == "sample_correspondences"
+    with pytest.raises(AttributeError, match="no attribute"):
+        dlfo.registration.NoSuchThing  # noqa: B018
 
 
 def test_the_simulator_names_still_resolve_on_first_use():
