@@ -55,6 +55,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from dlfo.apps import REPO_ROOT
 from dlfo.runtime import acl
 from dlfo.wire import messages as m
 from dlfo.wire import topics
@@ -530,7 +531,7 @@ def run_bench(outage_s: float = 3.0, cut_s: float = 30.0, keep: bool = False) ->
 # -- the soak: the full simulation profile, driven for a long time -----------------------------
 
 #: The profile the soak runs (every service on one machine).
-SIM_PROFILE = Path(__file__).resolve().parents[1] / "deploy" / "profiles" / "sim.yaml"
+SIM_PROFILE = REPO_ROOT / "deploy" / "profiles" / "sim.yaml"
 _MB = 1024.0
 
 

@@ -57,7 +57,8 @@ from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import PAPER_SHAPE, Collector, make_plans
 from dlfo.config import DlfoConfig, dump_config, validate_tree
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
-from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, ServiceSpec
+from dlfo.apps import REPO_ROOT
+from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, load_profile
 from dlfo.runtime.netutil import free_port, wait_endpoint
 from dlfo.runtime.service import install_stop_handlers, setup_logging
 from dlfo.config.sections import DemoSection
@@ -111,14 +112,23 @@ def _run_dir(cfg: DlfoConfig) -> Path:
     return path
 
 
+#: The demo's services (``deploy/profiles/demo.yaml``).
+DEMO_PROFILE = REPO_ROOT / "deploy" / "profiles" / "demo.yaml"
+
+
 def _profile(run_dir: Path, endpoint: str, robot: str = "sim") -> Profile:
-    specs = [ServiceSpec(name="recorder", service="recorder", set=[f"recorder.output={run_dir / 'run.mcap'}"])]
-    specs += [ServiceSpec(name=n, service=n) for n in SERVICES[1:] if robot == "sim" or n != "sim_robot"]
+    """The demo profile with this run's router endpoint and recording; with ``robot="ros2"``
+    the ROS 2 bridge and the stand-in Jackal replace the simulated robot."""
+    profile = load_profile(DEMO_PROFILE)
+    specs = [s for s in profile.services if robot == "sim" or s.service != "sim_robot"]
+    for spec in specs:
+        if spec.service == "recorder":
+            spec.set.append(f"recorder.output={run_dir / 'run.mcap'}")
     if robot == "ros2":  # the stand-in reads the run's effective config, written before the launch
         from dlfo_services.ros2_bridge.standin import demo_services
 
         specs += demo_services(str(run_dir / "config.yaml"))
-    return Profile(router=RouterSpec(listen=[endpoint]), services=specs)
+    return profile.model_copy(update={"router": RouterSpec(listen=[endpoint]), "services": specs})
 
 
 def _wait_router(endpoint: str, timeout_s: float) -> None:
