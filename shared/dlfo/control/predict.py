@@ -4,8 +4,11 @@ The nominal constant model, the simulator's true model and a learned model wrapp
 :class:`~dlfo.model.adapter.HamiltonianAdapter` share one interface, ``terms(p, R, zeta)``
 (M, D, g, dV/dp, dV/dR), and none of them has a prediction method of its own that the
 others share (the learned network has ``rollout`` in torch; the numpy models have none).
-:func:`predict` integrates the port-Hamiltonian equations those terms define, the ones the
-plant (:mod:`dlfo.control.plant`), the learned model (:mod:`dlfo.model.hamiltonian`) and the
+The optional hooks of that interface (``constant_terms``, ``batch_terms``,
+``predict_batch``: see :class:`~dlfo.physics.terms.HamiltonianModelLike`) are looked up
+with ``getattr``; this module imports no model. :func:`predict` integrates the
+port-Hamiltonian equations those terms define, the ones the plant
+(:mod:`dlfo.control.plant`), the learned model (:mod:`dlfo.model.hamiltonian`) and the
 IDA-PBC law (:mod:`dlfo.control.ida_pbc`) use:
 
     p_dot   = R v                       R_dot = R hat(w)          (rows: r_i x w)
@@ -20,28 +23,28 @@ of each interval.
 
 Which terms are used:
 
-- constant terms (:class:`~dlfo.control.models.ConstantModel`, the simulator's
-  :class:`~dlfo.sim.truth.TrueDiffDriveModel`, a learned model with constant M, D, g and no
-  learned potential, or any model with ``constant_terms = True``): evaluated once, the
+- constant terms (:class:`~dlfo.control.models.ConstantModel`, or any model with
+  ``constant_terms`` true: the simulator's :class:`~dlfo.sim.truth.TrueDiffDriveModel`, a
+  learned model with constant M, D, g and no learned potential): evaluated once, the
   potential's wrench re-evaluated from R at every stage (exact);
-- a learned model whose terms depend on the state: its own torch rollout
-  (:func:`dlfo.model.rollout`, same RK4 and substeps), which carries the dM/dq terms the
-  ``terms`` interface does not expose (exact for that model);
+- a model with state-dependent terms and a ``predict_batch`` hook (a learned model: its
+  own torch rollout, :func:`dlfo.model.rollout`, same RK4 and substeps), which carries the
+  dM/dq terms the ``terms`` interface does not expose (exact for that model);
 - any other model: ``terms`` at every stage of every sample (exact when M is constant;
   with a state-dependent M the -1/2 zeta^T dM/dq zeta force is missing). Slow: a Python
   call per stage.
 
 :func:`predict_planar` is the same for a diff drive that rolls without slipping on a flat
 floor: the motion reduced to (v_x, w_z) by the contact constraint, for which the
-simulator's true model (no lateral damping) is exact; a learned model with state-dependent
-terms is evaluated there by batched torch calls. This is what the hot-swap guard
+simulator's true model (no lateral damping) is exact; a model with state-dependent terms
+is evaluated there by its ``batch_terms`` hook where it has one (a learned model: batched
+torch calls), else by ``terms`` per sample. This is what the hot-swap guard
 (:mod:`dlfo.control.guard`) uses by default. About 1 ms for 25 rollouts of 10 intervals
 with constant terms.
 """
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,28 +84,12 @@ class Prediction:
 
 
 def constant_terms(model: HamiltonianModelLike) -> bool:
-    """True when the model's terms do not depend on the state (evaluated once per call)."""
+    """True when the model's terms do not depend on the state (evaluated once per call):
+    its optional ``constant_terms`` flag, else True for a :class:`ConstantModel`."""
     flag = getattr(model, "constant_terms", None)
     if isinstance(flag, bool):
         return flag
-    if isinstance(model, ConstantModel):
-        return True
-    truth = sys.modules.get("dlfo.sim.truth")
-    if truth is not None and isinstance(model, truth.TrueDiffDriveModel):
-        return True
-    net = _learned_network(model)
-    if net is not None:
-        return bool(net.constant_mass and net.constant_damping and net.constant_gain
-                    and net.potential_net is None)
-    return False
-
-
-def _learned_network(model: HamiltonianModelLike):  # type: ignore[no-untyped-def]
-    """The PortHamiltonianSE3 inside a HamiltonianAdapter, else None (torch not imported)."""
-    adapter = sys.modules.get("dlfo.model.adapter")
-    if adapter is not None and isinstance(model, adapter.HamiltonianAdapter):
-        return model.model
-    return None
+    return isinstance(model, ConstantModel)
 
 
 def _check(p0: np.ndarray, R0: np.ndarray, zeta0: np.ndarray, u: np.ndarray,
@@ -137,11 +124,14 @@ def predict(model: HamiltonianModelLike, p0: np.ndarray, R0: np.ndarray, zeta0: 
     if substeps < 1:
         raise ControlInputError("substeps must be >= 1")
     p0, R0, zeta0, u, h = _check(p0, R0, zeta0, u, dt)
-    net = _learned_network(model)
-    if net is not None and not constant_terms(model):
-        return _predict_torch(net, p0, R0, zeta0, u, h, substeps)
+    constant = constant_terms(model)
+    own = None if constant else getattr(model, "predict_batch", None)
+    if own is not None:
+        P, Rs, Z = own(p0, R0, zeta0, u, h, substeps)
+        return Prediction(np.asarray(P, dtype=np.float64), np.asarray(Rs, dtype=np.float64),
+                          np.asarray(Z, dtype=np.float64))
     B, K, _ = u.shape
-    if constant_terms(model):
+    if constant:
         t = model.terms(p0[0] if B else np.zeros(3), R0[0] if B else np.eye(3),
                         zeta0[0] if B else np.zeros(6))
         field = _ConstantField(t)
@@ -297,7 +287,7 @@ class _PlanarTerms:
     def __init__(self, model: HamiltonianModelLike) -> None:
         self.model = model
         self.constant = constant_terms(model)
-        self.net = None if self.constant else _learned_network(model)
+        self.batch = None if self.constant else getattr(model, "batch_terms", None)
         self._fixed: tuple[np.ndarray, ...] | None = None
 
     def __call__(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -307,8 +297,8 @@ class _PlanarTerms:
                 self._fixed = tuple(np.asarray(a, dtype=np.float64)
                                     for a in (t.M, t.D, t.g, t.dV_dp, t.dV_dR))
             return self._fixed
-        if self.net is not None:
-            return _torch_terms(self.net, p, R, zeta)
+        if self.batch is not None:
+            return tuple(np.asarray(a, dtype=np.float64) for a in self.batch(p, R, zeta))
         ts = [self.model.terms(p[b], R[b], zeta[b]) for b in range(p.shape[0])]
         return tuple(np.stack([np.asarray(getattr(t, n), dtype=np.float64) for t in ts])
                      for n in ("M", "D", "g", "dV_dp", "dV_dR"))
@@ -419,56 +409,3 @@ class _ConstantPlanarField:
         out[3:] = self.Ms_inv @ F
         return out
 
-
-def _torch_terms(net, p: np.ndarray, R: np.ndarray,  # type: ignore[no-untyped-def]
-                 zeta: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Batched (M, D, g, dV/dp, dV/dR) of a learned model with state-dependent terms, as the
-    model's own rollouts evaluate them (damping bound by power iteration)."""
-    import torch
-
-    B = p.shape[0]
-    dtype = next(net.parameters()).dtype
-    x = torch.tensor(np.concatenate((p, R.reshape(B, 9), zeta), axis=1), dtype=dtype,
-                     device=net.Lbar_M.device)
-    q, z = x[:, :12], x[:, 12:]
-    with torch.no_grad():
-        L = net.mass_factor(q) if not net.constant_mass else net.mass_factor().expand(B, 6, 6)
-        M = L @ L.transpose(-1, -2)
-        P = (M @ z.unsqueeze(-1)).squeeze(-1)
-        raw = (net.raw_damping(q, P) if not net.constant_damping
-               else net.raw_damping().expand(B, 6, 6))
-        D = net.bound_damping(raw, L)
-        g = net.gain(q) if not net.constant_gain else net.gain().expand(B, 6, net.n_inputs)
-        dVdp, dVdR = net.potential_gradient(q, create_graph=False)
-    out = lambda t: t.detach().double().cpu().numpy()  # noqa: E731
-    return out(M), out(D), out(g), out(dVdp), out(dVdR)
-
-
-def _predict_torch(net, p0: np.ndarray, R0: np.ndarray,  # type: ignore[no-untyped-def]
-                   zeta0: np.ndarray, u: np.ndarray, h: np.ndarray, substeps: int) -> Prediction:
-    """A learned model's own rollout (float64 copy of its inputs, its own dtype inside)."""
-    import torch
-
-    from dlfo.model.integrate import IntegratorParams, rollout
-
-    B, K, _ = u.shape
-    dtype = next(net.parameters()).dtype
-    device = net.Lbar_M.device
-    params = IntegratorParams(substeps=substeps, reproject="svd")
-    x = torch.tensor(np.concatenate((p0, R0.reshape(B, 9), zeta0), axis=1), dtype=dtype,
-                     device=device)
-    states = [x]
-    with torch.no_grad():
-        # one interval at a time: the hold intervals may differ between samples and steps
-        for k in range(K):
-            uk = torch.tensor(u[:, k:k + 1], dtype=dtype, device=device)
-            hk = np.unique(h[:, k])
-            if hk.size == 1:
-                x = rollout(net, x, uk, float(hk[0]), params)[:, -1]
-            else:
-                x = torch.cat([rollout(net, x[b:b + 1], uk[b:b + 1], float(h[b, k]), params)[:, -1]
-                               for b in range(B)])
-            states.append(x)
-    X = torch.stack(states, 1).double().cpu().numpy()                       # (B, K + 1, 18)
-    return Prediction(X[..., :3].copy(), X[..., 3:12].reshape(B, K + 1, 3, 3).copy(),
-                      X[..., 12:].copy())

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dlfo.physics.terms import ModelTerms
 from dlfo.model.hamiltonian import PortHamiltonianSE3
+from dlfo.model.integrate import IntegratorParams, rollout
+from dlfo.physics.terms import ModelTerms
 
 
 class HamiltonianAdapter:
@@ -18,6 +19,10 @@ class HamiltonianAdapter:
     dependent terms are evaluated per call under ``torch.no_grad`` (dV by one autograd call;
     the damping bound with the exact spectral radius).
     Call :meth:`refresh` after the model's weights change.
+
+    It also offers the optional hooks of the contract: ``constant_terms``, ``batch_terms``
+    (B states in one torch call) and ``predict_batch`` (the model's own rollout, which
+    carries the dM/dq force that ``terms`` does not expose).
 
     Args:
         model: the model (its weights are snapshotted by :meth:`refresh`).
@@ -47,6 +52,13 @@ class HamiltonianAdapter:
         self._fast = all(a is not None for a in (self._M, self._D, self._g)) and \
             self._static_potential
 
+    @property
+    def constant_terms(self) -> bool:
+        """True when M, D and g are constant and there is no learned potential."""
+        m = self.model
+        return bool(m.constant_mass and m.constant_damping and m.constant_gain
+                    and m.potential_net is None)
+
     def terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> ModelTerms:
         """Terms at state (p (3,), R (3, 3), zeta (6,)), all float64 numpy."""
         p, R, zeta = np.asarray(p, float), np.asarray(R, float), np.asarray(zeta, float)
@@ -74,3 +86,57 @@ class HamiltonianAdapter:
             dVdp, dVdR = m.potential_gradient(q, create_graph=False)
         out = lambda t: t.detach().double().cpu().numpy()  # noqa: E731
         return ModelTerms(M=out(M), D=out(D), g=out(g), dV_dp=out(dVdp), dV_dR=out(dVdR))
+
+    def batch_terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray
+                    ) -> tuple[np.ndarray, ...]:
+        """Batched terms at p (B, 3) [m], R (B, 3, 3) body to world, zeta (B, 6) body twist:
+        float64 M (B, 6, 6), D (B, 6, 6), g (B, 6, m), dV/dp (B, 3), dV/dR (B, 3, 3), as the
+        model's own rollouts evaluate them (damping bound by power iteration)."""
+        net = self.model
+        B = p.shape[0]
+        dtype = next(net.parameters()).dtype
+        x = torch.tensor(np.concatenate((p, R.reshape(B, 9), zeta), axis=1), dtype=dtype,
+                         device=net.Lbar_M.device)
+        q, z = x[:, :12], x[:, 12:]
+        with torch.no_grad():
+            L = net.mass_factor(q) if not net.constant_mass else net.mass_factor().expand(B, 6, 6)
+            M = L @ L.transpose(-1, -2)
+            P = (M @ z.unsqueeze(-1)).squeeze(-1)
+            raw = (net.raw_damping(q, P) if not net.constant_damping
+                   else net.raw_damping().expand(B, 6, 6))
+            D = net.bound_damping(raw, L)
+            g = net.gain(q) if not net.constant_gain else net.gain().expand(B, 6, net.n_inputs)
+            dVdp, dVdR = net.potential_gradient(q, create_graph=False)
+        out = lambda t: t.detach().double().cpu().numpy()  # noqa: E731
+        return out(M), out(D), out(g), out(dVdp), out(dVdR)
+
+    def predict_batch(self, p0: np.ndarray, R0: np.ndarray, zeta0: np.ndarray, u: np.ndarray,
+                      h: np.ndarray, substeps: int) -> tuple[np.ndarray, ...]:
+        """The model's own rollout (:func:`dlfo.model.integrate.rollout`, RK4 with
+        ``substeps`` steps per interval, SVD re-projection) of B rollouts of K hold
+        intervals: from p0 (B, 3) [m], R0 (B, 3, 3) body to world, zeta0 (B, 6) body twist,
+        inputs u (B, K, m) held over h (B, K) [s]. Computes in the model's dtype from a copy
+        of the float64 inputs; returns float64 P (B, K + 1, 3), R (B, K + 1, 3, 3),
+        zeta (B, K + 1, 6), the initial states at index 0."""
+        net = self.model
+        B, K, _ = u.shape
+        dtype = next(net.parameters()).dtype
+        device = net.Lbar_M.device
+        params = IntegratorParams(substeps=substeps, reproject="svd")
+        x = torch.tensor(np.concatenate((p0, R0.reshape(B, 9), zeta0), axis=1), dtype=dtype,
+                         device=device)
+        states = [x]
+        with torch.no_grad():
+            # one interval at a time: the hold intervals may differ between samples and steps
+            for k in range(K):
+                uk = torch.tensor(u[:, k:k + 1], dtype=dtype, device=device)
+                hk = np.unique(h[:, k])
+                if hk.size == 1:
+                    x = rollout(net, x, uk, float(hk[0]), params)[:, -1]
+                else:
+                    x = torch.cat([rollout(net, x[b:b + 1], uk[b:b + 1], float(h[b, k]),
+                                           params)[:, -1] for b in range(B)])
+                states.append(x)
+        X = torch.stack(states, 1).double().cpu().numpy()                   # (B, K + 1, 18)
+        return (X[..., :3].copy(), X[..., 3:12].reshape(B, K + 1, 3, 3).copy(),
+                X[..., 12:].copy())

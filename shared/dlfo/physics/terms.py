@@ -44,7 +44,28 @@ class ModelTerms:
 
 @runtime_checkable
 class HamiltonianModelLike(Protocol):
-    """Anything that can report its port-Hamiltonian terms at a state."""
+    """Anything that can report its port-Hamiltonian terms at a state.
+
+    Only ``version`` and ``terms`` are required. A model may also offer these optional
+    hooks, which consumers look up with ``getattr`` (absent: they fall back to ``terms``);
+    each must give the same answer as ``terms`` would, only faster:
+
+    - ``constant_terms: bool``: True when ``terms`` does not depend on the state (M, D, g,
+      dV/dp, dV/dR the same everywhere), so that it may be evaluated once per call.
+    - ``batch_terms(p, R, zeta) -> (M, D, g, dV_dp, dV_dR)``: the terms at B states at
+      once, p (B, 3) world position [m], R (B, 3, 3) body to world, zeta (B, 6) body twist
+      (v [m/s], omega [rad/s]); returns float64 numpy arrays M (B, 6, 6), D (B, 6, 6),
+      g (B, 6, m), dV_dp (B, 3) [N], dV_dR (B, 3, 3) [J], with the units and frames of
+      :class:`ModelTerms`. See :class:`BatchTermsModel`.
+    - ``predict_batch(p0, R0, zeta0, u, h, substeps) -> (P, R, zeta)``: the model's own
+      open-loop prediction of B rollouts of K zero-order-hold intervals, from p0 (B, 3),
+      R0 (B, 3, 3), zeta0 (B, 6) under inputs u (B, K, m) held over intervals of h (B, K)
+      seconds, with ``substeps`` integrator steps per interval; returns float64 numpy
+      arrays P (B, K + 1, 3) [m], R (B, K + 1, 3, 3) (body to world, on SO(3)) and
+      zeta (B, K + 1, 6) body twist, the initial states at index 0. Used where the model's
+      dynamics carry more than ``terms`` exposes (a state-dependent M and its dM/dq
+      force). See :class:`BatchPredictModel`.
+    """
 
     #: A short human-readable version string ("nominal", "v12", ...).
     version: str
@@ -57,4 +78,25 @@ class HamiltonianModelLike(Protocol):
             R: (3, 3) rotation, body to world.
             zeta: (6,) body twist (v [m/s], omega [rad/s]).
         """
+        ...
+
+
+class BatchTermsModel(Protocol):
+    """A model with the optional ``batch_terms`` hook (see :class:`HamiltonianModelLike`)."""
+
+    def batch_terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(M (B, 6, 6), D (B, 6, 6), g (B, 6, m), dV_dp (B, 3), dV_dR (B, 3, 3)) float64 at
+        p (B, 3) [m], R (B, 3, 3) body to world, zeta (B, 6) body twist."""
+        ...
+
+
+class BatchPredictModel(Protocol):
+    """A model with the optional ``predict_batch`` hook (see :class:`HamiltonianModelLike`)."""
+
+    def predict_batch(self, p0: np.ndarray, R0: np.ndarray, zeta0: np.ndarray, u: np.ndarray,
+                      h: np.ndarray, substeps: int
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P (B, K + 1, 3), R (B, K + 1, 3, 3), zeta (B, K + 1, 6)) float64 from p0 (B, 3),
+        R0 (B, 3, 3), zeta0 (B, 6), inputs u (B, K, m) held over h (B, K) seconds."""
         ...

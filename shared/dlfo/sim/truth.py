@@ -43,6 +43,9 @@ class TrueDiffDriveModel:
         params: the simulated robot's parameters (the same object given to ``SimRobot``).
     """
 
+    #: The terms do not depend on the state (see :class:`~dlfo.physics.terms.HamiltonianModelLike`).
+    constant_terms = True
+
     def __init__(self, params: SimParams) -> None:
         self.version = f"sim-true-{params.input.mode}"
         w = params.robot.wheels
