@@ -39,7 +39,7 @@ def _procs(bus_sets):
 
 
 def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
-    """The untrained learned model (``dlfo.learning.train.build_model`` of the default config: equal
+    """The untrained learned model (``dlfo.config.factories.build_model`` of the default config: equal
     to the nominal), published as the learner does; ``negate_gain`` flips the input gain
     g -> -g through its residual parameters: finite weights, the same damping, stable
     rollouts and finite terms, so only the guard can stop it."""
@@ -47,7 +47,7 @@ def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
 
     from dlfo.config import load_config
     from dlfo.model import check_stability, fingerprint, save_weights
-    from dlfo.learning.train import build_model
+    from dlfo.config.factories import build_model
 
     model = build_model(load_config(None, []))
     if negate_gain:

@@ -85,6 +85,7 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
+from dlfo.config.factories import reference_from_config, sim_params
 from dlfo.control.guard import ModelGuard, TrackingMonitor, Verdict
 from dlfo.control.ida_pbc import IdaPbcController
 from dlfo.control.models import nominal_jackal_model
@@ -108,15 +109,6 @@ class ModelRejected(ValueError):
 class LoadedModel:
     model: HamiltonianModelLike
     version: int  # -1 for models not pushed by the learner
-
-
-def reference_from_config(rc) -> Reference:  # type: ignore[no-untyped-def]
-    if rc.kind == "circle":
-        return CircleReference(radius_m=rc.radius_m, period_s=rc.period_s, center=rc.center)
-    if rc.kind == "lemniscate":
-        return LemniscateReference(a_m=rc.a_m, period_s=rc.period_s, center=rc.center)
-    x, y, yaw = rc.goal
-    return PoseGoal(x=x, y=y, yaw=yaw)
 
 
 def reference_from_message(msg: m.ReferenceTrajectory) -> Reference:
@@ -262,7 +254,6 @@ class ControllerService:
         if choice in ("nominal", "latest"):
             return nominal_jackal_model()
         if choice == "oracle":
-            from dlfo_services.sim_robot.main import sim_params
             from dlfo.sim.truth import TrueDiffDriveModel
 
             model = TrueDiffDriveModel(sim_params(self.cfg))

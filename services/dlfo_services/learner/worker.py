@@ -89,7 +89,8 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
     from dlfo.config import validate_tree
     from dlfo.learning.dataset import TrajectorySet
     from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
-    from dlfo.learning.train import build_model, fit, heldout_score, plot_training
+    from dlfo.config.factories import build_model
+    from dlfo.learning.train import fit, heldout_score, plot_training
 
     cfg = validate_tree(req["config"])
     lc = cfg.learner

@@ -31,24 +31,12 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
-from dlfo.geometry import make_transform, rpy_to_matrix
+from dlfo.config.factories import configured_extrinsic, filter_params
 from dlfo.registration.errors import RegistrationError
-from dlfo.registration.filtering import FilterParams, preprocess_scan
+from dlfo.registration.filtering import preprocess_scan
 from dlfo.runtime.service import run_service
 
 log = logging.getLogger("dlfo.lidar_ingest")
-
-
-def filter_params(cfg: DlfoConfig) -> FilterParams:
-    ic = cfg.lidar_ingest
-    box = ic.self_box
-    return FilterParams(min_range_m=ic.min_range_m, max_range_m=ic.max_range_m, body_box_min=box[:3],
-                        body_box_max=box[3:], voxel_size_m=ic.voxel_m or None, min_points=ic.min_points)
-
-
-def configured_extrinsic(cfg: DlfoConfig) -> np.ndarray:
-    ic = cfg.lidar_ingest
-    return make_transform(rpy_to_matrix(*ic.extrinsic_rpy), np.asarray(ic.extrinsic_xyz))
 
 
 class Ingest:

@@ -44,7 +44,7 @@ class Ros2Bridge:
     dlfo's wheel commands to the robot as twists (see :mod:`dlfo_services.ros2_bridge.main`)."""
 
     def __init__(self, bus: Bus, cfg: DlfoConfig, ros: SimpleNamespace) -> None:
-        from dlfo_services.lidar_ingest.main import configured_extrinsic
+        from dlfo.config.factories import configured_extrinsic
 
         self.bus, self.cfg, self.rc, self.ros = bus, cfg, cfg.ros2_bridge, ros
         rc = self.rc

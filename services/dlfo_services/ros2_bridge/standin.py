@@ -78,7 +78,7 @@ class StandinJackal:
 
     def __init__(self, cfg: DlfoConfig, ros: Any, *, twist_log: str | None = None, cmd_timeout_s: float = 0.5,
                  layout: str = "velodyne") -> None:
-        from dlfo_services.sim_robot.main import sim_params
+        from dlfo.config.factories import sim_params
         from dlfo.sim import SimRobot
 
         self.cfg, self.ros, self.rc = cfg, ros, cfg.ros2_bridge

@@ -28,20 +28,11 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
+from dlfo.config.factories import sim_params
 from dlfo.runtime.service import SteadyWallClock, run_periodic, run_service
-from dlfo.sim import SimError, SimParams, SimRobot, nominal_sim_params
-from dlfo.sim.params import WorldParams
+from dlfo.sim import SimError, SimRobot
 
 log = logging.getLogger("dlfo.sim_robot")
-
-
-def sim_params(cfg: DlfoConfig) -> SimParams:
-    """The simulator's parameters from the ``sim`` section."""
-    sc = cfg.sim
-    world = WorldParams(name=sc.world, seed=sc.world_seed)
-    if sc.nominal:
-        return nominal_sim_params(input=sc.input, physics=sc.physics, lidar=sc.lidar, world=world)
-    return SimParams(robot=sc.robot, input=sc.input, physics=sc.physics, lidar=sc.lidar, world=world)
 
 
 class SimService:

@@ -127,7 +127,7 @@ def wait_until_ready(bus: Bus, timeout_s: float) -> None:
 
 def make_plans(cfg: DlfoConfig) -> list:
     """Collision-free trajectory plans for the configured world and robot."""
-    from dlfo_services.sim_robot.main import sim_params
+    from dlfo.config.factories import sim_params
     from dlfo.sim.excitation import ExcitationParams
     from dlfo.sim.rollout import collision_free_plans
     from dlfo.sim.world import make_world

@@ -599,9 +599,8 @@ def identifiable(cfg: DlfoConfig, model_path: Path) -> dict[str, Any]:
     simulated true robot, with relative errors to the truth (see ``dlfo.model.identify``)."""
     from dlfo.model import load_weights
     from dlfo.model.identify import compare, model_quantities, planar_quantities
-    from dlfo_services.sim_robot.main import sim_params
+    from dlfo.config.factories import build_model, sim_params
     from dlfo.sim.truth import TrueDiffDriveModel
-    from dlfo.learning.train import build_model
 
     models: dict[str, dict[str, float]] = {}
     if model_path.exists():
@@ -631,7 +630,7 @@ def _velocity_nominal(cfg: DlfoConfig, run_dir: Path) -> Path:
     """The nominal model in the Delta-omega input (the learner's start), as a file the
     controller loads: its built-in nominal model takes wheel torques."""
     from dlfo.model import save_weights
-    from dlfo.learning.train import build_model
+    from dlfo.config.factories import build_model
 
     path = run_dir / "nominal.safetensors"
     path.write_bytes(save_weights(build_model(cfg)))

@@ -25,34 +25,11 @@ from typing import Any
 import numpy as np
 
 from dlfo.config import DlfoConfig, dump_config
+from dlfo.config.factories import build_model, configured_extrinsic, filter_params, train_params
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories
 from dlfo.runtime.service import setup_logging
 
 log = logging.getLogger("dlfo.learning.train")
-
-
-def build_model(cfg: DlfoConfig):  # type: ignore[no-untyped-def]
-    """The untrained model (equal to the nominal) the learner starts from."""
-    import torch
-
-    from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal
-
-    lc = cfg.learner
-    input_mode = "torque" if cfg.sim.input.mode == "torque" else "delta_omega"
-    nominal = make_nominal(robot=lc.nominal_robot, input_mode=input_mode, damping=lc.nominal_damping)
-    dtype = torch.float64 if lc.dtype == "float64" else torch.float32
-    return PortHamiltonianSE3(nominal, ModelOptions(**lc.model_options), dtype=dtype)
-
-
-def train_params(cfg: DlfoConfig, iterations: int | None = None):  # type: ignore[no-untyped-def]
-    from dlfo.model import TrainParams
-
-    lc = cfg.learner
-    return TrainParams(
-        scheme=lc.scheme, window=lc.window, stride=lc.stride, initial_state=lc.initial_state,
-        supervision=lc.supervision, penalty=lc.penalty, penalty_scale=lc.penalty_scale_m, residual=lc.residual,
-        g_l1=lc.g_l1, iterations=iterations or lc.iterations, lr=lc.lr, device=lc.device, dtype=lc.dtype,
-    )
 
 
 @dataclass
@@ -234,7 +211,6 @@ def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoCo
     registration settings, and the config with ``collect.dt_s`` set to the LiDAR's period."""
     from dlfo.learning.dataset import BagError, bag_dt, read_ros2_mcap, register_offline, split_continuous
     from dlfo.wire.ros2 import topic_name
-    from dlfo_services.lidar_ingest.main import configured_extrinsic, filter_params
 
     lc, rb = cfg.learner, cfg.ros2_bridge
     try:

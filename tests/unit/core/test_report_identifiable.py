@@ -17,10 +17,9 @@ from dlfo.model.identify import QUANTITIES, compare, model_quantities, planar_qu
 from dlfo.model.nominal import NO_SLIP_DAMPING_NS_M, SIM_WHEEL_DAMPING_NMS
 from dlfo.apps.report import write_report
 from dlfo.physics.params import JACKAL_INERTIA_KGM2, JACKAL_MASS_KG, JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
-from dlfo_services.sim_robot.main import sim_params
+from dlfo.config.factories import build_model, sim_params
 from dlfo.sim.params import mass_properties
 from dlfo.sim.truth import TrueDiffDriveModel
-from dlfo.learning.train import build_model
 
 
 @pytest.fixture(autouse=True)

@@ -1,0 +1,92 @@
+"""The numerical cores' parameter objects and models, built from the configuration tree.
+
+The one place that turns sections of :class:`~dlfo.config.DlfoConfig` into what the cores
+take (the cores never see the tree). Services, training and the apps import it;
+``import dlfo.config`` does not, and the cores are imported only when a factory is called,
+so importing this module loads neither MuJoCo, torch, Open3D nor SciPy.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dlfo.config import DlfoConfig
+
+if TYPE_CHECKING:
+    from dlfo.config.sections import ReferenceSection
+    from dlfo.control.references import Reference
+    from dlfo.model import PortHamiltonianSE3, TrainParams
+    from dlfo.registration.filtering import FilterParams
+    from dlfo.sim.params import SimParams
+
+
+def sim_params(cfg: DlfoConfig) -> SimParams:
+    """The simulator's parameters from the ``sim`` section (the true robot, or the nominal
+    one with ``sim.nominal``)."""
+    from dlfo.sim.params import SimParams, WorldParams, nominal_sim_params
+
+    sc = cfg.sim
+    world = WorldParams(name=sc.world, seed=sc.world_seed)
+    if sc.nominal:
+        return nominal_sim_params(input=sc.input, physics=sc.physics, lidar=sc.lidar, world=world)
+    return SimParams(robot=sc.robot, input=sc.input, physics=sc.physics, lidar=sc.lidar, world=world)
+
+
+def filter_params(cfg: DlfoConfig) -> FilterParams:
+    """Scan filtering (range crop, self-body box, voxel size) from ``lidar_ingest``."""
+    from dlfo.registration.filtering import FilterParams
+
+    ic = cfg.lidar_ingest
+    box = ic.self_box
+    return FilterParams(min_range_m=ic.min_range_m, max_range_m=ic.max_range_m, body_box_min=box[:3],
+                        body_box_max=box[3:], voxel_size_m=ic.voxel_m or None, min_points=ic.min_points)
+
+
+def configured_extrinsic(cfg: DlfoConfig) -> np.ndarray:
+    """T_body_sensor, (4, 4) homogeneous [m], from ``lidar_ingest.extrinsic_xyz`` [m] and
+    ``extrinsic_rpy`` [rad]: maps sensor-frame points into the body frame."""
+    from dlfo.geometry import make_transform, rpy_to_matrix
+
+    ic = cfg.lidar_ingest
+    return make_transform(rpy_to_matrix(*ic.extrinsic_rpy), np.asarray(ic.extrinsic_xyz))
+
+
+def reference_from_config(rc: ReferenceSection) -> Reference:
+    """The controller's configured reference (``controller.reference``): a circle, a
+    lemniscate or a pose goal (x, y [m], yaw [rad], world frame)."""
+    from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal
+
+    if rc.kind == "circle":
+        return CircleReference(radius_m=rc.radius_m, period_s=rc.period_s, center=rc.center)
+    if rc.kind == "lemniscate":
+        return LemniscateReference(a_m=rc.a_m, period_s=rc.period_s, center=rc.center)
+    x, y, yaw = rc.goal
+    return PoseGoal(x=x, y=y, yaw=yaw)
+
+
+def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
+    """The untrained model (equal to the nominal) the learner starts from."""
+    import torch
+
+    from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal
+
+    lc = cfg.learner
+    input_mode = "torque" if cfg.sim.input.mode == "torque" else "delta_omega"
+    nominal = make_nominal(robot=lc.nominal_robot, input_mode=input_mode, damping=lc.nominal_damping)
+    dtype = torch.float64 if lc.dtype == "float64" else torch.float32
+    return PortHamiltonianSE3(nominal, ModelOptions(**lc.model_options), dtype=dtype)
+
+
+def train_params(cfg: DlfoConfig, iterations: int | None = None) -> TrainParams:
+    """The training parameters from ``learner`` (``iterations`` overrides
+    ``learner.iterations``)."""
+    from dlfo.model import TrainParams
+
+    lc = cfg.learner
+    return TrainParams(
+        scheme=lc.scheme, window=lc.window, stride=lc.stride, initial_state=lc.initial_state,
+        supervision=lc.supervision, penalty=lc.penalty, penalty_scale=lc.penalty_scale_m, residual=lc.residual,
+        g_l1=lc.g_l1, iterations=iterations or lc.iterations, lr=lc.lr, device=lc.device, dtype=lc.dtype,
+    )
