@@ -5,7 +5,6 @@ Modules:
     models: constant-term port-Hamiltonian models (nominal and parametrised Jackal, torque mode).
     references: pose goals and time-parameterised planar trajectories with body-twist feedforward.
     potentials: the shaped potentials V_d (parking and tracking) with analytic gradients.
-    autodiff: torch autograd versions of the potentials, for gradient checks (imports torch).
     ida_pbc: the energy-shaping + damping-injection control law.
     plant: a batched RK4 port-Hamiltonian plant and a zero-order-hold closed-loop simulator.
     bench: control-step timing.

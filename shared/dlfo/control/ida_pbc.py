@@ -169,8 +169,6 @@ class IdaPbcParams(BaseModel):
     printed_gradient: bool | None = None
     #: Desired-momentum rate term (None: "full" for "corrected", "printed" for "paper").
     momentum_rate: Literal["full", "naive", "printed"] | None = None
-    #: Gradients of V_d: closed form, or torch autograd of V_d (slower; for checks).
-    gradient: Literal["analytic", "autograd"] = "analytic"
     #: Symmetric saturation of each input (wheel torque [N m] in torque mode).
     input_limit: float = Field(DEFAULT_INPUT_LIMIT, gt=0.0)
     #: Largest change of each input per second (None: no rate limit).
@@ -334,16 +332,8 @@ class IdaPbcController:
 
     def shaped_potential(self, kind: str, p_e: np.ndarray, R_e: np.ndarray,
                          R_star: np.ndarray, gains: ResolvedGains) -> PotentialValue:
-        """V_d and its gradients (analytic, or torch autograd if params.gradient says so).
-
-        Autograd differentiates the potential itself, so ``printed_gradient`` has no effect
-        there.
-        """
-        if self.params.gradient == "autograd":
-            from dlfo.control.autodiff import potential_autograd
-
-            return potential_autograd(kind, p_e, R_e, R_star, gains,
-                                      self.params.fade_radius_m if self._fade else None)
+        """V_d (scalar [J]) and its analytic gradients at the pose error p_e (3,) world [m],
+        R_e = R*^T R (3, 3), for the reference rotation R_star (3, 3)."""
         if kind == "parking":
             return parking_potential(
                 p_e, R_e, R_star, gains.k_p, gains.k_R1, gains.k_R2,

@@ -12,6 +12,7 @@ from dlfo.control.models import ConstantModel, heavy_jackal_model, nominal_jacka
 from dlfo.control.plant import PortHamiltonianPlant, planar_state
 from dlfo.control.references import CircleReference, PoseGoal
 from dlfo.control.so3 import exp, rot_z
+from tests.unit.control.autodiff_oracle import potential_autograd
 
 NOM = nominal_jackal_model()
 
@@ -52,6 +53,15 @@ def test_gauge_invariance(ref):
         assert np.allclose(a.u_unsat, b.u_unsat, rtol=1e-9, atol=1e-9)
 
 
+class _AutogradLaw(IdaPbcController):
+    """The law with V_d's gradients from torch autograd of V_d itself (the oracle; the
+    printed gradient then has no effect)."""
+
+    def shaped_potential(self, kind, p_e, R_e, R_star, gains):
+        return potential_autograd(kind, p_e, R_e, R_star, gains,
+                                  self.params.fade_radius_m if self._fade else None)
+
+
 @pytest.mark.parametrize("ref", [PoseGoal(0.5, -1.0, 2.0), CircleReference()])
 def test_autograd_gradient_gives_the_same_control(ref):
     rng = np.random.default_rng(21)
@@ -60,7 +70,7 @@ def test_autograd_gradient_gives_the_same_control(ref):
         R = rot_z(rng.uniform(-3, 3)) @ exp(0.02 * rng.normal(size=3))
         zeta = rng.normal(size=6) * 0.3
         a = IdaPbcController(NOM).compute(2.0, p, R, zeta, ref)
-        b = IdaPbcController(NOM, IdaPbcParams(gradient="autograd")).compute(2.0, p, R, zeta, ref)
+        b = _AutogradLaw(NOM).compute(2.0, p, R, zeta, ref)
         assert np.allclose(a.u_unsat, b.u_unsat, rtol=1e-9, atol=1e-9)
 
 

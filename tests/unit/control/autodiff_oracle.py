@@ -1,4 +1,5 @@
-"""Torch (float64) autograd versions of the shaped potentials, for checking the analytic ones.
+"""Torch (float64) autograd versions of the shaped potentials: the test oracle for the
+analytic gradients of :mod:`dlfo.control.potentials` (imports torch).
 
 The potentials are written once more in torch from their definitions (not from the
 analytic gradients): V_d(p_e, R_e exp(hat(eps))) is differentiated with respect to p_e and
@@ -79,7 +80,7 @@ def tracking_potential_torch(p_e, R_e, R_star: np.ndarray, k_p: float, k_psi: fl
 
 
 def potential_autograd(kind: str, p_e: np.ndarray, R_e: np.ndarray, R_star: np.ndarray,
-                       gains: "ResolvedGains", fade_radius_m: float | None) -> PotentialValue:
+                       gains: ResolvedGains, fade_radius_m: float | None) -> PotentialValue:
     """V_d, dV_d/dp_e (3,) and a dV_d/dR_e (3, 3) whose J_1^T image is the autograd torque.
 
     The returned dV_dRe is the Euclidean matrix G = 1/2 R_e hat(tau) (any G with
