@@ -23,7 +23,7 @@ from dlfo.control.errors import ControlInputError
 from dlfo.control.ida_pbc import IdaPbcController
 from dlfo.control.models import ConstantModel
 from dlfo.control.references import Reference
-from dlfo.control.so3 import cross, project_to_so3, rot_z
+from dlfo.geometry import cross, project_to_so3, rot_z
 
 #: Default plant integration step [s] (1 kHz).
 DEFAULT_PLANT_DT_S = 1e-3

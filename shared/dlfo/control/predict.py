@@ -51,7 +51,7 @@ import numpy as np
 
 from dlfo.control.errors import ControlInputError
 from dlfo.control.models import ConstantModel
-from dlfo.control.so3 import cross, project_to_so3
+from dlfo.geometry import cross, project_to_so3
 from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
 
 #: Default RK4 steps per hold interval (h = 25 ms at 20 Hz: h rho(M^-1 D) = 0.5 for the

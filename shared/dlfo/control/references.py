@@ -21,7 +21,7 @@ from typing import Literal, Protocol, runtime_checkable
 import numpy as np
 
 from dlfo.control.errors import ControlInputError
-from dlfo.control.so3 import rot_z
+from dlfo.geometry import rot_z
 
 #: Below this speed [m/s] a curve's heading and curvature are undefined.
 MIN_CURVE_SPEED_MPS = 1e-9

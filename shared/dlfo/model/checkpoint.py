@@ -18,11 +18,11 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 from torch import nn
 
+from dlfo.geometry.tensor import orthogonality_error, rot_z
 from dlfo.model.blackbox import BlackBoxODE
 from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT, ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.nominal import NominalParams
-from dlfo.model.so3 import orthogonality_error, rotation_z
 
 #: Version tag of the checkpoint header layout.
 FORMAT = "dlfo.model/1"
@@ -138,7 +138,7 @@ def probe_states(n: int, seed: int, dtype: torch.dtype) -> torch.Tensor:
     rnd = lambda *s: 2.0 * torch.rand(*s, generator=gen, dtype=dtype) - 1.0  # noqa: E731
     x = torch.zeros(n, 18, dtype=dtype)
     x[:, :2] = PROBE_EXTENT_M * rnd(n, 2)
-    x[:, 3:12] = rotation_z(math.pi * rnd(n)).reshape(n, 9)
+    x[:, 3:12] = rot_z(math.pi * rnd(n)).reshape(n, 9)
     x[:, 12] = PROBE_SPEED_M_S * rnd(n)
     x[:, 13] = PROBE_SLIP_M_S * rnd(n)
     x[:, 17] = PROBE_YAW_RATE_RAD_S * rnd(n)

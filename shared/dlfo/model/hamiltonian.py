@@ -11,8 +11,10 @@ Dynamics (paper Eqs. (3)-(5)), with momentum P = M(q) zeta and H = 1/2 P^T M^-1 
     Pw_dot  = Pw x omega + Pv x v + sum_i r_i x dV/dr_i - (D zeta)_w + (g u)_w
 
 Each term is nominal + residual (paper Eq. (7)): M = (L_bar + L~)(L_bar + L~)^T, D likewise
-with Lambda, V = V_bar + V~, g = g_bar + g~. The residuals' last layers are zero, so an
-untrained model equals the nominal model exactly.
+with Lambda, V = V_bar + V~, g = g_bar + g~. M, D and g are each a
+:class:`dlfo.model.terms.NominalResidual` (``mass_term``, ``damping_term``, ``gain_term``:
+nominal value plus residual coordinates theta, constant or an MLP of the state); the
+residuals' last layers are zero, so an untrained model equals the nominal model exactly.
 
 Cholesky diagonals are L_ii = L_bar_ii exp(s_i): strictly positive, and d log L_ii / d s_i = 1
 everywhere, so a diagonal can always grow back. A softplus diagonal softplus(s) has derivative
@@ -32,8 +34,9 @@ import torch
 from pydantic import BaseModel, ConfigDict, field_validator
 from torch import nn
 
+from dlfo.geometry.tensor import hat
 from dlfo.model.nominal import GRAVITY_M_S2, NominalParams
-from dlfo.model.so3 import hat
+from dlfo.model.terms import NominalResidual, mlp
 
 #: Number of entries of a 6x6 lower-triangular factor.
 N_TRIL = 21
@@ -112,20 +115,6 @@ class Terms:
     g: torch.Tensor | None
 
 
-def mlp(n_in: int, n_out: int, hidden: int, depth: int) -> nn.Sequential:
-    """tanh MLP whose last layer is zero (so its output is exactly 0 until trained)."""
-    layers: list[nn.Module] = []
-    width = n_in
-    for _ in range(depth):
-        layers += [nn.Linear(width, hidden), nn.Tanh()]
-        width = hidden
-    last = nn.Linear(width, n_out)
-    nn.init.zeros_(last.weight)
-    nn.init.zeros_(last.bias)
-    layers.append(last)
-    return nn.Sequential(*layers)
-
-
 def _structure_mask(block_diagonal: bool, mirror: bool) -> np.ndarray:
     """(6, 6) 0/1 mask of the lower-triangular entries allowed by the structure options."""
     mask = np.tril(np.ones((6, 6)))
@@ -164,9 +153,6 @@ class PortHamiltonianSE3(nn.Module):
                 raise ValueError(f"nominal {name} violates the requested block/mirror structure")
         if opt.gauge == "mass_vx":
             mask_m[0, 0] = 0.0
-        self.register_buffer("Lbar_M", torch.tensor(Lm, dtype=dtype))
-        self.register_buffer("Lbar_D", torch.tensor(Ld, dtype=dtype))
-        self.register_buffer("g_bar", torch.tensor(gbar, dtype=dtype))
         self.register_buffer("mask_M", torch.tensor(mask_m[_TRIL_ROWS, _TRIL_COLS], dtype=dtype))
         self.register_buffer("mask_D", torch.tensor(mask_d[_TRIL_ROWS, _TRIL_COLS], dtype=dtype))
         scatter = np.zeros((N_TRIL, 36))
@@ -174,34 +160,32 @@ class PortHamiltonianSE3(nn.Module):
         self.register_buffer("tril_scatter", torch.tensor(scatter, dtype=dtype))
         self.register_buffer("is_diag", torch.tensor(_TRIL_ROWS == _TRIL_COLS, dtype=dtype))
         self.register_buffer("row_of", torch.tensor(_TRIL_ROWS, dtype=torch.long))
-        self._build_residuals(dtype)
+        self._build_terms(Lm, Ld, gbar, dtype)
 
     # ------------------------------------------------------------------ construction
-    def _build_residuals(self, dtype: torch.dtype) -> None:
-        """Constant raw residuals always; in ``state`` mode an MLP adds a scaled variation."""
+    def _build_terms(self, Lm: np.ndarray, Ld: np.ndarray, gbar: np.ndarray,
+                     dtype: torch.dtype) -> None:
+        """M, D, g as nominal + residual: constant theta always (none for M under the
+        ``mass`` gauge); in ``state`` mode an MLP adds a scaled variation (of q for M and g,
+        of (q, momentum) for D)."""
         opt = self.options
-        h, d = opt.hidden, opt.depth
-        self.mass_raw: nn.Parameter | None = None
-        self.mass_net: nn.Module | None = None
-        if opt.gauge != "mass":
-            self.mass_raw = nn.Parameter(torch.zeros(N_TRIL, dtype=dtype))
-            if opt.mass == "state":
-                self.mass_net = mlp(12, N_TRIL, h, d).to(dtype)
-        self.damping_raw = nn.Parameter(torch.zeros(N_TRIL, dtype=dtype))
-        self.damping_net: nn.Module | None = None
-        if opt.damping == "state":
-            self.damping_net = mlp(18, N_TRIL, h, d).to(dtype)
+        h, d, k = opt.hidden, opt.depth, opt.state_residual_scale
+
+        def term(nominal: np.ndarray, n: int | None, mode: str, n_state: int) -> NominalResidual:
+            return NominalResidual(torch.tensor(nominal, dtype=dtype), n,
+                                   n_state if mode == "state" else None, h, d, k, dtype)
+
+        n_mass = None if opt.gauge == "mass" else N_TRIL
+        self.mass_term = term(Lm, n_mass, opt.mass, 12)
+        self.damping_term = term(Ld, N_TRIL, opt.damping, 18)
         n_rows = len(opt.gain_rows)
         n_gain = n_rows if opt.mirror_symmetric else n_rows * self.n_inputs
-        self.gain_raw = nn.Parameter(torch.zeros(n_gain, dtype=dtype))
-        self.gain_net: nn.Module | None = None
-        if opt.gain == "state":
-            self.gain_net = mlp(12, n_gain, h, d).to(dtype)
+        self.gain_term = term(gbar, n_gain, opt.gain, 12)
         self.potential_net = mlp(12, 1, h, d).to(dtype) if opt.potential else None
         signs = [1.0 if r in MIRROR_EVEN else -1.0 for r in opt.gain_rows]
         self.register_buffer("mirror_signs", torch.tensor(signs, dtype=dtype))
         # residual of row r is raw * (largest |g_bar| entry of row r): relative steps
-        gbar = self.g_bar.abs()
+        gbar = self.gain_term.nominal.abs()
         fallback = gbar.max().clamp_min(1.0)
         scale = [float(gbar[r].max()) if gbar[r].max() > 0 else float(fallback)
                  for r in opt.gain_rows]
@@ -209,15 +193,15 @@ class PortHamiltonianSE3(nn.Module):
 
     @property
     def constant_mass(self) -> bool:
-        return self.options.gauge == "mass" or self.options.mass == "constant"
+        return self.mass_term.constant
 
     @property
     def constant_damping(self) -> bool:
-        return self.options.damping == "constant"
+        return self.damping_term.constant
 
     @property
     def constant_gain(self) -> bool:
-        return self.options.gain == "constant"
+        return self.gain_term.constant
 
     @property
     def uses_momentum_state(self) -> bool:
@@ -225,9 +209,10 @@ class PortHamiltonianSE3(nn.Module):
         return not self.constant_mass
 
     # ------------------------------------------------------------------ terms
-    def _factor(self, Lbar: torch.Tensor, raw: torch.Tensor | None, mask: torch.Tensor
+    def _factor(self, term: NominalResidual, s: torch.Tensor | None, mask: torch.Tensor
                 ) -> torch.Tensor:
-        """Lower-triangular factor from 21 raw numbers (..., 21) -> (..., 6, 6)."""
+        """Lower-triangular factor L_bar (+) theta(s): theta (..., 21) -> (..., 6, 6)."""
+        Lbar, raw = term.nominal, term.residual(s)
         if raw is None:
             return Lbar
         raw = raw * mask
@@ -238,12 +223,9 @@ class PortHamiltonianSE3(nn.Module):
 
     def mass_factor(self, q: torch.Tensor | None = None) -> torch.Tensor:
         """Cholesky factor of M: (6, 6) if constant, else (..., 6, 6) for q (..., 12)."""
-        if self.mass_net is not None:
-            if q is None:
-                raise ValueError("state-dependent mass needs q")
-            raw = self.mass_raw + self.options.state_residual_scale * self.mass_net(q)
-            return self._factor(self.Lbar_M, raw, self.mask_M)
-        return self._factor(self.Lbar_M, self.mass_raw, self.mask_M)
+        if not self.constant_mass and q is None:
+            raise ValueError("state-dependent mass needs q")
+        return self._factor(self.mass_term, q, self.mask_M)
 
     def mass(self, q: torch.Tensor | None = None) -> torch.Tensor:
         """Generalized mass M = L L^T, (6, 6) or (..., 6, 6)."""
@@ -253,14 +235,12 @@ class PortHamiltonianSE3(nn.Module):
     def raw_damping(self, q: torch.Tensor | None = None, P: torch.Tensor | None = None
                     ) -> torch.Tensor:
         """D before the rate bound: (6, 6), or (..., 6, 6) from q (..., 12), P (..., 6)."""
-        if self.damping_net is not None:
+        s = None
+        if not self.constant_damping:
             if q is None or P is None:
                 raise ValueError("state-dependent damping needs q and momentum")
-            raw = self.damping_raw + self.options.state_residual_scale * self.damping_net(
-                torch.cat((q, P), -1))
-            Lam = self._factor(self.Lbar_D, raw, self.mask_D)
-        else:
-            Lam = self._factor(self.Lbar_D, self.damping_raw, self.mask_D)
+            s = torch.cat((q, P), -1)
+        Lam = self._factor(self.damping_term, s, self.mask_D)
         return Lam @ Lam.transpose(-1, -2)
 
     def damping_rate(self, D: torch.Tensor, L: torch.Tensor, exact: bool = False) -> torch.Tensor:
@@ -301,12 +281,9 @@ class PortHamiltonianSE3(nn.Module):
 
     def gain(self, q: torch.Tensor | None = None) -> torch.Tensor:
         """Input gain g = g_bar + g~: (6, m), or (..., 6, m) when state-dependent."""
-        if self.gain_net is not None:
-            if q is None:
-                raise ValueError("state-dependent gain needs q")
-            raw = self.gain_raw + self.options.state_residual_scale * self.gain_net(q)
-        else:
-            raw = self.gain_raw
+        if not self.constant_gain and q is None:
+            raise ValueError("state-dependent gain needs q")
+        raw = self.gain_term.residual(q)
         rows = list(self.options.gain_rows)
         if self.options.mirror_symmetric:
             # (..., n_rows, 2): even rows (a, a), odd rows (-a, a) for inputs (left, right)
@@ -316,7 +293,7 @@ class PortHamiltonianSE3(nn.Module):
         res = res * self.gain_row_scale.unsqueeze(-1)
         full = torch.zeros(*res.shape[:-2], 6, self.n_inputs, dtype=res.dtype, device=res.device)
         full[..., rows, :] = res
-        return self.g_bar + full
+        return self.gain_term.nominal + full
 
     def potential(self, q: torch.Tensor) -> torch.Tensor:
         """V(q) [J], (..., 12) -> (...,)."""

@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, field_validator
 from torch import nn
 from torchdiffeq import odeint, odeint_adjoint
 
-from dlfo.model.so3 import project_newton, project_svd
+from dlfo.geometry.tensor import project_newton, project_to_so3
 
 #: Solvers of torchdiffeq that take a fixed ``step_size``.
 FIXED_STEP_METHODS = ("rk4", "euler", "midpoint", "explicit_adams", "implicit_adams")
@@ -91,7 +91,7 @@ def reproject_state(x: torch.Tensor, mode: str) -> torch.Tensor:
     if mode == "none":
         return x
     R = x[..., 3:12].reshape(*x.shape[:-1], 3, 3)
-    R = project_newton(R) if mode == "newton" else project_svd(R)
+    R = project_newton(R) if mode == "newton" else project_to_so3(R)
     return torch.cat((x[..., :3], R.flatten(-2), x[..., 12:]), -1)
 
 

@@ -12,7 +12,7 @@ import math
 
 import torch
 
-from dlfo.model.so3 import log_se3
+from dlfo.geometry.tensor import kabsch, se3_log
 
 #: Geman-McClure scale of the final rigid fit [m].
 IRLS_SCALE_M = 0.02
@@ -20,25 +20,6 @@ IRLS_SCALE_M = 0.02
 GNC_START_SCALE_M = 2.0
 #: IRLS passes at the final scale.
 IRLS_FINAL_ITERATIONS = 3
-
-
-def weighted_kabsch(src: torch.Tensor, tgt: torch.Tensor, w: torch.Tensor
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Best rigid (R, t) with tgt ~ R src + t under weights.
-
-    src, tgt (..., P, 3), w (..., P) -> R (..., 3, 3), t (..., 3).
-    """
-    wsum = w.sum(-1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
-    cs = (w.unsqueeze(-1) * src).sum(-2) / wsum
-    ct = (w.unsqueeze(-1) * tgt).sum(-2) / wsum
-    H = ((src - cs.unsqueeze(-2)) * w.unsqueeze(-1)).transpose(-1, -2) @ (tgt - ct.unsqueeze(-2))
-    U, _, Vh = torch.linalg.svd(H)
-    d = torch.linalg.det(Vh.transpose(-1, -2) @ U.transpose(-1, -2))
-    S = torch.ones_like(cs)
-    S = torch.cat((S[..., :2], d.unsqueeze(-1)), -1)
-    R = Vh.transpose(-1, -2) @ torch.diag_embed(S) @ U.transpose(-1, -2)
-    t = ct - (R @ cs.unsqueeze(-1)).squeeze(-1)
-    return R, t
 
 
 def robust_rigid_fit(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None = None,
@@ -50,13 +31,13 @@ def robust_rigid_fit(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | 
     so gross outliers cannot trap the fit in the basin of a least-squares start.
     """
     valid = torch.ones_like(src[..., 0]) if mask is None else mask.to(src.dtype)
-    R, t = weighted_kabsch(src, tgt, valid)
+    R, t = kabsch(src, tgt, valid)
     n_anneal = max(0, math.ceil(math.log2(start_scale / scale)))
     scales = [max(scale, start_scale / 2**k) for k in range(n_anneal)]
     for s in scales + [scale] * IRLS_FINAL_ITERATIONS:
         e2 = ((src @ R.transpose(-1, -2) + t.unsqueeze(-2) - tgt) ** 2).sum(-1)
         w = valid * (s * s / (s * s + e2)) ** 2
-        R, t = weighted_kabsch(src, tgt, w)
+        R, t = kabsch(src, tgt, w)
     return R, t
 
 
@@ -74,7 +55,7 @@ def twists_from_relative_poses(R: torch.Tensor, p: torch.Tensor, dt: float) -> t
     Interval twist xi_n = log(Delta T_n) / dt; sample twist = mean of the two neighbouring
     intervals (one-sided at the ends).
     """
-    xi = log_se3(R, p) / dt  # (..., N, 6)
+    xi = se3_log(R, p) / dt  # (..., N, 6)
     mid = 0.5 * (xi[..., :-1, :] + xi[..., 1:, :])
     return torch.cat((xi[..., :1, :], mid, xi[..., -1:, :]), -2)
 

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dlfo.geometry.tensor import rot_z
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.nominal import NominalParams, make_nominal
-from dlfo.model.so3 import rotation_z
 
 #: OU process of the common torque: (time constant [s], stationary std [N m], clip [N m]).
 COMMON_TORQUE_OU = (0.6, 1.6, 3.0)
@@ -142,7 +142,7 @@ def simulate(truth: NominalParams, u: torch.Tensor, dt: float, rng: np.random.Ge
     yaw = torch.tensor(rng.uniform(-np.pi, np.pi, n))
     p = torch.zeros(n, 3, dtype=torch.float64)
     p[:, :2] = torch.tensor(rng.uniform(-START_EXTENT_M, START_EXTENT_M, (n, 2)))
-    x0 = torch.cat((p, rotation_z(yaw).reshape(n, 9), torch.zeros(n, 6, dtype=torch.float64)), -1)
+    x0 = torch.cat((p, rot_z(yaw).reshape(n, 9), torch.zeros(n, 6, dtype=torch.float64)), -1)
     with torch.no_grad():
         return rollout(model, x0, u.to(torch.float64), dt,
                        IntegratorParams(substeps=TRUTH_SUBSTEPS))

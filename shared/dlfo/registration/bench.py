@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dlfo.geometry import invert_transform
 from dlfo.registration import synthetic as syn
 from dlfo.registration.correspondences import (
     CorrespondenceParams,
@@ -44,7 +45,7 @@ from dlfo.registration.register import (
     RegistrationResult,
     method_available,
 )
-from dlfo.registration.transforms import invert, transform_error
+from dlfo.registration.transforms import transform_error
 
 #: Scan sizes benchmarked: name -> LiDAR model.
 SIZES = {"16x1024": syn.LIDAR_16, "32x1024": syn.LIDAR_32}
@@ -119,7 +120,7 @@ def _bench_method(
             t2, c2 = time.perf_counter(), time.process_time()
             if result is None or previous is None or registrar.previous is None:
                 continue
-            T_true = invert(drive.poses[k - 1]) @ drive.poses[k]
+            T_true = invert_transform(drive.poses[k - 1]) @ drive.poses[k]
             e_t, e_r = transform_error(result.T_n_next, T_true)
             out["filter_ms"].append((t1 - t0) * 1e3)
             out["pair_ms"].append((t2 - t1) * 1e3)
@@ -146,7 +147,7 @@ def _bench_corr(
     t0 = time.perf_counter()
     c = sample_correspondences(scan_n, scan_next, result, m_corr, rng)
     out["corr_ms"].append((time.perf_counter() - t0) * 1e3)
-    T_next_n = invert(T_true)
+    T_next_n = invert_transform(T_true)
     true_next = c.y_n.astype(np.float64) @ T_next_n[:3, :3].T + T_next_n[:3, 3]
     out["corr_inlier"].append(
         float(np.mean(np.linalg.norm(c.y_next - true_next, axis=1) < CORR_INLIER_M))
@@ -183,8 +184,8 @@ def _bench_kiss(
             odo.register_frame(body, np.zeros(len(body)))
             if k > 0:
                 times.append((time.perf_counter() - t0) * 1e3)
-                T_true = invert(drive.poses[k - 1]) @ drive.poses[k]
-                errs.append(transform_error(invert(prev_pose) @ odo.last_pose, T_true)[0] * 100.0)
+                T_true = invert_transform(drive.poses[k - 1]) @ drive.poses[k]
+                errs.append(transform_error(invert_transform(prev_pose) @ odo.last_pose, T_true)[0] * 100.0)
     return {"kiss_icp_frame_ms_p50": _pct(times, 50), "kiss_icp_trans_err_cm_p95": _pct(errs, 95)}
 
 

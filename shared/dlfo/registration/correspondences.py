@@ -50,11 +50,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dlfo.geometry import invert_transform, kabsch, make_transform
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.filtering import as_points, check_transform
 from dlfo.registration.params import CorrespondenceParams
 from dlfo.registration.register import PreparedScan, RegistrationResult
-from dlfo.registration.transforms import invert, make_transform
 
 
 class CorrespondenceQuality(enum.StrEnum):
@@ -172,7 +172,7 @@ def sample_correspondences(
     else:
         T = registration
     T = check_transform(T, "T_n_next")
-    T_next_n = invert(T)  # body(n) -> body(n+1)
+    T_next_n = invert_transform(T)  # body(n) -> body(n+1)
     order = rng.permutation(scan_n.points.shape[0])
     chunk = max(int(prm.candidates_per_pair * m), prm.min_candidates)
     found: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -216,14 +216,8 @@ def fit_rigid_transform(
         raise RegistrationError(
             f"need >= 3 matched points of equal count, got {a.shape}, {b.shape}"
         )
-    w = np.ones(a.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
-    w = w / max(w.sum(), 1e-300)
-    ca, cb = w @ a, w @ b  # (3,) weighted centroids
-    H = (a - ca).T @ ((b - cb) * w[:, None])  # (3, 3) cross-covariance
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return make_transform(R, cb - R @ ca)
+    R, t = kabsch(a, b, weights)
+    return make_transform(R, t)
 
 
 def implied_transform(

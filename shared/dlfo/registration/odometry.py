@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dlfo.geometry import se3_exp, se3_log
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.filtering import check_transform
-from dlfo.registration.transforms import se3_exp, se3_log
 
 
 @dataclass(frozen=True)

@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dlfo.geometry import rotation_angle
 from dlfo.registration.errors import MissingDependencyError, UnknownMethodError
 from dlfo.registration.filtering import as_points, check_transform, drop_nonfinite, require_points
 from dlfo.registration.params import RegistrationParams
-from dlfo.registration.transforms import rotation_angle
 
 #: Point normals are oriented towards when the sensor position is not given [m, body frame].
 UNKNOWN_SENSOR_ORIGIN_M = (0.0, 0.0, 1.0)

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import torch
-
-from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
+from dlfo.geometry.tensor import rot_z
 from dlfo.model.adapter import HamiltonianAdapter
 from dlfo.model.blackbox import BlackBoxODE
 from dlfo.model.checkpoint import (
@@ -20,7 +18,7 @@ from dlfo.model.checkpoint import (
 )
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.nominal import make_nominal
-from dlfo.model.so3 import rotation_z
+from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
 
 from ._helpers import random_states
 
@@ -94,7 +92,7 @@ def test_adapter_satisfies_contract_and_matches_model() -> None:
     model = _perturbed()
     adapter = HamiltonianAdapter(model, version="v1")
     assert isinstance(adapter, HamiltonianModelLike)
-    R = rotation_z(torch.tensor(0.3, dtype=torch.float64)).numpy()
+    R = rot_z(torch.tensor(0.3, dtype=torch.float64)).numpy()
     t = adapter.terms(np.array([1.0, 2.0, 0.0]), R, np.array([0.5, 0, 0, 0, 0, 0.2]))
     assert isinstance(t, ModelTerms) and t.M.dtype == np.float64 and t.n_inputs == 2
     with torch.no_grad():

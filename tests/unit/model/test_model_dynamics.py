@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
+from dlfo.geometry.tensor import orthogonality_error
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.nominal import NominalParams, make_nominal
-from dlfo.model.so3 import orthogonality_error
 
 from ._helpers import random_states
 

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
+from dlfo.geometry.tensor import so3_exp
 from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
-from dlfo.model.so3 import exp_so3
 
 F64 = torch.float64
 
@@ -16,7 +15,7 @@ def _trajectory(K: int, seed: int) -> torch.Tensor:
     gen = torch.Generator().manual_seed(seed)
     w = 0.1 * torch.randn(K + 1, 3, generator=gen, dtype=F64).cumsum(0)
     p = 0.2 * torch.randn(K + 1, 3, generator=gen, dtype=F64).cumsum(0)
-    return torch.cat((p, exp_so3(w).reshape(K + 1, 9), torch.zeros(K + 1, 6, dtype=F64)), -1)
+    return torch.cat((p, so3_exp(w).reshape(K + 1, 9), torch.zeros(K + 1, 6, dtype=F64)), -1)
 
 
 def _correspondences(states: torch.Tensor, n_points: int, seed: int
@@ -44,7 +43,7 @@ def test_loss_is_zero_at_true_poses_and_grows_with_pose_error(kind: str) -> None
         losses.append(observation_loss(Xe, src, tgt, kind=kind).item())
     assert 0 < losses[0] < losses[1] < losses[2]
     Xr = X.clone()
-    Xr[4, 3:12] = (exp_so3(torch.tensor([0.0, 0.0, 0.01], dtype=F64))
+    Xr[4, 3:12] = (so3_exp(torch.tensor([0.0, 0.0, 0.01], dtype=F64))
                    @ X[4, 3:12].reshape(3, 3)).reshape(9)
     assert observation_loss(Xr, src, tgt, kind=kind) > 0
 

@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
+from dlfo.geometry.tensor import rot_z
 from dlfo.model.checkpoint import fingerprint, load_weights, save_weights
 from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.so3 import rotation_z
 
 FIXTURES = Path(__file__).parent / "fixtures"
 CASES = ("constant", "state_all", "mirror_gauge_mass", "state_mass_only")
@@ -29,7 +28,7 @@ def _inputs() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     n = 5
     x = torch.zeros(n, 18, dtype=torch.float64)
     x[:, :3] = torch.randn(n, 3, generator=g, dtype=torch.float64)
-    x[:, 3:12] = rotation_z(torch.randn(n, generator=g, dtype=torch.float64)).reshape(n, 9)
+    x[:, 3:12] = rot_z(torch.randn(n, generator=g, dtype=torch.float64)).reshape(n, 9)
     x[:, 12:] = 0.5 * torch.randn(n, 6, generator=g, dtype=torch.float64)
     u = torch.randn(n, 2, generator=g, dtype=torch.float64)
     U = torch.randn(5, 4, 2, generator=torch.Generator().manual_seed(5), dtype=torch.float64)

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import torch
-
-from dlfo.model.so3 import (
-    exp_so3,
+from dlfo.geometry.tensor import (
     hat,
-    log_se3,
-    log_so3,
     orthogonality_error,
     project_newton,
-    project_svd,
+    project_to_so3,
+    se3_log,
+    so3_exp,
+    so3_log,
     vee,
 )
 
@@ -27,16 +26,16 @@ def _rotvecs(n: int, seed: int, max_angle: float = 3.0) -> torch.Tensor:
 def test_exp_log_round_trip_and_hat_vee() -> None:
     tiny = 1e-7 * torch.ones(1, 3, dtype=F64)
     w = torch.cat((_rotvecs(50, 0), torch.zeros(1, 3, dtype=F64), tiny))
-    R = exp_so3(w)
+    R = so3_exp(w)
     assert orthogonality_error(R).max() < 1e-12
-    torch.testing.assert_close(log_so3(R), w, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(so3_log(R), w, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(vee(hat(w)), w)
     torch.testing.assert_close(R, torch.linalg.matrix_exp(hat(w)), rtol=1e-12, atol=1e-12)
 
 
 def test_log_gradient_finite_at_identity() -> None:
     w = torch.zeros(3, dtype=F64, requires_grad=True)
-    (g,) = torch.autograd.grad(log_so3(exp_so3(w)).sum(), w)
+    (g,) = torch.autograd.grad(so3_log(so3_exp(w)).sum(), w)
     assert torch.isfinite(g).all()
     torch.testing.assert_close(g, torch.ones(3, dtype=F64))
 
@@ -48,16 +47,16 @@ def test_log_se3_inverts_the_exponential() -> None:
     X[:, :3, :3] = hat(xi[:, 3:])
     X[:, :3, 3] = xi[:, :3]
     T = torch.linalg.matrix_exp(X)
-    torch.testing.assert_close(log_se3(T[:, :3, :3], T[:, :3, 3]), xi, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(se3_log(T[:, :3, :3], T[:, :3, 3]), xi, rtol=1e-9, atol=1e-9)
 
 
 def test_projections_return_the_nearest_rotation() -> None:
-    R = exp_so3(_rotvecs(10, 3))
+    R = so3_exp(_rotvecs(10, 3))
     noisy = R + 1e-3 * torch.randn(10, 3, 3, dtype=F64, generator=torch.Generator().manual_seed(4))
-    Pn, Ps = project_newton(noisy), project_svd(noisy)
+    Pn, Ps = project_newton(noisy), project_to_so3(noisy)
     # two Newton-Schulz steps from a 1e-3 error: quadratic convergence to ~1e-9
     assert orthogonality_error(Pn).max() < 1e-8 and orthogonality_error(Ps).max() < 1e-12
     torch.testing.assert_close(Pn, Ps, rtol=1e-8, atol=1e-8)
     assert (torch.linalg.det(Ps) > 0).all()
     reflected = torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=F64))
-    assert torch.linalg.det(project_svd(reflected)) > 0
+    assert torch.linalg.det(project_to_so3(reflected)) > 0

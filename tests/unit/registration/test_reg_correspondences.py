@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
+from dlfo.geometry import invert_transform, se3_exp
 from dlfo.registration.correspondences import (
     CorrespondenceParams,
     CorrespondenceQuality,
@@ -14,7 +14,6 @@ from dlfo.registration.correspondences import (
 )
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.register import DEFAULT_METHOD, RegistrationQuality, register_scans
-from dlfo.registration.transforms import invert, se3_exp
 
 M = 256
 TRUE_MATCH_M = 0.05  # a pair is right if y_next is this close to the true match
@@ -23,7 +22,7 @@ MAX_SPEED_BIAS_PCT = 2.0
 
 
 def _true_next(c, T_true):
-    T = invert(T_true)
+    T = invert_transform(T_true)
     return c.y_n.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
@@ -70,7 +69,7 @@ def test_normals_are_unit_and_pairs_lie_on_the_plane(registered):
     c = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(0))
     np.testing.assert_allclose(np.linalg.norm(c.normals_next, axis=1), 1.0, atol=1e-5)
     # y_next differs from the mapped y_n only along the normal (point-to-plane projection).
-    T = invert(r.T_n_next)
+    T = invert_transform(r.T_n_next)
     moved = c.y_n.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     d = c.y_next - moved
     along = d - np.einsum("ij,ij->i", d, c.normals_next)[:, None] * c.normals_next

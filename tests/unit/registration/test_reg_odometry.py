@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
+from dlfo.geometry import invert_transform, se3_exp, se3_log, so3_exp, so3_log
 from dlfo.registration import synthetic as syn
 from dlfo.registration.errors import InvalidTransformError, RegistrationError
 from dlfo.registration.filtering import preprocess_scan
 from dlfo.registration.odometry import LidarOdometry, body_twist
 from dlfo.registration.register import DEFAULT_METHOD, Registrar
-from dlfo.registration.transforms import invert, se3_exp, se3_log, so3_exp, so3_log
 
 DT = 0.05
 MAX_DRIFT_FRACTION = 0.02  # of distance travelled
@@ -68,7 +67,7 @@ def test_se3_so3_roundtrips():
     near_pi = np.array([0.0, 0.0, np.pi - 1e-6])
     np.testing.assert_allclose(so3_exp(so3_log(so3_exp(near_pi))), so3_exp(near_pi), atol=1e-6)
     T = se3_exp(rng.normal(size=6))
-    np.testing.assert_allclose(invert(T) @ T, np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(invert_transform(T) @ T, np.eye(4), atol=1e-12)
 
 
 @pytest.mark.timeout(180)
@@ -86,7 +85,7 @@ def test_odometry_drift_over_250_steps_below_2pct(robot, filter_params, reg_para
         if r is not None:
             odo.update(r.T_n_next, DT, r.ok)
             flagged += not r.ok
-    true = invert(poses[0]) @ poses[-1]
+    true = invert_transform(poses[0]) @ poses[-1]
     drift = np.linalg.norm(odo.pose[:3, 3] - true[:3, 3])
     assert flagged == 0
     assert odo.distance_m == pytest.approx(12.5, rel=0.02)
