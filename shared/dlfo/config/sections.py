@@ -7,8 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from dlfo.control.guard import GuardParams
-from dlfo.control.ida_pbc import IdaPbcParams
+from dlfo.control.params import GuardParams, IdaPbcParams
 from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 

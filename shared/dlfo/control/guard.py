@@ -39,11 +39,10 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
+from dlfo.control.params import GuardParams as GuardParams
 from dlfo.control.predict import DEFAULT_SUBSTEPS, PLANAR_SUBSTEPS, predict, predict_planar
 from dlfo.physics.terms import HamiltonianModelLike
 
@@ -53,46 +52,6 @@ JUMP_TOLERANCE_M = 0.05
 JUMP_TOLERANCE_RAD = 0.1
 #: ... or the interval exceeds this many control periods.
 MAX_GAP_PERIODS = 2.5
-
-
-class GuardParams(BaseModel):
-    """When a pushed model may take over, and when a driving one is reverted."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    #: Off: every verified push takes over at the next tick (no live comparison).
-    enabled: bool = True
-    #: Seconds of driving kept as (state, command) pairs.
-    window_s: float = Field(3.0, gt=0)
-    #: Length of each open-loop rollout [s] (rounded to whole control periods, >= 1).
-    horizon_s: float = Field(0.5, gt=0)
-    #: A rollout starts at every ``stride``-th sample of the window.
-    stride: int = Field(2, ge=1)
-    #: ``planar``: no-slip diff drive on a flat floor (v_x, w_z); ``full``: the model's
-    #: own 6-DOF equations (its lateral damping then has to stand in for the tyres).
-    dynamics: Literal["planar", "full"] = "planar"
-    #: RK4 steps per control period (None: 1 planar, 2 full).
-    substeps: int | None = Field(None, ge=1)
-    #: Metres of error per radian of heading error in the score.
-    yaw_weight_m: float = Field(0.3, ge=0)
-    #: A comparison needs this many rollouts ...
-    min_rollouts: int = Field(8, ge=1)
-    #: ... and this many samples in motion (|v_x| or |w_z| above the thresholds below).
-    min_moving_samples: int = Field(10, ge=1)
-    moving_speed_mps: float = Field(0.05, gt=0)
-    moving_yaw_rate_rad_s: float = Field(0.1, gt=0)
-    #: A candidate takes over if its error <= (1 + tolerance) current error + floor_m.
-    tolerance: float = Field(0.2, ge=0)
-    floor_m: float = Field(0.01, ge=0)
-    #: A verified push arriving while the controller does not drive takes over at once.
-    accept_when_inactive: bool = True
-    #: Check the driving model's prediction error every this many ticks.
-    check_every_ticks: int = Field(10, ge=1)
-    #: Revert a driving model whose error exceeds this [m] (and its fallback's error).
-    max_prediction_error_m: float = Field(0.05, gt=0)
-    #: Revert a driving model once the position error has grown this much [m] above its
-    #: smallest value since the model took over (or the reference or activation changed).
-    max_tracking_error_m: float = Field(0.2, gt=0)
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,8 @@ Variants: "corrected" (default) uses the corrected gradient, the fade, the full
 desired-momentum rate and picks the potential by reference kind (parking for a pose goal,
 tracking for a trajectory). "paper" is the law as printed: the appendix gradient,
 no fade, the parking potential for every reference, and the printed "+ pdot*" (the
-reference position rate) where the desired-momentum rate belongs. Individual choices
+reference position rate) where the desired-momentum rate belongs (the choices are
+resolved and checked by :class:`~dlfo.control.params.IdaPbcParams`). Individual choices
 can be overridden for ablations (``momentum_rate="naive"`` drops only the hat(w_e) terms;
 for a planar robot with inputs on v_x and omega_z those enter u only at second order in
 the tracking errors, since their first-order part is lateral and g^+ discards it).
@@ -64,12 +65,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.errors import ControlInputError
+from dlfo.control.params import PAPER_SIM_GAINS as PAPER_SIM_GAINS
+from dlfo.control.params import GainParams as GainParams
+from dlfo.control.params import IdaPbcParams
+from dlfo.control.params import RawGains as RawGains
 from dlfo.control.potentials import (
     PotentialValue,
     body_torque,
@@ -79,116 +82,6 @@ from dlfo.control.potentials import (
 from dlfo.control.references import Reference, ReferenceSample
 from dlfo.control.so3 import cross
 from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
-
-#: Default translational natural frequency [rad/s] and damping ratio.
-DEFAULT_OMEGA_P = 0.8
-DEFAULT_ZETA_P = 1.0
-#: Default rotational natural frequency [rad/s]: J_z omega_R^2 = 3 J at J_z = 0.4 kg m^2.
-DEFAULT_OMEGA_R = math.sqrt(7.5)
-DEFAULT_ZETA_R = 1.0
-#: k_R1 / k_R2 of the parking potential. The paper uses 7 / 3, which at 20 Hz leaves up to
-#: 3.3 deg of final yaw error from the five standard starts; 4 leaves at most 1.4 deg.
-DEFAULT_BEARING_RATIO = 4.0
-#: Line-of-sight lateral gain k_y [1/m] of the tracking potential.
-DEFAULT_LATERAL_GAIN = 1.0
-#: Tracking defaults: stiffer, since without integral action a force error F of the model
-#: leaves a lag F / k_p (a 22 kg plant with 2.5x wheel damping under the nominal model:
-#: RMSE 1.7 m at omega_p = 0.8, 0.2 m at 2.5 rad/s; the exact model tracks to < 1 cm).
-TRACKING_OMEGA_P = 2.5
-TRACKING_OMEGA_R = 4.0
-TRACKING_LATERAL_GAIN = 2.0
-#: Radius [m] of the radial fade of the parking potential's bearing terms.
-DEFAULT_FADE_RADIUS_M = 0.3
-#: Wheel torque limit [N m] (units of u).
-DEFAULT_INPUT_LIMIT = 20.0
-#: Integral action at pose goals (see IdaPbcController._integral): k_I [1/s], active radius
-#: [m], clamp (fraction of the inputs' forward force) and stall speed [m/s]. For
-#: m x'' + c x' + k x + k k_I int(x) = 0 the loop is stable for k_I < c / m = 2 zeta_p omega_p
-#: (1.6 /s with the parking defaults).
-DEFAULT_INTEGRAL_GAIN_PER_S = 0.3
-DEFAULT_INTEGRAL_RADIUS_M = 0.15
-DEFAULT_INTEGRAL_LIMIT_FRACTION = 0.02
-DEFAULT_INTEGRAL_MAX_SPEED_MPS = 0.01
-#: Heading integral k_psi [1/s^2] (times the model's yaw inertia: N m per rad s) and the
-#: stall yaw rate [rad/s] below which it runs.
-DEFAULT_INTEGRAL_YAW_GAIN_PER_S2 = 0.25
-DEFAULT_INTEGRAL_MAX_RATE_RADPS = 0.01
-
-
-class GainParams(BaseModel):
-    """Closed-loop natural frequencies [rad/s] and damping ratios; gains follow from M."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    omega_p: float = Field(DEFAULT_OMEGA_P, ge=0.0)
-    zeta_p: float = Field(DEFAULT_ZETA_P, ge=0.0)
-    omega_R: float = Field(DEFAULT_OMEGA_R, ge=0.0)
-    zeta_R: float = Field(DEFAULT_ZETA_R, ge=0.0)
-    bearing_ratio: float = Field(DEFAULT_BEARING_RATIO, ge=0.0)
-    lateral_gain_per_m: float = Field(DEFAULT_LATERAL_GAIN, ge=0.0)
-
-
-class RawGains(BaseModel):
-    """Absolute gains, used as given (not rescaled with the model)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    k_p: float = Field(ge=0.0)            # [N/m]
-    k_R1: float = Field(ge=0.0)           # [J]
-    k_R2: float = Field(ge=0.0)           # [J]
-    k_psi: float = Field(ge=0.0)          # [J]
-    K_dv: float = Field(ge=0.0)           # [N s/m]
-    K_dw: float = Field(ge=0.0)           # [N m s/rad]
-    lateral_gain_per_m: float = Field(DEFAULT_LATERAL_GAIN, ge=0.0)
-
-
-#: The paper's simulation gains (k_p, k_R1, k_R2, K_d) = (1.2, 7, 3, diag(1.2 I, I)).
-PAPER_SIM_GAINS = RawGains(k_p=1.2, k_R1=7.0, k_R2=3.0, k_psi=3.0, K_dv=1.2, K_dw=1.0)
-
-
-class IdaPbcParams(BaseModel):
-    """Parameters of :class:`IdaPbcController`. ``None`` fields take the variant's choice."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    variant: Literal["corrected", "paper"] = "corrected"
-    potential: Literal["auto", "parking", "tracking"] = "auto"
-    #: Gains used with the parking potential (pose goals).
-    parking_gains: GainParams = Field(default_factory=GainParams)
-    #: Gains used with the tracking potential (trajectories).
-    tracking_gains: GainParams = Field(default_factory=lambda: GainParams(
-        omega_p=TRACKING_OMEGA_P, omega_R=TRACKING_OMEGA_R,
-        lateral_gain_per_m=TRACKING_LATERAL_GAIN))
-    #: Absolute gains for both potentials instead (not rescaled with the model).
-    raw_gains: RawGains | None = None
-    #: Radius rho_0 [m] of the radial fade of the parking potential's bearing terms.
-    fade_radius_m: float = Field(DEFAULT_FADE_RADIUS_M, gt=0.0)
-    #: Apply the fade (None: on for "corrected", off for "paper").
-    fade: bool | None = None
-    #: Use the printed appendix dR(p_e)/dp_e (None: only for "paper").
-    printed_gradient: bool | None = None
-    #: Desired-momentum rate term (None: "full" for "corrected", "printed" for "paper").
-    momentum_rate: Literal["full", "naive", "printed"] | None = None
-    #: Symmetric saturation of each input (wheel torque [N m] in torque mode).
-    input_limit: float = Field(DEFAULT_INPUT_LIMIT, gt=0.0)
-    #: Largest change of each input per second (None: no rate limit).
-    rate_limit_per_s: float | None = Field(None, gt=0.0)
-    #: Integral action at pose goals: rate k_I [1/s] at which the forward force the shaped
-    #: potential demands is accumulated (0: off; None: on for "corrected", off for "paper").
-    integral_gain_per_s: float | None = Field(None, ge=0.0)
-    #: The integrator runs only within this distance [m] of the goal (reset outside it).
-    integral_radius_m: float = Field(DEFAULT_INTEGRAL_RADIUS_M, gt=0.0)
-    #: ... and only while the robot is (nearly) stalled, |v_x| below this [m/s]: the
-    #: integrator then acts on what holds the robot (friction), not on the approach.
-    integral_max_speed_mps: float = Field(DEFAULT_INTEGRAL_MAX_SPEED_MPS, gt=0.0)
-    #: Anti-windup: the integral force stays below this fraction of the largest forward
-    #: force the inputs can produce (``input_limit`` on every input).
-    integral_limit_fraction: float = Field(DEFAULT_INTEGRAL_LIMIT_FRACTION, gt=0.0, le=1.0)
-    #: Heading integral at pose goals: k_psi [1/s^2]; the yaw torque accumulates
-    #: -k_psi M_wz psi_e dt (0: off; None: on for "corrected", off for "paper").
-    integral_yaw_gain_per_s2: float | None = Field(None, ge=0.0)
-    #: ... only while |omega_z| is below this [rad/s] (and the forward gates hold).
-    integral_max_rate_radps: float = Field(DEFAULT_INTEGRAL_MAX_RATE_RADPS, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -276,16 +169,12 @@ class IdaPbcController:
 
     def __init__(self, model: HamiltonianModelLike, params: IdaPbcParams | None = None):
         self.params = params if params is not None else IdaPbcParams()
-        paper = self.params.variant == "paper"
-        self._fade = (not paper) if self.params.fade is None else self.params.fade
-        printed = self.params.printed_gradient
-        self._printed = paper if printed is None else printed
-        rate = self.params.momentum_rate
-        self._rate = ("printed" if paper else "full") if rate is None else rate
-        k_i = self.params.integral_gain_per_s
-        self._k_int = (0.0 if paper else DEFAULT_INTEGRAL_GAIN_PER_S) if k_i is None else k_i
-        k_y = self.params.integral_yaw_gain_per_s2
-        self._k_yaw = (0.0 if paper else DEFAULT_INTEGRAL_YAW_GAIN_PER_S2) if k_y is None else k_y
+        # the variant's choices, resolved by IdaPbcParams' validation
+        self._fade = self.params.fade
+        self._printed = self.params.printed_gradient
+        self._rate = self.params.momentum_rate
+        self._k_int = self.params.integral_gain_per_s
+        self._k_yaw = self.params.integral_yaw_gain_per_s2
         self._gains: dict[str, ResolvedGains] = {}
         self._gains_version: str | None = None
         self.set_model(model)
