@@ -52,8 +52,8 @@ def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
     model = build_model(load_config(None, []))
     if negate_gain:
         with torch.no_grad():  # g = g_bar + raw * (row scale) on rows v_x, w_z
-            model.gain_raw.copy_(-2.0 * torch.sign(model.g_bar[[0, 5]]).reshape(-1))
-        assert torch.allclose(model.gain(), -model.g_bar)
+            model.gain_term.raw.copy_(-2.0 * torch.sign(model.gain_term.nominal[[0, 5]]).reshape(-1))
+        assert torch.allclose(model.gain(), -model.gain_term.nominal)
     assert check_stability(model, 0.05).ok
     blob = save_weights(model)
     return m.ModelWeights(version=version, sha256=hashlib.sha256(blob).hexdigest(), architecture=fingerprint(model),

@@ -39,8 +39,8 @@ class HamiltonianAdapter:
     def refresh(self) -> None:
         """Re-evaluate the cached constant terms from the current weights."""
         m = self.model
-        self._dtype = next(m.parameters(), m.Lbar_M).dtype
-        self._device = m.Lbar_M.device
+        self._dtype = next(m.parameters(), m.mass_term.nominal).dtype
+        self._device = m.mass_term.nominal.device
         with torch.no_grad():
             terms = m.prepare()
             self._M = None if terms.M is None else terms.M.double().cpu().numpy()
@@ -96,7 +96,7 @@ class HamiltonianAdapter:
         B = p.shape[0]
         dtype = next(net.parameters()).dtype
         x = torch.tensor(np.concatenate((p, R.reshape(B, 9), zeta), axis=1), dtype=dtype,
-                         device=net.Lbar_M.device)
+                         device=net.mass_term.nominal.device)
         q, z = x[:, :12], x[:, 12:]
         with torch.no_grad():
             L = net.mass_factor(q) if not net.constant_mass else net.mass_factor().expand(B, 6, 6)
@@ -121,7 +121,7 @@ class HamiltonianAdapter:
         net = self.model
         B, K, _ = u.shape
         dtype = next(net.parameters()).dtype
-        device = net.Lbar_M.device
+        device = net.mass_term.nominal.device
         params = IntegratorParams(substeps=substeps, reproject="svd")
         x = torch.tensor(np.concatenate((p0, R0.reshape(B, 9), zeta0), axis=1), dtype=dtype,
                          device=device)

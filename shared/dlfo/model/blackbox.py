@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dlfo.model.hamiltonian import mlp
+from dlfo.model.terms import mlp
 
 
 class BlackBoxODE(nn.Module):

@@ -4,6 +4,12 @@ The safetensors header carries the model class and its options as JSON plus the
 fingerprint: sha256 of the canonical JSON of (class, options, nominal, parameter and buffer
 names/shapes, dtype). ``load_weights`` rebuilds the model from the header and refuses a
 blob whose fingerprint or sha256 does not match.
+
+Tensor names in the file are the format's, not necessarily the module's: the
+:class:`PortHamiltonianSE3` terms are ``NominalResidual`` modules (``mass_term.raw``, ...)
+but the file keeps the ``dlfo.model/1`` names (``mass_raw``, ...), see :data:`FILE_NAMES`.
+So checkpoints and fingerprints written by earlier releases still load and match, and
+theirs load here.
 """
 
 from __future__ import annotations
@@ -33,6 +39,31 @@ PROBE_SPEED_M_S, PROBE_YAW_RATE_RAD_S = 1.5, 2.0
 PROBE_EXTENT_M, PROBE_SLIP_M_S = 5.0, 0.1
 
 
+#: PortHamiltonianSE3 module tensor name (or MLP prefix, ending in ".") -> name in the file.
+FILE_NAMES = {
+    "mass_term.nominal": "Lbar_M", "mass_term.raw": "mass_raw", "mass_term.net.": "mass_net.",
+    "damping_term.nominal": "Lbar_D", "damping_term.raw": "damping_raw",
+    "damping_term.net.": "damping_net.",
+    "gain_term.nominal": "g_bar", "gain_term.raw": "gain_raw", "gain_term.net.": "gain_net.",
+}
+_MODULE_NAMES = {v: k for k, v in FILE_NAMES.items()}
+
+
+def _rename(name: str, table: dict[str, str]) -> str:
+    for old, new in table.items():
+        if name == old or (old.endswith(".") and name.startswith(old)):
+            return new + name[len(old):]
+    return name
+
+
+def _file_tensors(model: nn.Module) -> dict[str, torch.Tensor]:
+    """state_dict under the checkpoint format's tensor names."""
+    sd = model.state_dict()
+    if not isinstance(model, PortHamiltonianSE3):
+        return sd
+    return {_rename(k, FILE_NAMES): v for k, v in sd.items()}
+
+
 class CheckpointError(ValueError):
     """A checkpoint is malformed, tampered with, or for another architecture."""
 
@@ -50,7 +81,7 @@ def _config(model: nn.Module) -> dict:
 
 def fingerprint(model: nn.Module) -> str:
     """sha256 hex of the architecture: class, options, tensor names/shapes, dtype."""
-    sd = model.state_dict()
+    sd = _file_tensors(model)
     arch = {"config": _config(model), "tensors": sorted((k, list(v.shape)) for k, v in sd.items()),
             "dtype": str(next(iter(sd.values())).dtype)}
     return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()
@@ -58,7 +89,7 @@ def fingerprint(model: nn.Module) -> str:
 
 def save_weights(model: nn.Module) -> bytes:
     """Serialize parameters and buffers to safetensors bytes with the architecture header."""
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().cpu().contiguous() for k, v in _file_tensors(model).items()}
     meta = {"format": FORMAT, "config": json.dumps(_config(model), sort_keys=True),
             "fingerprint": fingerprint(model), "dtype": str(next(iter(tensors.values())).dtype)}
     return st_save(tensors, metadata=meta)
@@ -114,6 +145,8 @@ def load_weights(blob: bytes, expected_sha256: str | None = None,
         raise CheckpointError("architecture fingerprint mismatch: the checkpoint is for a "
                               "different model structure or options")
     device = next(iter(model.state_dict().values())).device
+    if isinstance(model, PortHamiltonianSE3):
+        tensors = {_rename(k, _MODULE_NAMES): v for k, v in tensors.items()}
     model.load_state_dict({k: v.to(device) for k, v in tensors.items()}, strict=True)
     return model
 

@@ -35,7 +35,8 @@ from pydantic import BaseModel, ConfigDict, field_validator
 from torch import nn
 
 from dlfo.geometry.tensor import hat
-from dlfo.model.nominal import GRAVITY_M_S2, NominalParams
+from dlfo.model.nominal import NominalParams
+from dlfo.physics.params import GRAVITY_M_S2
 from dlfo.model.terms import NominalResidual, mlp
 
 #: Number of entries of a 6x6 lower-triangular factor.

@@ -75,10 +75,10 @@ def test_learned_model_prediction_matches_its_torch_rollout():
     net = PortHamiltonianSE3(make_nominal(), dtype=torch.float64)
     gen = torch.Generator().manual_seed(0)
     with torch.no_grad():
-        net.gain_raw.copy_(0.2 * torch.randn(net.gain_raw.shape, generator=gen,
+        net.gain_term.raw.copy_(0.2 * torch.randn(net.gain_term.raw.shape, generator=gen,
                                              dtype=torch.float64))
-        net.damping_raw.copy_(0.1 * torch.randn(21, generator=gen, dtype=torch.float64))
-        net.mass_raw.copy_(0.1 * torch.randn(21, generator=gen, dtype=torch.float64))
+        net.damping_term.raw.copy_(0.1 * torch.randn(21, generator=gen, dtype=torch.float64))
+        net.mass_term.raw.copy_(0.1 * torch.randn(21, generator=gen, dtype=torch.float64))
     adapter = HamiltonianAdapter(net)
     assert constant_terms(adapter)
     p0, R0, z0, u = _states(5, seed=2)
@@ -205,7 +205,7 @@ def test_planar_prediction_of_a_state_dependent_learned_model_uses_its_terms():
                              dtype=torch.float64)
     gen = torch.Generator().manual_seed(4)
     with torch.no_grad():
-        for mlp in (net.damping_net, net.gain_net):
+        for mlp in (net.damping_term.net, net.gain_term.net):
             last = mlp[-1]
             last.weight.copy_(0.5 * torch.randn(last.weight.shape, generator=gen,
                                                 dtype=torch.float64))

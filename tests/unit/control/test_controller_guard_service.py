@@ -57,8 +57,8 @@ def weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
     model = PortHamiltonianSE3(make_nominal())
     if negate_gain:
         with torch.no_grad():  # g = g_bar + raw * row scale on rows v_x, w_z: raw = -2 sign(g_bar)
-            model.gain_raw.copy_(-2.0 * torch.sign(model.g_bar[[0, 5]]).reshape(-1))
-        assert torch.allclose(model.gain(), -model.g_bar)
+            model.gain_term.raw.copy_(-2.0 * torch.sign(model.gain_term.nominal[[0, 5]]).reshape(-1))
+        assert torch.allclose(model.gain(), -model.gain_term.nominal)
     blob = save_weights(model)
     return m.ModelWeights(version=version, sha256=hashlib.sha256(blob).hexdigest(), architecture=fingerprint(model),
                           blob=np.frombuffer(blob, np.uint8))

@@ -14,9 +14,15 @@ from dlfo.config import load_config
 from dlfo.apps.demo import identifiable
 from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal, save_weights
 from dlfo.model.identify import QUANTITIES, compare, model_quantities, planar_quantities, relative_errors
-from dlfo.model.nominal import NO_SLIP_DAMPING_NS_M, SIM_WHEEL_DAMPING_NMS
 from dlfo.apps.report import write_report
-from dlfo.physics.params import JACKAL_INERTIA_KGM2, JACKAL_MASS_KG, JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
+from dlfo.physics.params import (
+    JACKAL_CONSTRAINT_DAMPING_NSPM,
+    JACKAL_INERTIA_KGM2,
+    JACKAL_MASS_KG,
+    JACKAL_TRACK_M,
+    JACKAL_WHEEL_DAMPING_NMS,
+    JACKAL_WHEEL_RADIUS_M,
+)
 from dlfo.config.factories import build_model, sim_params
 from dlfo.sim.params import mass_properties
 from dlfo.sim.truth import TrueDiffDriveModel
@@ -29,10 +35,10 @@ def _one_thread() -> None:
 
 def nominal_by_hand() -> dict[str, float]:
     r, w, m, J = JACKAL_WHEEL_RADIUS_M, JACKAL_TRACK_M, JACKAL_MASS_KG, JACKAL_INERTIA_KGM2
-    b = SIM_WHEEL_DAMPING_NMS
+    b = JACKAL_WHEEL_DAMPING_NMS
     return {"Minv_g_vx_left": 1 / (r * m), "Minv_g_vx_right": 1 / (r * m),
             "Minv_g_wz_left": -w / (2 * r) / J, "Minv_g_wz_right": w / (2 * r) / J,
-            "Minv_D_vx": 2 * b / r**2 / m, "Minv_D_vy": NO_SLIP_DAMPING_NS_M / m,
+            "Minv_D_vx": 2 * b / r**2 / m, "Minv_D_vy": JACKAL_CONSTRAINT_DAMPING_NSPM / m,
             "Minv_D_wz": 2 * b * (w / 2) ** 2 / r**2 / J}
 
 
@@ -122,7 +128,7 @@ def test_demo_identifiable_and_report(tmp_path: Path) -> None:
     cfg = load_config(None, [])
     learned = build_model(cfg)
     with torch.no_grad():
-        learned.gain_raw[:] = torch.tensor([-0.3, -0.3, 0.0, 0.0])  # forward gain 30 % lower
+        learned.gain_term.raw[:] = torch.tensor([-0.3, -0.3, 0.0, 0.0])  # forward gain 30 % lower
     (tmp_path / "model.safetensors").write_bytes(save_weights(learned))
     ident = identifiable(cfg, tmp_path / "model.safetensors")
     assert set(ident) >= {"learned", "nominal", "true", "rel_err", "evaluated_at"}

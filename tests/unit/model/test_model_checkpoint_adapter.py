@@ -79,12 +79,12 @@ def test_stability_check_flags_stiff_damping_and_passes_nominal() -> None:
     assert good.damping_rate == pytest.approx(20.0, rel=1e-4)
     stiff = PortHamiltonianSE3(make_nominal(), ModelOptions(max_damping_rate=None))
     with torch.no_grad():
-        stiff.damping_raw[2].fill_(1.0)  # M^-1 D_vy = 20 e^2 = 148 1/s
+        stiff.damping_term.raw[2].fill_(1.0)  # M^-1 D_vy = 20 e^2 = 148 1/s
     bad = check_stability(stiff, dt=0.05)
     assert not bad.ok and any("RK4 limit" in r for r in bad.reasons)
     broken = PortHamiltonianSE3(make_nominal())
     with torch.no_grad():
-        broken.gain_raw[0] = float("nan")
+        broken.gain_term.raw[0] = float("nan")
     assert "non-finite parameters" in check_stability(broken, dt=0.05).reasons
 
 
@@ -126,7 +126,7 @@ def test_adapter_serves_constant_terms_without_evaluating_the_model(monkeypatch)
 def test_adapter_bounds_damping_like_the_model_where_the_bound_acts() -> None:
     model = PortHamiltonianSE3(make_nominal(), ModelOptions(damping="state"), dtype=torch.float64)
     with torch.no_grad():
-        model.damping_raw[2].fill_(1.0)  # M^-1 D_vy = 20 e^2 = 148 1/s: far above the 50 1/s bound
+        model.damping_term.raw[2].fill_(1.0)  # M^-1 D_vy = 20 e^2 = 148 1/s: far above the 50 1/s bound
     adapter = HamiltonianAdapter(model)
     x = random_states(1, seed=3)[0]
     t = adapter.terms(x[:3].numpy(), x[3:12].reshape(3, 3).numpy(), x[12:].numpy())

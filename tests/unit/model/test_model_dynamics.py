@@ -79,7 +79,7 @@ def test_energy_conserved_and_rotation_stays_on_so3(mass: str, potential: str) -
     model = PortHamiltonianSE3(_conservative_nominal(potential == "gravity"), opts, dtype=F64)
     gen = torch.Generator().manual_seed(3)
     with torch.no_grad():  # genuinely configuration-dependent mass and potential
-        for net in (model.mass_net, model.potential_net):
+        for net in (model.mass_term.net, model.potential_net):
             if net is not None:
                 net[-1].weight.normal_(0.0, 0.05, generator=gen)
     x0 = random_states(4, seed=4, twist_scale=0.5)
@@ -117,7 +117,7 @@ def test_power_balance_matches_autograd_energy_rate() -> None:
     model = PortHamiltonianSE3(make_nominal(gravity=True), opts, dtype=F64)
     gen = torch.Generator().manual_seed(6)
     with torch.no_grad():
-        for net in (model.mass_net, model.damping_net, model.potential_net):
+        for net in (model.mass_term.net, model.damping_term.net, model.potential_net):
             net[-1].weight.normal_(0.0, 0.1, generator=gen)
     x = random_states(6, seed=7).requires_grad_(True)
     u = torch.randn(6, 2, dtype=F64, generator=gen)
@@ -136,7 +136,7 @@ def test_state_dependent_f_matches_finite_difference_of_momentum_flow() -> None:
     """zeta_dot from f (jvp path) equals d/dt of M(q)^-1 P along the momentum-form flow."""
     model = PortHamiltonianSE3(make_nominal(), ModelOptions(mass="state", gauge="none"), dtype=F64)
     with torch.no_grad():
-        model.mass_net[-1].weight.normal_(0.0, 0.1, generator=torch.Generator().manual_seed(8))
+        model.mass_term.net[-1].weight.normal_(0.0, 0.1, generator=torch.Generator().manual_seed(8))
     x = random_states(3, seed=9)
     u = torch.randn(3, 2, dtype=F64, generator=torch.Generator().manual_seed(10))
     terms = model.prepare()
@@ -183,9 +183,9 @@ def test_diagonal_gradient_does_not_vanish_for_small_nominal_damping() -> None:
     """With D_bar = 1e-3 I and the exp diagonal, d log D_ii / d s_i = 2 for any s_i."""
     model = PortHamiltonianSE3(make_nominal(damping="paper"), dtype=F64)
     with torch.no_grad():
-        model.damping_raw.fill_(-3.0)  # far below nominal, where softplus would have died
+        model.damping_term.raw.fill_(-3.0)  # far below nominal, where softplus would have died
     D00 = model.raw_damping()[0, 0]
-    (grad,) = torch.autograd.grad(torch.log(D00), model.damping_raw)
+    (grad,) = torch.autograd.grad(torch.log(D00), model.damping_term.raw)
     assert D00 > 0
     assert grad[0].item() == pytest.approx(2.0)
 
@@ -193,7 +193,7 @@ def test_diagonal_gradient_does_not_vanish_for_small_nominal_damping() -> None:
 def test_damping_rate_bound_limits_spectral_radius() -> None:
     model = PortHamiltonianSE3(make_nominal(), ModelOptions(max_damping_rate=50.0), dtype=F64)
     with torch.no_grad():
-        model.damping_raw[2].fill_(2.0)  # Lambda_vy x e^2: M^-1 D_vy = 20 e^4 ~ 1092 1/s
+        model.damping_term.raw[2].fill_(2.0)  # Lambda_vy x e^2: M^-1 D_vy = 20 e^4 ~ 1092 1/s
     terms = model.prepare()
     rho = model.damping_rate(terms.D, terms.L)
     assert 40.0 < rho <= 50.0 + 1e-9

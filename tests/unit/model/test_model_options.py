@@ -28,7 +28,7 @@ def test_gauge_pins_keep_mass_at_nominal() -> None:
     M = vx.mass()
     assert M[0, 0] == Mbar[0, 0] and not torch.allclose(M, Mbar)
     fixed = PortHamiltonianSE3(make_nominal(), ModelOptions(gauge="mass"), dtype=F64)
-    assert fixed.mass_raw is None and fixed.mass_net is None
+    assert fixed.mass_term.raw is None and fixed.mass_term.net is None
     _randomise(fixed, 1)
     torch.testing.assert_close(fixed.mass(), Mbar, rtol=0, atol=1e-12)
     free = PortHamiltonianSE3(make_nominal(), ModelOptions(gauge="none"), dtype=F64)

@@ -1,25 +1,34 @@
 """Checkpoints saved by earlier releases load and reproduce their stored outputs exactly.
 
-``fixtures/legacy_<case>.safetensors`` are float64 checkpoints written before the residual
-terms became :class:`dlfo.model.terms.NominalResidual` modules (parameter names
-``mass_raw``, ``mass_net.*``, ``Lbar_M``, ...); ``fixtures/reference_<case>.npz`` holds the
-vector fields, energies and rollouts those weights gave then (same states and inputs as
-:func:`_inputs`). Loading must map the old names and the outputs must agree to 1e-12.
+``fixtures/legacy_<case>.safetensors`` are float64 checkpoints written before M, D and g
+became :class:`dlfo.model.terms.NominalResidual` modules (module names ``mass_raw``,
+``mass_net.*``, ``Lbar_M``, ..., which stay the checkpoint format's tensor names);
+``fixtures/reference_<case>.npz`` holds the vector fields, energies and rollouts those
+weights gave then (same states and inputs as :func:`_inputs`). Loading must give the same
+outputs to 1e-12 and saving again the same tensors under the same names.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load as st_load
+
 from dlfo.geometry.tensor import rot_z
 from dlfo.model.checkpoint import fingerprint, load_weights, save_weights
 from dlfo.model.integrate import IntegratorParams, rollout
 
 FIXTURES = Path(__file__).parent / "fixtures"
 CASES = ("constant", "state_all", "mirror_gauge_mass", "state_mass_only")
+
+
+def _metadata(blob: bytes) -> dict[str, str]:
+    n = int.from_bytes(blob[:8], "little")
+    return json.loads(blob[8:8 + n])["__metadata__"]
 
 
 def _inputs() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -66,8 +75,15 @@ def test_legacy_checkpoint_loads_and_reproduces_outputs(case: str) -> None:
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_legacy_checkpoint_resaves_in_current_naming(case: str) -> None:
-    model = load_weights((FIXTURES / f"legacy_{case}.safetensors").read_bytes())
+def test_legacy_checkpoint_saves_back_to_the_same_bytes(case: str) -> None:
+    blob = (FIXTURES / f"legacy_{case}.safetensors").read_bytes()
+    model = load_weights(blob)
+    assert any(k.startswith(("mass_term.", "damping_term.")) for k in model.state_dict())
+    saved = save_weights(model)
+    assert _metadata(saved) == _metadata(blob)  # same format, config and fingerprint
+    old, new = st_load(blob), st_load(saved)
+    assert sorted(new) == sorted(old)  # the format's tensor names
+    assert all(torch.equal(new[k], old[k]) for k in old)
     again = load_weights(save_weights(model))
     assert fingerprint(again) == fingerprint(model)
     for (k, a), (k2, b) in zip(model.state_dict().items(), again.state_dict().items()):
