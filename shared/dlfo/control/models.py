@@ -22,20 +22,18 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.errors import ControlInputError
-from dlfo.physics.terms import ModelTerms
+from dlfo.physics.jackal import rigid_body_mass, torque_input_gain, wheel_damping
 from dlfo.physics.params import (
+    JACKAL_CONSTRAINT_DAMPING_NSPM,
     JACKAL_INERTIA_KGM2,
     JACKAL_MASS_KG,
+    JACKAL_TILT_DAMPING_NMS,
     JACKAL_TRACK_M,
+    JACKAL_WHEEL_DAMPING_NMS,
     JACKAL_WHEEL_RADIUS_M,
 )
+from dlfo.physics.terms import ModelTerms
 
-#: Nominal viscous damping of one wheel [N m s/rad].
-NOMINAL_WHEEL_DAMPING_NMS = 0.1
-#: Lateral and vertical translational damping standing in for the contact constraint [N s/m].
-CONSTRAINT_DAMPING_NSPM = 320.0
-#: Roll and pitch damping [N m s/rad].
-TILT_DAMPING_NMS = 1.0
 #: Tolerance on symmetry / definiteness checks (relative).
 _SYM_TOL = 1e-9
 
@@ -112,21 +110,12 @@ class JackalTorqueParams(BaseModel):
     mass_kg: float = Field(JACKAL_MASS_KG, gt=0.0)
     #: Isotropic inertia [kg m^2], or (J_x, J_y, J_z).
     inertia_kgm2: float | tuple[float, float, float] = JACKAL_INERTIA_KGM2
-    wheel_damping_nms: float = Field(NOMINAL_WHEEL_DAMPING_NMS, ge=0.0)
-    lateral_damping_nspm: float = Field(CONSTRAINT_DAMPING_NSPM, ge=0.0)
-    vertical_damping_nspm: float = Field(CONSTRAINT_DAMPING_NSPM, ge=0.0)
-    tilt_damping_nms: float = Field(TILT_DAMPING_NMS, ge=0.0)
+    wheel_damping_nms: float = Field(JACKAL_WHEEL_DAMPING_NMS, ge=0.0)
+    lateral_damping_nspm: float = Field(JACKAL_CONSTRAINT_DAMPING_NSPM, ge=0.0)
+    vertical_damping_nspm: float = Field(JACKAL_CONSTRAINT_DAMPING_NSPM, ge=0.0)
+    tilt_damping_nms: float = Field(JACKAL_TILT_DAMPING_NMS, ge=0.0)
     wheel_radius_m: float = Field(JACKAL_WHEEL_RADIUS_M, gt=0.0)
     track_m: float = Field(JACKAL_TRACK_M, gt=0.0)
-
-
-def jackal_input_map(wheel_radius_m: float, track_m: float) -> np.ndarray:
-    """(6, 2) torque-mode input gain: u = (tau_L, tau_R) [N m] -> body wrench."""
-    r, w = wheel_radius_m, track_m
-    g = np.zeros((6, 2))
-    g[0] = [1.0 / r, 1.0 / r]
-    g[5] = [-w / (2.0 * r), w / (2.0 * r)]
-    return g
 
 
 def jackal_torque_model(
@@ -137,13 +126,12 @@ def jackal_torque_model(
     J = np.broadcast_to(np.asarray(prm.inertia_kgm2, dtype=float), (3,))
     if np.any(J <= 0.0):
         raise ControlInputError(f"inertia must be positive, got {prm.inertia_kgm2}")
-    r, half_w, b = prm.wheel_radius_m, 0.5 * prm.track_m, prm.wheel_damping_nms
-    M = np.diag([prm.mass_kg] * 3 + list(J))
-    D = np.diag([
-        2.0 * b / r**2, prm.lateral_damping_nspm, prm.vertical_damping_nspm,
-        prm.tilt_damping_nms, prm.tilt_damping_nms, 2.0 * b * half_w**2 / r**2,
-    ])
-    return ConstantModel(M, D, jackal_input_map(prm.wheel_radius_m, prm.track_m), version)
+    M = rigid_body_mass(prm.mass_kg, tuple(J))
+    D = wheel_damping(
+        prm.wheel_damping_nms, prm.wheel_radius_m, prm.track_m, prm.lateral_damping_nspm,
+        prm.vertical_damping_nspm, prm.tilt_damping_nms,
+    )
+    return ConstantModel(M, D, torque_input_gain(prm.wheel_radius_m, prm.track_m), version)
 
 
 def nominal_jackal_model() -> ConstantModel:

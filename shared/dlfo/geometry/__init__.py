@@ -184,15 +184,12 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
 
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll) from roll, pitch, yaw [rad] (fixed axes)."""
+    """(3, 3) rotation R = Rz(yaw) Ry(pitch) Rx(roll) from roll, pitch, yaw [rad] (fixed axes)."""
     cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
 
 
 # --------------------------------------------------------------------------- quaternions

@@ -20,27 +20,24 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, field_validator
 
+from dlfo.physics.jackal import (
+    JACKAL_DELTA_OMEGA_GAIN_NMS,
+    rigid_body_mass,
+    torque_input_gain,
+    wheel_damping,
+)
 from dlfo.physics.params import (
     JACKAL_INERTIA_KGM2,
     JACKAL_MASS_KG,
     JACKAL_TRACK_M,
-    JACKAL_WHEEL_INERTIA_KGM2,
+    JACKAL_WHEEL_DAMPING_NMS,
     JACKAL_WHEEL_RADIUS_M,
-    JACKAL_WHEEL_TIME_CONSTANT_S,
 )
 
-#: Viscous damping of each simulated wheel joint [N m s/rad].
-SIM_WHEEL_DAMPING_NMS = 0.1
-#: Lateral and vertical body damping standing in for the no-slip contact [N s/m].
-NO_SLIP_DAMPING_NS_M = 320.0
-#: Roll and pitch body damping [N m s/rad].
-TILT_DAMPING_NMS = 1.0
 #: The paper's simulation nominal dissipation, D_0 = 1e-3 I (Sec. 5.1).
 PAPER_SMALL_DAMPING = 1e-3
 #: The paper's real-robot nominal dissipation factor, Lambda_bar = 0.1 I (Sec. 5.2).
 PAPER_JACKAL_DAMPING_FACTOR = 0.1
-#: Standard gravity [m/s^2].
-GRAVITY_M_S2 = 9.81
 
 InputMode = Literal["torque", "delta_omega"]
 
@@ -99,33 +96,6 @@ class NominalParams(BaseModel):
         )
 
 
-def diff_drive_torque_gain(wheel_radius_m: float, track_m: float) -> np.ndarray:
-    """(6, 2) body wrench per wheel torque: v_x row [1/r, 1/r], omega_z row [-w/2r, w/2r]."""
-    g = np.zeros((6, 2))
-    g[0, :] = 1.0 / wheel_radius_m
-    g[5, :] = (-track_m / (2.0 * wheel_radius_m), track_m / (2.0 * wheel_radius_m))
-    return g
-
-
-def physical_damping(
-    wheel_damping_nms: float, wheel_radius_m: float, track_m: float,
-    lateral_ns_m: float = NO_SLIP_DAMPING_NS_M, tilt_nms: float = TILT_DAMPING_NMS,
-) -> np.ndarray:
-    """(6, 6) diagonal damping of a diff drive with viscous wheel joints of damping b.
-
-    Two wheels of radius r at +/- w/2: D_vx = 2 b / r^2, D_wz = 2 b (w/2)^2 / r^2. The lateral
-    and vertical entries stand in for the no-slip contact, roll/pitch for the suspension.
-    """
-    b, r, w = wheel_damping_nms, wheel_radius_m, track_m
-    return np.diag([2 * b / r**2, lateral_ns_m, lateral_ns_m, tilt_nms, tilt_nms,
-                    2 * b * (w / 2) ** 2 / r**2])
-
-
-def rigid_body_mass(mass_kg: float, inertia_kgm2: float) -> np.ndarray:
-    """(6, 6) diag(m I, J I)."""
-    return np.diag([mass_kg] * 3 + [inertia_kgm2] * 3)
-
-
 def make_nominal(
     robot: Literal["sim", "jackal"] = "sim",
     input_mode: InputMode = "torque",
@@ -134,13 +104,13 @@ def make_nominal(
     inertia_kgm2: float = JACKAL_INERTIA_KGM2,
     wheel_radius_m: float = JACKAL_WHEEL_RADIUS_M,
     track_m: float = JACKAL_TRACK_M,
-    wheel_damping_nms: float = SIM_WHEEL_DAMPING_NMS,
+    wheel_damping_nms: float = JACKAL_WHEEL_DAMPING_NMS,
     gravity: bool = False,
 ) -> NominalParams:
     """Build a nominal model.
 
     - ``robot="sim"``: the simulated diff drive; ``damping="physical"`` sizes D from the wheel
-      damping (:func:`physical_damping`), ``damping="paper"`` uses the paper's D_0 = 1e-3 I.
+      damping (:func:`dlfo.physics.jackal.wheel_damping`), ``damping="paper"`` uses the paper's D_0 = 1e-3 I.
     - ``robot="jackal"``: the real Jackal numbers (paper Sec. 5.2); ``damping="paper"`` uses
       Lambda_bar = 0.1 I (D_bar = 0.01 I), ``"physical"`` the wheel-sized damping.
     - ``input_mode="delta_omega"`` scales the torque map by eta / alpha (wheel inertia over the
@@ -151,11 +121,11 @@ def make_nominal(
     if input_mode not in ("torque", "delta_omega"):
         raise ValueError(f"unknown input_mode {input_mode!r}; expected 'torque' or 'delta_omega'")
     M = rigid_body_mass(mass_kg, inertia_kgm2)
-    g = diff_drive_torque_gain(wheel_radius_m, track_m)
+    g = torque_input_gain(wheel_radius_m, track_m)
     if input_mode == "delta_omega":
-        g = g * (JACKAL_WHEEL_INERTIA_KGM2 / JACKAL_WHEEL_TIME_CONSTANT_S)
+        g = g * JACKAL_DELTA_OMEGA_GAIN_NMS
     if damping == "physical":
-        D = physical_damping(wheel_damping_nms, wheel_radius_m, track_m)
+        D = wheel_damping(wheel_damping_nms, wheel_radius_m, track_m)
     elif damping == "paper":
         d = PAPER_SMALL_DAMPING if robot == "sim" else PAPER_JACKAL_DAMPING_FACTOR**2
         D = d * np.eye(6)

@@ -24,6 +24,14 @@ JACKAL_INERTIA_KGM2 = 0.4
 JACKAL_WHEEL_INERTIA_KGM2 = 0.0458
 #: Time constant of the Jackal's wheel-speed closed loop [s] (paper).
 JACKAL_WHEEL_TIME_CONSTANT_S = 0.147
+#: Nominal viscous damping of one wheel joint [N m s/rad] (the paper's dissipation 0.1 I).
+JACKAL_WHEEL_DAMPING_NMS = 0.1
+#: Lateral and vertical body damping standing in for the no-slip contact constraint [N s/m].
+JACKAL_CONSTRAINT_DAMPING_NSPM = 320.0
+#: Roll and pitch body damping (suspension) [N m s/rad].
+JACKAL_TILT_DAMPING_NMS = 1.0
+#: Standard gravity [m/s^2].
+GRAVITY_M_S2 = 9.81
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from dlfo.sim.mjcf import ROBOT_GEOM_GROUP, rpy_to_matrix
+from dlfo.geometry import rpy_to_matrix
+from dlfo.sim.mjcf import ROBOT_GEOM_GROUP
 from dlfo.sim.params import LidarParams
 
 #: Number of MuJoCo geom groups (mjNGROUP).
@@ -58,7 +59,7 @@ class LidarScan:
 def extrinsic_matrix(params: LidarParams) -> np.ndarray:
     """(4, 4) float64 transform sensor -> body from ``translation_m`` and ``rpy_rad``."""
     t = np.eye(4)
-    t[:3, :3] = rpy_to_matrix(params.rpy_rad)
+    t[:3, :3] = rpy_to_matrix(*params.rpy_rad)
     t[:3, 3] = params.translation_m
     return t
 

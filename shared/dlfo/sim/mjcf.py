@@ -12,6 +12,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from dlfo.geometry import rpy_to_matrix
 from dlfo.sim.params import SimParams, base_parts, combine_parts
 from dlfo.sim.world import WorldSpec
 
@@ -28,16 +29,6 @@ def _f(values: object) -> str:
     """Format a scalar or a sequence of floats for an MJCF attribute."""
     arr = np.atleast_1d(np.asarray(values, dtype=np.float64))
     return " ".join(f"{v:.9g}" for v in arr)
-
-
-def rpy_to_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
-    """(3, 3) rotation R = Rz(yaw) Ry(pitch) Rx(roll) from roll-pitch-yaw [rad]."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def _base_inertial(params: SimParams) -> str:
@@ -90,7 +81,7 @@ def _base_geoms(params: SimParams) -> str:
             f'group="{ROBOT_GEOM_GROUP}" rgba="0.3 0.3 0.3 1"/>'
         )
     quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, rpy_to_matrix(li.rpy_rad).reshape(-1))
+    mujoco.mju_mat2Quat(quat, rpy_to_matrix(*li.rpy_rad).reshape(-1))
     lines.append(
         f'<geom name="lidar_housing" type="cylinder" size="{li.housing_radius_m:.9g} '
         f'{li.housing_height_m / 2.0:.9g}" pos="{_f(li.translation_m)}" quat="{_f(quat)}" '

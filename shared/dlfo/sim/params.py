@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, NonNegativeFloat, PositiveFlo
 from dlfo.physics.params import (
     JACKAL_MASS_KG,
     JACKAL_TRACK_M,
+    JACKAL_WHEEL_DAMPING_NMS,
     JACKAL_WHEEL_RADIUS_M,
     JACKAL_WHEEL_TIME_CONSTANT_S,
 )
@@ -33,7 +34,7 @@ DEFAULT_TRUE_MASS_KG = 22.0
 #: Default true wheel joint damping [N m s/rad].
 DEFAULT_TRUE_WHEEL_DAMPING = 0.25
 #: Nominal wheel joint damping [N m s/rad] (the paper's dissipation 0.1 I).
-NOMINAL_WHEEL_DAMPING = 0.1
+NOMINAL_WHEEL_DAMPING = JACKAL_WHEEL_DAMPING_NMS
 #: Nominal isotropic inertia about the body origin [kg m^2] (the paper's 0.4 I).
 NOMINAL_INERTIA_KGM2 = 0.4
 #: Tolerance when checking that the control period is a whole number of physics steps.

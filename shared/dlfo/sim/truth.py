@@ -24,16 +24,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from dlfo.geometry import hat
+from dlfo.physics.jackal import torque_input_gain, wheel_reflected
 from dlfo.physics.terms import ModelTerms
 from dlfo.sim.params import SimParams, loop_inertia, mass_properties
 
 #: Indices of body x velocity and yaw rate in the 6-vector twist.
 _VX, _WZ = 0, 5
-
-
-def _skew(c: np.ndarray) -> np.ndarray:
-    """(3, 3) matrix [c]x with [c]x y = c x y."""
-    return np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
 
 
 class TrueDiffDriveModel:
@@ -53,22 +50,20 @@ class TrueDiffDriveModel:
         mass, com, inertia_o = mass_properties(params)
         M = np.zeros((6, 6))  # (6, 6)
         M[:3, :3] = mass * np.eye(3)
-        M[:3, 3:] = -mass * _skew(com)
-        M[3:, :3] = mass * _skew(com)
+        M[:3, 3:] = -mass * hat(com)
+        M[3:, :3] = mass * hat(com)
         M[3:, 3:] = inertia_o
-        M[_VX, _VX] += 2.0 * j_w / r**2
-        M[_WZ, _WZ] += j_w * track**2 / (2.0 * r**2)
-        g = np.zeros((6, 2))  # (6, 2) columns: left, right
-        g[_VX, :] = 1.0 / r
-        g[_WZ, :] = (-track / (2.0 * r), track / (2.0 * r))
+        m_vx, m_wz = wheel_reflected(j_w, r, track)
+        M[_VX, _VX] += m_vx
+        M[_WZ, _WZ] += m_wz
+        g = torque_input_gain(r, track)  # (6, 2) columns: left, right
         b = w.damping
         if params.input.mode == "velocity":
             g *= loop_inertia(params) / params.input.time_constant_s
             if params.input.compensate_damping:
                 b = 0.0
         D = np.zeros((6, 6))  # (6, 6)
-        D[_VX, _VX] = 2.0 * b / r**2
-        D[_WZ, _WZ] = b * track**2 / (2.0 * r**2)
+        D[_VX, _VX], D[_WZ, _WZ] = wheel_reflected(b, r, track)
         self.M, self.D, self.g = M, D, g
 
     def terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> ModelTerms:
