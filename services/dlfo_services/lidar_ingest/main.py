@@ -12,8 +12,10 @@ Sources: the bus; an MCAP file recorded on a ROS 2 robot holding
 of ``.pcd``/``.ply`` files named by their timestamp in nanoseconds (or, failing that, in
 name order at ``lidar_ingest.folder_rate_hz``). Each sweep is cleaned (NaN/inf dropped,
 range and self-body crop, voxel downsampling) and moved to the body frame with the
-extrinsic the message carries, or the configured one. A cloud that is empty, too small
-after filtering, or malformed gives a diagnostic and is skipped.
+extrinsic the message carries, or the configured one (the filter stage of
+:mod:`dlfo.registration.pipeline`, shared with offline registration). A ROS 2 cloud is
+stamped by the pipeline's rule: its header stamp when > 0, else its log time. A cloud
+that is empty, too small after filtering, or malformed gives a diagnostic and is skipped.
 """
 
 from __future__ import annotations
@@ -31,9 +33,9 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
-from dlfo.config.factories import configured_extrinsic, filter_params
+from dlfo.learning.pipeline import scan_filter
 from dlfo.registration.errors import RegistrationError
-from dlfo.registration.filtering import preprocess_scan
+from dlfo.registration.pipeline import cloud_stamp_ns, iter_ros2_messages
 from dlfo.runtime.service import run_service
 
 log = logging.getLogger("dlfo.lidar_ingest")
@@ -44,15 +46,14 @@ class Ingest:
 
     def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
         self.bus, self.cfg = bus, cfg
-        self.params = filter_params(cfg)
-        self.extrinsic = configured_extrinsic(cfg)
+        # the scan pipeline's filter stage, as offline registration runs it
+        self.filter = scan_filter(cfg)
         self.pub = bus.publisher(topics.LIDAR_SCAN, lossless=cfg.lidar_ingest.lossless)
         self.published = 0
 
     def process(self, points: np.ndarray, stamp_ns: int, source_seq: int, extrinsic: np.ndarray | None) -> bool:
-        T = self.extrinsic if extrinsic is None or np.allclose(extrinsic, np.eye(4)) else extrinsic
         try:
-            body = preprocess_scan(points, T, self.params)
+            body = self.filter(points, extrinsic)
         except RegistrationError as exc:
             self.bus.diagnostic("scan_skipped", str(exc), key=topics.LIDAR_POINTS.name)
             return False
@@ -62,25 +63,6 @@ class Ingest:
 
     def on_cloud(self, msg: m.PointCloud) -> None:
         self.process(msg.points, msg.stamp_ns, msg.seq, msg.extrinsic)
-
-
-def iter_mcap_pointcloud2(path: str, topic: str) -> Iterator[tuple[int, object]]:
-    """(log time [ns], decoded PointCloud2) of one topic of a ROS 2 MCAP recording."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, _channel, message, ros_msg in reader.iter_decoded_messages(topics=[topic]):
-            yield message.log_time, ros_msg
-
-
-def _ros_stamp(ros_msg: object, fallback: int) -> int:
-    try:
-        st = ros_msg.header.stamp  # type: ignore[attr-defined]
-        return int(st.sec) * 1_000_000_000 + int(st.nanosec)
-    except AttributeError:
-        return fallback
 
 
 def iter_folder(path: str, rate_hz: float) -> Iterator[tuple[int, np.ndarray]]:
@@ -123,14 +105,15 @@ def run_ingest(bus: Bus, cfg: DlfoConfig, stop: threading.Event) -> None:
         return
     bus.set_ready()  # a file source publishes only: nothing to miss
     if ic.source == "mcap":
-        for seq, (log_time, ros_msg) in enumerate(_paced(iter_mcap_pointcloud2(ic.path, ic.pointcloud2_topic),
-                                                          ic.speed, stop)):
+        clouds = ((cloud_stamp_ns(ros_msg, log_time), ros_msg)
+                  for _topic, log_time, ros_msg in iter_ros2_messages(ic.path, [ic.pointcloud2_topic]))
+        for seq, (stamp, ros_msg) in enumerate(_paced(clouds, ic.speed, stop)):
             try:
                 points = decode_pointcloud2(ros_msg).xyz
             except PointCloud2Error as exc:
                 bus.diagnostic("pointcloud2_malformed", str(exc), key=ic.pointcloud2_topic)
                 continue
-            ingest.process(points, _ros_stamp(ros_msg, log_time), seq, None)
+            ingest.process(points, stamp, seq, None)
     else:
         for seq, (stamp, points) in enumerate(_paced(iter_folder(ic.path, ic.folder_rate_hz), ic.speed, stop)):
             ingest.process(points, stamp, seq, None)

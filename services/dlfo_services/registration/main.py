@@ -22,17 +22,14 @@ import logging
 import queue
 import threading
 
-import numpy as np
-
 from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.geometry import matrix_to_quat
-from dlfo.registration.correspondences import sample_correspondences
+from dlfo.learning.pipeline import pair_message, scan_registration
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.odometry import LidarOdometry
-from dlfo.registration.register import Registrar
 from dlfo.runtime.service import run_service
 
 log = logging.getLogger("dlfo.registration")
@@ -67,17 +64,13 @@ class CommandHistory:
 class RegistrationService:
     def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
         self.bus, self.rc = bus, cfg.registration
-        params = self.rc.params
-        if params.sensor_origin_m is None:
-            # Enables the grazing-incidence test of the planar-voxel selection.
-            params = params.model_copy(update={"sensor_origin_m": tuple(cfg.lidar_ingest.extrinsic_xyz)})
-        self.registrar = Registrar(self.rc.method, params)
-        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 7]))
+        # the pipeline's registration stage, as offline registration runs it; an unset
+        # sensor origin comes from the configured extrinsic (grazing-incidence test)
+        self.stage = scan_registration(cfg)
         self.odometry = LidarOdometry()
         self.commands = CommandHistory()
         self.scans: queue.Queue[m.Scan] = queue.Queue(maxsize=0 if self.rc.lossless else self.rc.queue_size)
         self.previous: m.Scan | None = None
-        self.prepared_previous = None
         self.pub_pairs = bus.publisher(topics.REGISTRATION_PAIRS)
         self.pub_odom = bus.publisher(topics.STATE_LIDAR_ODOM)
         self._restart = threading.Event()
@@ -99,7 +92,7 @@ class RegistrationService:
             self._restart.set()
 
     def restart_chain(self) -> None:
-        self.registrar.reset()
+        self.stage.reset()
         self.odometry.reset()
         self.previous = None
 
@@ -109,36 +102,27 @@ class RegistrationService:
             self.restart_chain()
         prev = self.previous
         try:
-            prepared = self.registrar.prepare(scan.points)
+            pair = self.stage.push(scan.points, scan.stamp_ns)
         except RegistrationError as exc:
             self.bus.diagnostic("scan_unusable", str(exc), key=topics.LIDAR_SCAN.name)
             return
-        scan_prev = self.registrar.previous
-        result = self.registrar.push(prepared)
         self.previous = scan
-        if result is None or prev is None or scan_prev is None:
+        if pair is None or prev is None:
             return
-        dt = (scan.stamp_ns - prev.stamp_ns) / 1e9
-        if dt <= 0:
+        result = pair.result
+        if pair.dt_s <= 0:
             self.bus.diagnostic("scan_out_of_order", f"scan {scan.seq} is not after scan {prev.seq}",
                                 key=topics.LIDAR_SCAN.name)
             self.restart_chain()
             return
-        step = self.odometry.update(result.T_n_next, dt, measured=result.ok)
+        step = self.odometry.update(result.T_n_next, pair.dt_s, measured=result.ok)
         self._publish_odometry(scan.stamp_ns, step)
-        if not result.ok:
+        if not result.ok or pair.correspondences is None:
             self.bus.diagnostic("registration_failed", f"{result.quality}: {result.detail}",
                                 key=topics.REGISTRATION_PAIRS.name)
             return
-        corr = sample_correspondences(scan_prev, prepared, result, self.rc.correspondences, self.rng, self.rc.pairing)
         cmd = self.commands.active_before(scan.stamp_ns)
-        self.pub_pairs.put(m.Correspondences(
-            stamp_ns=scan.stamp_ns, src=corr.y_n, dst=corr.y_next, dst_normals=corr.normals_next,
-            requested=corr.requested, transform=result.T_n_next, fitness=result.fitness,
-            inlier_rmse_m=result.inlier_rmse_m, quality=str(corr.quality), method=result.method,
-            scan_stamps_ns=(prev.stamp_ns, scan.stamp_ns), scan_seqs=(prev.seq, scan.seq),
-            command=cmd.as_array() if cmd is not None else np.zeros(0), command_seq=cmd.seq if cmd else 0,
-        ))
+        self.pub_pairs.put(pair_message(pair, method=self.stage.method, scan_seqs=(prev.seq, scan.seq), command=cmd))
         self.bus.info.update(last_pair_ms=result.elapsed_ms, last_fitness=result.fitness)
 
     def _publish_odometry(self, stamp_ns: int, step) -> None:  # type: ignore[no-untyped-def]

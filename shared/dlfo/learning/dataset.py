@@ -21,8 +21,8 @@ Where the trajectories come from:
 
 Where the correspondences come from: recorded ``registration/pairs``; or, for a
 recording of raw clouds only (``lidar/points``, or ROS 2 ``sensor_msgs/msg/PointCloud2``
-with topics mapped in config), registration is run offline with the same core the
-service uses.
+with topics mapped in config), registration is run offline through the same scan
+pipeline (:mod:`dlfo.learning.pipeline`), with the same settings, as the live services.
 
 State vectors are (18,): p (3) [m], R (9, row-major, body to world), v (3) [m/s],
 omega (3) [rad/s], as in :mod:`dlfo.model`.
@@ -37,6 +37,7 @@ from typing import Iterable
 
 import numpy as np
 
+from dlfo.config import DlfoConfig
 from dlfo.wire import codec
 from dlfo.wire import messages as m
 from dlfo.geometry import quat_to_matrix
@@ -251,17 +252,16 @@ def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_top
     Set-points become the Delta-omega input (set-point minus the wheel speed measured on
     ``joint_states_topic`` at the command): they need ``command_mode == "velocity"`` and
     that topic. The LiDAR extrinsic comes from ``/tf_static`` (``base_frame`` -> the clouds'
-    frame) when the bag has it, else ``extrinsic``. Stamps come from the message headers
-    when present, else from the log time.
+    frame) when the bag has it, else ``extrinsic``. Stamps follow the one rule for clouds
+    (:func:`dlfo.registration.pipeline.cloud_stamp_ns`): the message header's stamp when
+    present and > 0, else the log time; commands and wheel speeds are stamped the same way.
 
     Raises :class:`BagError` naming the file, topic, field or setting when the bag cannot
     give clouds and commands (a missing file, an absent topic, a field the messages do not
     have, a command type that does not fit ``command_mode``, no command at all).
     """
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     from dlfo.registration.errors import PointCloud2Error
+    from dlfo.registration.pipeline import cloud_stamp_ns, iter_ros2_messages
     from dlfo.registration.pointcloud2 import decode_pointcloud2
 
     files = [Path(p) for p in paths]
@@ -297,35 +297,32 @@ def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_top
     static: list = []
     problems: dict[str, str] = {}
     for path in files:
-        with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _s, channel, message, ros in reader.iter_decoded_messages(topics=wanted):
-                topic = channel.topic
-                if topic == "/tf_static":
-                    static += list(getattr(ros, "transforms", []))
-                    continue
-                stamp = _ros_header_stamp(ros, message.log_time)
-                if topic == cloud_topic:
-                    try:
-                        dec = decode_pointcloud2(ros)
-                    except PointCloud2Error as exc:
-                        rec.skipped += 1
-                        problems.setdefault(topic, str(exc))
-                        continue
-                    clouds.append((stamp, dec.xyz, dec.frame_id))
-                    continue
+        for topic, log_time, ros in iter_ros2_messages(str(path), wanted):
+            if topic == "/tf_static":
+                static += list(getattr(ros, "transforms", []))
+                continue
+            stamp = cloud_stamp_ns(ros, log_time)
+            if topic == cloud_topic:
                 try:
-                    if topic == joint_states_topic and topic != command_topic:
-                        measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
-                        continue
-                    values = _command_values(ros, cmd_type, command_field, left, right, topic, wheel_radius_m, track_m)
-                except BagError as exc:
+                    dec = decode_pointcloud2(ros)
+                except PointCloud2Error as exc:
                     rec.skipped += 1
                     problems.setdefault(topic, str(exc))
                     continue
-                raw.append((stamp, values[0], values[1], setpoints))
-                if topic == joint_states_topic:
+                clouds.append((stamp, dec.xyz, dec.frame_id))
+                continue
+            try:
+                if topic == joint_states_topic and topic != command_topic:
                     measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
+                    continue
+                values = _command_values(ros, cmd_type, command_field, left, right, topic, wheel_radius_m, track_m)
+            except BagError as exc:
+                rec.skipped += 1
+                problems.setdefault(topic, str(exc))
+                continue
+            raw.append((stamp, values[0], values[1], setpoints))
+            if topic == joint_states_topic:
+                measured.append((stamp, *_wheels(ros, "velocity", left, right, topic)))
     if not raw:
         why = problems.get(command_topic, "no message")
         raise BagError(f"no usable command on {command_topic} ({cmd_type}): {why}")
@@ -436,15 +433,6 @@ def split_continuous(rec: Recording, *, dt: float, steps: int, min_trajectories:
     return len(events)
 
 
-def _ros_header_stamp(ros: object, fallback: int) -> int:
-    header = getattr(ros, "header", None)
-    st = getattr(header, "stamp", None)
-    if st is None:
-        return int(fallback)
-    ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-    return ns if ns > 0 else int(fallback)
-
-
 def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
     """(start stamp, N, x0) per trajectory."""
     starts = [e for e in rec.events if e.event == "start"]
@@ -470,13 +458,19 @@ def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
     return out
 
 
-def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | None = None) -> TrajectorySet:
+def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | None = None,
+                       cfg: DlfoConfig | None = None) -> TrajectorySet:
     """Arrange a recording into a :class:`TrajectorySet` (see module docstring).
 
-    Trajectories are cut to a common N: ``steps``, or the shortest trajectory.
+    Trajectories are cut to a common N: ``steps``, or the shortest trajectory. A recording
+    of raw clouds without pairs is registered first (:func:`dlfo.learning.pipeline.register_offline`)
+    with the ``lidar_ingest`` and ``registration`` settings of ``cfg`` (default: the
+    default config).
     """
     if not rec.pairs and rec.clouds:
-        rec.pairs = register_offline(rec.clouds, m_corr=m_corr)
+        from dlfo.learning.pipeline import register_offline
+
+        rec.pairs = register_offline(rec.clouds, cfg if cfg is not None else DlfoConfig(), m_corr=m_corr)
     segs = _segments(rec, dt)
     if not segs:
         raise ValueError("the recording holds no trajectory (no collect events, pairs or clouds)")
@@ -561,38 +555,3 @@ def _nearest(sorted_stamps: np.ndarray, t: int, tol: int) -> int | None:
             if best is None or abs(int(sorted_stamps[j]) - t) < abs(int(sorted_stamps[best]) - t):
                 best = j
     return best
-
-
-def register_offline(clouds: list[m.PointCloud], *, m_corr: int, method: str = "icp",
-                     seed: int = 0, filter_kwargs: dict | None = None) -> list[m.Correspondences]:
-    """Run ingest filtering + registration + correspondence sampling over recorded clouds."""
-    from dlfo.registration.correspondences import sample_correspondences
-    from dlfo.registration.errors import RegistrationError
-    from dlfo.registration.filtering import FilterParams, preprocess_scan
-    from dlfo.registration.register import Registrar, RegistrationParams
-
-    fp = FilterParams(**(filter_kwargs or {"min_range_m": 0.3, "max_range_m": 30.0, "voxel_size_m": 0.1,
-                                           "body_box_min": (-0.3, -0.25, -0.2), "body_box_max": (0.3, 0.25, 0.5)}))
-    rng = np.random.default_rng(seed)
-    out: list[m.Correspondences] = []
-    reg: Registrar | None = None
-    prev_stamp = None
-    for cloud in clouds:
-        if reg is None:
-            reg = Registrar(method, RegistrationParams(sensor_origin_m=tuple(cloud.extrinsic[:3, 3])))
-        try:
-            pts = preprocess_scan(cloud.points, cloud.extrinsic, fp)
-            prepared = reg.prepare(pts)
-        except RegistrationError:
-            reg.reset()
-            prev_stamp = None
-            continue
-        scan_prev = reg.previous
-        res = reg.push(prepared)
-        if res is not None and res.ok and scan_prev is not None and prev_stamp is not None:
-            c = sample_correspondences(scan_prev, prepared, res, m_corr, rng)
-            out.append(m.Correspondences(stamp_ns=cloud.stamp_ns, src=c.y_n, dst=c.y_next, dst_normals=c.normals_next,
-                                         requested=m_corr, transform=res.T_n_next, quality=str(c.quality),
-                                         scan_stamps_ns=(prev_stamp, cloud.stamp_ns), method=method))
-        prev_stamp = cloud.stamp_ns
-    return out

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from dlfo.config import DlfoConfig, dump_config
-from dlfo.config.factories import build_model, configured_extrinsic, filter_params, train_params
+from dlfo.config.factories import build_model, configured_extrinsic, train_params
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories
 from dlfo.runtime.service import setup_logging
 
@@ -209,7 +209,8 @@ def _train_error(text: str) -> SystemExit:
 def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoConfig]:
     """A ROS 2 bag as a recording, registered offline with the live path's filter and
     registration settings, and the config with ``collect.dt_s`` set to the LiDAR's period."""
-    from dlfo.learning.dataset import BagError, bag_dt, read_ros2_mcap, register_offline, split_continuous
+    from dlfo.learning.dataset import BagError, bag_dt, read_ros2_mcap, split_continuous
+    from dlfo.learning.pipeline import register_offline
     from dlfo.wire.ros2 import topic_name
 
     lc, rb = cfg.learner, cfg.ros2_bridge
@@ -236,9 +237,7 @@ def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoCo
         if made:
             print(f"the bag holds fewer than {lc.held_out + 1} driving runs (pauses of more than 2.5 dt split "
                   f"them): cut into {made} trajectories of collect.steps={cfg.collect.steps} intervals")
-    fp = filter_params(cfg)
-    rec.pairs = register_offline(rec.clouds, m_corr=lc.correspondences, method=cfg.registration.method,
-                                 seed=cfg.seed, filter_kwargs=fp.model_dump())
+    rec.pairs = register_offline(rec.clouds, cfg, m_corr=lc.correspondences)
     return rec, cfg
 
 
@@ -292,7 +291,7 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             raise _train_error(f"cannot read {' '.join(args.mcap)}: {exc} (dlfo record --recover repairs a "
                                "recording cut off by a crash)") from None
     try:
-        ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences)
+        ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences, cfg=cfg)
     except ValueError as exc:
         raise _train_error(str(exc)) from None
     print(f"data: {ts.info}")
