@@ -55,7 +55,7 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
-from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories
+from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
 from dlfo.runtime.service import run_service
 from dlfo_services.learner import worker
 
@@ -309,7 +309,8 @@ class Learner:
         dts = {round(e.dt_s, 9) for e in rec.events if e.event == "start"}
         if len(dts) > 1:
             self.bus.diagnostic("mixed_dt", f"trajectories driven at several intervals {sorted(dts)}; using the newest")
-        return rec.events[-1].dt_s if rec.events else self.cfg.collect.dt_s
+        dt = recording_dt(rec)
+        return dt if dt is not None else self.cfg.collect.dt_s
 
     def round(self, stop: threading.Event) -> bool:
         """One training round; returns True when a new model was published."""
@@ -321,6 +322,7 @@ class Learner:
             return False
         self.bus.info.update(training=True)
         req = {"config": self.cfg.model_dump(mode="json"), "arrays": ts.arrays(), "dt": ts.dt, "info": ts.info,
+               "input_mode": ts.input_mode,
                "start_blob": self.start_blob, "published_blob": self.published_blob,
                "iterations": self.lc.iterations if full else self.lc.online_iterations,
                "held_out": self.lc.held_out, "plot_dir": str(self.ckpt)}

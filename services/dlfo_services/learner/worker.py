@@ -81,7 +81,7 @@ def gate(*, candidate: float, nominal: float, published: float | None, held_out:
 
 def train_round(req: dict[str, Any]) -> dict[str, Any]:
     """One training round (see module docstring). ``req`` keys: ``config`` (the config tree),
-    ``arrays`` (:meth:`TrajectorySet.arrays`), ``dt``, ``info``, ``start_blob`` (weights to
+    ``arrays`` (:meth:`TrajectorySet.arrays`), ``dt``, ``info``, ``input_mode``, ``start_blob`` (weights to
     warm-start from, or None), ``published_blob`` (or None), ``iterations``, ``held_out``,
     ``plot_dir`` (or None)."""
     import torch
@@ -90,12 +90,14 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
     from dlfo.learning.dataset import TrajectorySet
     from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
     from dlfo.config.factories import build_model
-    from dlfo.learning.train import fit, heldout_score, plot_training
+    from dlfo.learning.train import data_config, fit, heldout_score, plot_training
 
     cfg = validate_tree(req["config"])
     lc = cfg.learner
     arrays = dict(req["arrays"])
-    ts = TrajectorySet(dt=req["dt"], info=dict(req["info"]), states=arrays.pop("states", None), **arrays)
+    ts = TrajectorySet(dt=req["dt"], info=dict(req["info"]), states=arrays.pop("states", None),
+                       input_mode=req.get("input_mode"), **arrays)
+    cfg = data_config(cfg, ts)  # the model and the nominal built for the data's input mode
     H = int(req["held_out"])
     start = load_weights(req["start_blob"]) if req.get("start_blob") else build_model(cfg)
     t0 = time.perf_counter()

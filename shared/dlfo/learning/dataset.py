@@ -66,6 +66,8 @@ class TrajectorySet:
     Shapes: u (D, N, 2); src, tgt, normals (D, N, M, 3); mask (D, N, M) bool;
     x0 (D, 18); states (D, N + 1, 18) or None (NaN where unknown); stamps (D, N + 1)
     int64 [ns]; u_mask (D, N) bool, False where the input is unknown (u is 0 there).
+    ``dt`` [s] and ``input_mode`` are the facts the recording carried (see
+    :func:`recording_dt`, :func:`recording_input_mode`).
     """
 
     u: np.ndarray
@@ -79,6 +81,9 @@ class TrajectorySet:
     states: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     u_mask: np.ndarray | None = None
+    #: What u holds, as the inputs carried it (``AppliedInput.mode`` / ``WheelCommand.mode``):
+    #: "torque" [N m] or "velocity" (wheel-speed increments [rad/s]); None: not known.
+    input_mode: str | None = None
 
     def __post_init__(self) -> None:
         if self.u_mask is None:
@@ -97,6 +102,7 @@ class TrajectorySet:
             u=self.u[index], src=self.src[index], tgt=self.tgt[index], normals=self.normals[index],
             mask=mask, x0=self.x0[index], dt=self.dt, stamps=self.stamps[index],
             states=None if self.states is None else self.states[index], info=info, u_mask=u_mask,
+            input_mode=self.input_mode,
         )
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -433,6 +439,22 @@ def split_continuous(rec: Recording, *, dt: float, steps: int, min_trajectories:
     return len(events)
 
 
+def recording_dt(rec: Recording) -> float | None:
+    """The control interval [s] the trajectories were driven at, as their start events
+    carry it (``TrajectoryEvent.dt_s``; the newest when they differ), or None without
+    events."""
+    starts = [e for e in rec.events if e.event == "start"]
+    return float(starts[-1].dt_s) if starts else None
+
+
+def recording_input_mode(rec: Recording) -> str | None:
+    """What the recorded inputs are ("torque" or "velocity", the spelling of
+    ``AppliedInput.mode`` and ``WheelCommand.mode``): from the applied inputs when there
+    are any, else the commands; the newest when they differ; None without inputs."""
+    inputs = rec.applied or rec.commands
+    return str(inputs[-1].mode) if inputs else None
+
+
 def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
     """(start stamp, N, x0) per trajectory."""
     starts = [e for e in rec.events if e.event == "start"]
@@ -458,15 +480,20 @@ def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
     return out
 
 
-def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | None = None,
+def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, steps: int | None = None,
                        cfg: DlfoConfig | None = None) -> TrajectorySet:
     """Arrange a recording into a :class:`TrajectorySet` (see module docstring).
 
-    Trajectories are cut to a common N: ``steps``, or the shortest trajectory. A recording
+    ``dt`` [s]: the interval the recording's start events carry (:func:`recording_dt`)
+    when not given; a recording without events needs it. Trajectories are cut to a common
+    N: ``steps``, or the shortest trajectory. A recording
     of raw clouds without pairs is registered first (:func:`dlfo.learning.pipeline.register_offline`)
     with the ``lidar_ingest`` and ``registration`` settings of ``cfg`` (default: the
     default config).
     """
+    dt = dt if dt is not None else recording_dt(rec)
+    if dt is None:
+        raise ValueError("the recording carries no control interval (no collect events): give dt")
     if not rec.pairs and rec.clouds:
         from dlfo.learning.pipeline import register_offline
 
@@ -542,7 +569,7 @@ def build_trajectories(rec: Recording, *, dt: float, m_corr: int, steps: int | N
         log.warning("%d of %d intervals have no known input (%s): masked", info["intervals_missing_input"],
                     D * n, info["input_source"])
     return TrajectorySet(u=u, src=src, tgt=tgt, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
-                         states=states, info=info, u_mask=u_mask)
+                         states=states, info=info, u_mask=u_mask, input_mode=recording_input_mode(rec))
 
 
 def _nearest(sorted_stamps: np.ndarray, t: int, tol: int) -> int | None:

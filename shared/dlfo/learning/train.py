@@ -26,7 +26,7 @@ import numpy as np
 
 from dlfo.config import DlfoConfig, dump_config
 from dlfo.config.factories import build_model, configured_extrinsic, train_params
-from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories
+from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
 from dlfo.runtime.service import setup_logging
 
 log = logging.getLogger("dlfo.learning.train")
@@ -68,13 +68,27 @@ def heldout_score(model: Any, data: Any, cfg: DlfoConfig) -> float:
     return float(loss)
 
 
+def data_config(cfg: DlfoConfig, trajectories: TrajectorySet) -> DlfoConfig:
+    """The config with the facts the data carry in place of configured ones: the input
+    mode of the recorded inputs (``sim.input.mode``, which picks the model's input map)."""
+    mode = trajectories.input_mode
+    if mode is None or mode == cfg.sim.input.mode:
+        return cfg
+    log.warning("the data's inputs are %s inputs: training a %s model (sim.input.mode=%s)", mode, mode,
+                cfg.sim.input.mode)
+    sim = cfg.sim.model_copy(update={"input": cfg.sim.input.model_copy(update={"mode": mode})})
+    return cfg.model_copy(update={"sim": sim})
+
+
 def fit(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iterations: int | None = None,
         held_out: int | None = None) -> TrainOutcome:
-    """Train on all but the held-out trajectories and evaluate against the nominal model."""
+    """Train on all but the held-out trajectories and evaluate against the nominal model
+    (both built for the data's input mode, :func:`data_config`)."""
     import torch
 
     from dlfo.model import train
 
+    cfg = data_config(cfg, trajectories)
     torch.set_num_threads(cfg.learner.threads)
     torch.manual_seed(cfg.seed)
     held = held_out if held_out is not None else cfg.learner.held_out
@@ -290,10 +304,16 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
         except Exception as exc:  # noqa: BLE001 - a damaged file: one line, not a traceback
             raise _train_error(f"cannot read {' '.join(args.mcap)}: {exc} (dlfo record --recover repairs a "
                                "recording cut off by a crash)") from None
+    dt = recording_dt(rec)  # the interval the trajectories' events carry
+    if dt is not None and abs(dt - cfg.collect.dt_s) > 1e-9:
+        print(f"the recording's trajectories were driven at dt {dt:g} s: training with collect.dt_s={dt:g} "
+              f"(configured {cfg.collect.dt_s:g})")
+        cfg = _rk4_safe_damping(cfg.model_copy(update={"collect": cfg.collect.model_copy(update={"dt_s": dt})}))
     try:
         ts = build_trajectories(rec, dt=cfg.collect.dt_s, m_corr=cfg.learner.correspondences, cfg=cfg)
     except ValueError as exc:
         raise _train_error(str(exc)) from None
+    cfg = data_config(cfg, ts)
     print(f"data: {ts.info}")
     _check_data(ts, cfg)
     from tqdm import tqdm

@@ -82,3 +82,29 @@ def test_training_windows_never_cross_an_unknown_input():
     assert full.x0.shape[0] - batch.x0.shape[0] == 5
     roll = make_batch(data, TrainParams(scheme="rollout"))
     assert roll.mask[0, :7].all() and not roll.mask[0, 7:].any() and roll.mask[1].all()
+
+
+@pytest.mark.parametrize("applied", [True, False])
+def test_dt_and_input_mode_come_from_the_data(applied):
+    rec = _recording(applied=applied)
+    rec.applied = [a.model_copy(update={"mode": "velocity"}) for a in rec.applied]
+    rec.commands = [c.model_copy(update={"mode": "velocity"}) for c in rec.commands]
+    ts = build_trajectories(rec, m_corr=M_CORR)  # no dt given: the start events carry it
+    assert ts.dt == DT and ts.input_mode == "velocity"
+    assert ts.select(slice(0, 1)).input_mode == "velocity"
+    np.testing.assert_array_equal(ts.u[0, :, 0], 1.0 + np.arange(N))
+    with pytest.raises(ValueError, match="control interval"):
+        build_trajectories(Recording(), m_corr=M_CORR)
+
+
+def test_training_builds_the_model_for_the_data_input_mode():
+    from dlfo.config import DlfoConfig
+    from dlfo.learning.train import data_config
+
+    cfg = DlfoConfig()
+    assert cfg.sim.input.mode == "torque"
+    rec = _recording(applied=True)
+    ts = build_trajectories(rec, m_corr=M_CORR)
+    assert ts.input_mode == "torque" and data_config(cfg, ts) is cfg
+    ts.input_mode = "velocity"
+    assert data_config(cfg, ts).sim.input.mode == "velocity"
