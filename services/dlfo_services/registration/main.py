@@ -9,8 +9,10 @@ For each consecutive pair of ``lidar/scan`` messages it estimates the relative t
 (``registration.method``), draws M random inlier correspondences consistent with it
 (never zero-filled; fewer than M are published with their count and a quality flag), and
 publishes them on ``registration/pairs`` with the transform, its fitness and inlier RMSE,
-both scans' stamps and sequence numbers, and the wheel command that was active between
-them. The composed transforms go out as ``state/lidar_odom``. A failed registration
+both scans' stamps and sequence numbers, and the wheel command that drove the interval
+between them (the rule data sets use: the newest sent by the end of the interval's first
+quarter, if sent for this interval), which data sets built from the pairs take as the
+input. The composed transforms go out as ``state/lidar_odom``. A failed registration
 (low fitness, degenerate geometry, implausible motion) gives a diagnostic and no pairs.
 A trajectory boundary (``collect/events``) or a reset of the simulator restarts the chain.
 """
@@ -22,11 +24,14 @@ import logging
 import queue
 import threading
 
+import numpy as np
+
 from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.geometry import matrix_to_quat
+from dlfo.learning.dataset import interval_command
 from dlfo.learning.pipeline import pair_message, scan_registration
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.odometry import LidarOdometry
@@ -54,11 +59,12 @@ class CommandHistory:
             if len(self._stamps) > COMMAND_HISTORY:
                 del self._stamps[0], self._cmds[0]
 
-    def active_before(self, stamp_ns: int) -> m.WheelCommand | None:
-        """The newest command stamped strictly before ``stamp_ns``."""
+    def for_interval(self, start_ns: int, dt_s: float) -> m.WheelCommand | None:
+        """The command that drove the interval starting at ``start_ns`` of ``dt_s``
+        (:func:`dlfo.learning.dataset.interval_command`: the data sets' own rule), or None."""
         with self._lock:
-            i = bisect.bisect_left(self._stamps, stamp_ns)
-            return self._cmds[i - 1] if i > 0 else None
+            i = interval_command(np.asarray(self._stamps, dtype=np.int64), start_ns, dt_s)
+            return self._cmds[i] if i is not None else None
 
 
 class RegistrationService:
@@ -121,7 +127,7 @@ class RegistrationService:
             self.bus.diagnostic("registration_failed", f"{result.quality}: {result.detail}",
                                 key=topics.REGISTRATION_PAIRS.name)
             return
-        cmd = self.commands.active_before(scan.stamp_ns)
+        cmd = self.commands.for_interval(prev.stamp_ns, pair.dt_s)
         self.pub_pairs.put(pair_message(pair, method=self.stage.method, scan_seqs=(prev.seq, scan.seq), command=cmd))
         self.bus.info.update(last_pair_ms=result.elapsed_ms, last_fitness=result.fitness)
 

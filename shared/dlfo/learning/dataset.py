@@ -439,6 +439,21 @@ def split_continuous(rec: Recording, *, dt: float, steps: int, min_trajectories:
     return len(events)
 
 
+def interval_command(stamps_ns: np.ndarray, start_ns: int, dt: float) -> int | None:
+    """Index of the command that drove the interval starting at ``start_ns`` [ns] of
+    length ``dt`` [s], among commands stamped ``stamps_ns`` (sorted, int64 [ns]): the newest
+    one sent by the end of the interval's first quarter, if it was sent for this interval
+    (later than one interval before that), not held over from an earlier one; else None.
+
+    The one rule: the registration service attaches this command to each pair, and a data
+    set built from ``cmd/wheels`` uses it where a pair carries none."""
+    tol = int(STAMP_TOLERANCE * dt * 1e9)
+    i = int(np.searchsorted(stamps_ns, start_ns + tol, side="right")) - 1
+    if i >= 0 and stamps_ns[i] > start_ns - int(round(dt * 1e9)) + tol:
+        return i
+    return None
+
+
 def recording_dt(rec: Recording) -> float | None:
     """The control interval [s] the trajectories were driven at, as their start events
     carry it (``TrajectoryEvent.dt_s``; the newest when they differ), or None without
@@ -522,7 +537,6 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
     applied_stamps = np.array([a.stamp_ns for a in applied], dtype=np.int64)
     truth_stamps = np.array([s.stamp_ns for s in truth_src], dtype=np.int64)
     tol = int(STAMP_TOLERANCE * dt * 1e9)
-    interval_ns = int(round(dt * 1e9))
     for d, (t0, _, _) in enumerate(segs):
         for k in range(n + 1):
             t = t0 + int(round(k * dt * 1e9))
@@ -535,19 +549,20 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
                     states[d, k] = state_vector(truth_src[j])
             if k == n:
                 break
-            if applied:
-                j = _nearest(applied_stamps, t, tol)
-                if j is not None:
-                    u[d, k], u_mask[d, k] = applied[j].as_array(), True
-            else:
-                # The newest command sent by the end of the interval's first quarter, if it
-                # was sent for this interval (not one held over from an earlier one).
-                i = np.searchsorted(cmd_stamps, t + tol, side="right") - 1
-                if i >= 0 and cmd_stamps[i] > t - interval_ns + tol:
-                    u[d, k], u_mask[d, k] = rec.commands[i].as_array(), True
             j = _nearest(pair_starts, t, tol)
-            if j is not None and u_mask[d, k]:
-                p = pair_by_start[int(pair_starts[j])]
+            p = pair_by_start[int(pair_starts[j])] if j is not None else None
+            if applied:
+                i = _nearest(applied_stamps, t, tol)
+                if i is not None:
+                    u[d, k], u_mask[d, k] = applied[i].as_array(), True
+            elif p is not None and p.command.size == 2:
+                # the command registration matched to the pair (the rule of interval_command)
+                u[d, k], u_mask[d, k] = p.command, True
+            else:
+                i = interval_command(cmd_stamps, t, dt)
+                if i is not None:
+                    u[d, k], u_mask[d, k] = rec.commands[i].as_array(), True
+            if p is not None and u_mask[d, k]:
                 c = min(p.count, m_corr)
                 ok = p.quality != "poor" and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt
                 if ok and c:

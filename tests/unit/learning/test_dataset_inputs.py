@@ -108,3 +108,23 @@ def test_training_builds_the_model_for_the_data_input_mode():
     assert ts.input_mode == "torque" and data_config(cfg, ts) is cfg
     ts.input_mode = "velocity"
     assert data_config(cfg, ts).sim.input.mode == "velocity"
+
+
+def test_the_command_registration_attached_is_the_input_when_no_applied_record():
+    rec = _recording(applied=False)
+    cmds = {c.stamp_ns: c for c in rec.commands}
+    rec.pairs = [p.model_copy(update={"command": cmds[p.scan_stamps_ns[0]].as_array() + 10.0})
+                 if k % 2 == 0 else p for k, p in enumerate(rec.pairs)]
+    ts = build_trajectories(rec, m_corr=M_CORR)
+    expected = 1.0 + np.arange(N) + np.where(np.arange(N) % 2 == 0, 10.0, 0.0)
+    np.testing.assert_array_equal(ts.u[0, :, 0], expected)  # attached where present, else by stamp
+    assert ts.u_mask.all()
+
+
+def test_interval_command_rule():
+    from dlfo.learning.dataset import interval_command
+
+    stamps = np.array([0, STEP, 2 * STEP + STEP // 5], np.int64)
+    assert interval_command(stamps, STEP, DT) == 1
+    assert interval_command(stamps, 2 * STEP, DT) == 2  # sent within the first quarter
+    assert interval_command(stamps, 4 * STEP, DT) is None  # only one held over from earlier
