@@ -8,8 +8,10 @@ initial state x0, and, in simulation, the true states for evaluation.
 
 Where the inputs come from: ``robot/applied`` when the recording has it (what the robot
 applied over each interval, published on the recoverable journal class; in simulation it
-also carries the true state at the interval's end); otherwise the newest ``cmd/wheels``
-sent within the interval. An interval whose input is unknown (no applied record, or no
+also carries the true state at the interval's end); otherwise the wheel command the
+registration service attached to the interval's pair, or, for a pair without one, the
+``cmd/wheels`` command matched by the same rule (:func:`interval_command`: the newest sent
+by the end of the interval's first quarter, if sent for this interval). An interval whose input is unknown (no applied record, or no
 command for longer than one interval) is flagged in ``u_mask`` and its pairs are masked:
 an input is never guessed, reused past its interval or filled with zeros.
 
