@@ -11,27 +11,77 @@ Quick start::
     model = PortHamiltonianSE3(make_nominal())                    # equals the nominal model
     result = train(model, data, TrainParams(iterations=150))
     print(result.identifiable["Minv_g"], result.identifiable["Minv_D"])
+
+Every public name is imported on first use (PEP 562), so a light module of this package
+can be imported without loading torch.
 """
 
-from dlfo.model.adapter import HamiltonianAdapter
-from dlfo.model.blackbox import BlackBoxODE
-from dlfo.model.checkpoint import (
-    CheckpointError,
-    StabilityReport,
-    check_stability,
-    fingerprint,
-    load_weights,
-    save_weights,
-    weights_sha256,
-)
-from dlfo.model.evaluate import open_loop_error
-from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
-from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
-from dlfo.model.nominal import NominalParams, make_nominal
-from dlfo.model.odometry import odometry_states
-from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
-from dlfo.model.training import TrainingError, TrainParams, TrainResult, train
+from typing import TYPE_CHECKING
+
+#: Public name -> the module that defines it.
+_LAZY = {
+    "HamiltonianAdapter": "dlfo.model.adapter",
+    "BlackBoxODE": "dlfo.model.blackbox",
+    "CheckpointError": "dlfo.model.checkpoint",
+    "StabilityReport": "dlfo.model.checkpoint",
+    "check_stability": "dlfo.model.checkpoint",
+    "fingerprint": "dlfo.model.checkpoint",
+    "load_weights": "dlfo.model.checkpoint",
+    "save_weights": "dlfo.model.checkpoint",
+    "weights_sha256": "dlfo.model.checkpoint",
+    "open_loop_error": "dlfo.model.evaluate",
+    "ModelOptions": "dlfo.model.hamiltonian",
+    "PortHamiltonianSE3": "dlfo.model.hamiltonian",
+    "IntegratorParams": "dlfo.model.integrate",
+    "rollout": "dlfo.model.integrate",
+    "observation_loss": "dlfo.model.loss",
+    "penalty": "dlfo.model.loss",
+    "predict_points": "dlfo.model.loss",
+    "state_loss": "dlfo.model.loss",
+    "NominalParams": "dlfo.model.nominal",
+    "make_nominal": "dlfo.model.nominal",
+    "odometry_states": "dlfo.model.odometry",
+    "CorrespondenceData": "dlfo.model.synthetic",
+    "make_dataset": "dlfo.model.synthetic",
+    "perturbed_truth": "dlfo.model.synthetic",
+    "TrainingError": "dlfo.model.training",
+    "TrainParams": "dlfo.model.training",
+    "TrainResult": "dlfo.model.training",
+    "train": "dlfo.model.training",
+}
+
+if TYPE_CHECKING:
+    from dlfo.model.adapter import HamiltonianAdapter
+    from dlfo.model.blackbox import BlackBoxODE
+    from dlfo.model.checkpoint import (
+        CheckpointError,
+        StabilityReport,
+        check_stability,
+        fingerprint,
+        load_weights,
+        save_weights,
+        weights_sha256,
+    )
+    from dlfo.model.evaluate import open_loop_error
+    from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
+    from dlfo.model.integrate import IntegratorParams, rollout
+    from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
+    from dlfo.model.nominal import NominalParams, make_nominal
+    from dlfo.model.odometry import odometry_states
+    from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
+    from dlfo.model.training import TrainingError, TrainParams, TrainResult, train
+
+
+def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dlfo.model' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "BlackBoxODE", "CheckpointError", "CorrespondenceData", "HamiltonianAdapter",

@@ -54,3 +54,22 @@ def test_the_simulator_names_still_resolve_on_first_use():
     assert dlfo.sim.SimRobot.__name__ == "SimRobot" and "room" in dlfo.sim.WORLDS
     with pytest.raises(AttributeError, match="no attribute"):
         dlfo.sim.NoSuchThing  # noqa: B018
+
+
+@pytest.mark.timeout(60)
+def test_the_model_package_loads_no_torch_until_a_name_is_used():
+    assert _loaded_after_import(["dlfo.model"], ("torch",)) == []
+    code = "import sys\nfrom dlfo.model import make_nominal\nprint('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=50, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "True"  # the names resolve on first use
+
+
+def test_the_model_names_still_resolve_on_first_use():
+    import dlfo.model
+    from dlfo.model import checkpoint, hamiltonian
+
+    assert dlfo.model.PortHamiltonianSE3 is hamiltonian.PortHamiltonianSE3
+    assert dlfo.model.load_weights is checkpoint.load_weights
+    assert all(getattr(dlfo.model, name) is not None for name in dlfo.model.__all__)
+    with pytest.raises(AttributeError, match="no attribute"):
+        dlfo.model.NoSuchThing  # noqa: B018
