@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import collect
 from dlfo.config import load_config
 from dlfo.learning.dataset import Recording, build_trajectories
-from dlfo.model import PortHamiltonianSE3, TrainParams, make_nominal, open_loop_error, train
+from dlfo.model import FitParams, PortHamiltonianSE3, fit, make_nominal, open_loop_error
+from dlfo.runtime.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -53,9 +53,9 @@ def test_model_learned_from_clouds_beats_nominal_10x_and_matches_state_supervisi
     torch.manual_seed(0)
     torch.set_num_threads(2)
     learned = PortHamiltonianSE3(make_nominal(robot="sim"))
-    res = train(learned, d_train, TrainParams(iterations=150))  # correspondences only
+    res = fit(learned, d_train, FitParams(iterations=150))  # correspondences only
     supervised = PortHamiltonianSE3(make_nominal(robot="sim"))
-    train(supervised, d_train, TrainParams(iterations=150, supervision="state", initial_state="true"))
+    fit(supervised, d_train, FitParams(iterations=150, supervision="state", initial_state="true"))
     nominal = PortHamiltonianSE3(make_nominal(robot="sim"))
     err = {name: open_loop_error(mdl, d_test.states, d_test.u, 0.05, horizon_s=2.0)["mean_m"]
            for name, mdl in [("nominal", nominal), ("learned", learned), ("supervised", supervised)]}

@@ -87,10 +87,10 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from dlfo.config import validate_tree
-    from dlfo.learning.dataset import TrajectorySet
-    from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
     from dlfo.config.factories import build_model
-    from dlfo.learning.train import data_config, fit, heldout_score, plot_training
+    from dlfo.learning.dataset import TrajectorySet
+    from dlfo.learning.train import data_config, fit_from_config, heldout_score, plot_training
+    from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
 
     cfg = validate_tree(req["config"])
     lc = cfg.learner
@@ -101,7 +101,7 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
     H = int(req["held_out"])
     start = load_weights(req["start_blob"]) if req.get("start_blob") else build_model(cfg)
     t0 = time.perf_counter()
-    outcome = fit(cfg, ts, model=start, iterations=int(req["iterations"]), held_out=H)
+    outcome = fit_from_config(cfg, ts, model=start, iterations=int(req["iterations"]), held_out=H)
     candidate = outcome.model
     held = ts.split(H)[1]
     complete = held.complete_truth()

@@ -17,7 +17,7 @@ from dlfo.config import DlfoConfig
 if TYPE_CHECKING:
     from dlfo.config.sections import ReferenceSection
     from dlfo.control.references import Reference
-    from dlfo.model import PortHamiltonianSE3, TrainParams
+    from dlfo.model import FitParams, PortHamiltonianSE3
     from dlfo.registration.filtering import FilterParams
     from dlfo.sim.params import SimParams
 
@@ -79,13 +79,13 @@ def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
     return PortHamiltonianSE3(nominal, ModelOptions(**lc.model_options), dtype=dtype)
 
 
-def train_params(cfg: DlfoConfig, iterations: int | None = None) -> TrainParams:
-    """The training parameters from ``learner`` (``iterations`` overrides
+def fit_params(cfg: DlfoConfig, iterations: int | None = None) -> FitParams:
+    """The fitting parameters from ``learner`` (``iterations`` overrides
     ``learner.iterations``)."""
-    from dlfo.model import TrainParams
+    from dlfo.model import FitParams
 
     lc = cfg.learner
-    return TrainParams(
+    return FitParams(
         scheme=lc.scheme, window=lc.window, stride=lc.stride, initial_state=lc.initial_state,
         supervision=lc.supervision, penalty=lc.penalty, penalty_scale=lc.penalty_scale_m, residual=lc.residual,
         g_l1=lc.g_l1, iterations=iterations or lc.iterations, lr=lc.lr, device=lc.device, dtype=lc.dtype,

@@ -104,7 +104,7 @@ class RegistrationSection(_Section):
 
 
 class LearnerSection(_Section):
-    """The learner (online service and ``dlfo train``); see ``dlfo.model.TrainParams``."""
+    """The learner (online service and ``dlfo train``); see ``dlfo.model.FitParams``."""
 
     scheme: Literal["multiple_shooting", "rollout"] = "multiple_shooting"
     window: int = Field(default=10, ge=2)

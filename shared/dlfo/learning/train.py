@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from dlfo.config import DlfoConfig, dump_config
-from dlfo.config.factories import build_model, configured_extrinsic, train_params
+from dlfo.config.factories import build_model, configured_extrinsic, fit_params
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
 from dlfo.runtime.service import setup_logging
 
@@ -39,7 +39,7 @@ class TrainOutcome:
     losses: list[float] = field(default_factory=list)
 
 
-def evaluate(model: Any, data: Any, horizon_s: float) -> dict[str, float] | None:
+def evaluate_heldout(model: Any, data: Any, horizon_s: float) -> dict[str, float] | None:
     """Held-out open-loop position error, when the data carries true states."""
     from dlfo.model import open_loop_error
 
@@ -55,12 +55,12 @@ def heldout_score(model: Any, data: Any, cfg: DlfoConfig) -> float:
     import torch
 
     from dlfo.model import IntegratorParams
-    from dlfo.model.training import batch_loss, make_batch
+    from dlfo.model.fitting import batch_loss, make_batch
 
-    err = evaluate(model, data, cfg.learner.eval_horizon_s)
+    err = evaluate_heldout(model, data, cfg.learner.eval_horizon_s)
     if err is not None:
         return float(err["mean_m"])
-    params = train_params(cfg)
+    params = fit_params(cfg)
     dtype = next(model.parameters()).dtype
     with torch.no_grad():
         loss, _ = batch_loss(model, make_batch(data.to(torch.device("cpu"), dtype), params), data.dt, params,
@@ -80,13 +80,13 @@ def data_config(cfg: DlfoConfig, trajectories: TrajectorySet) -> DlfoConfig:
     return cfg.model_copy(update={"sim": sim})
 
 
-def fit(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iterations: int | None = None,
+def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iterations: int | None = None,
         held_out: int | None = None) -> TrainOutcome:
     """Train on all but the held-out trajectories and evaluate against the nominal model
     (both built for the data's input mode, :func:`data_config`)."""
     import torch
 
-    from dlfo.model import train
+    from dlfo.model import fit
 
     cfg = data_config(cfg, trajectories)
     torch.set_num_threads(cfg.learner.threads)
@@ -101,7 +101,7 @@ def fit(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iter
     d_test = (test_set.complete_truth() or test_set).to_training_data(dtype)
     model = model if model is not None else build_model(cfg)
     t0 = time.perf_counter()
-    result = train(model, d_train, train_params(cfg, iterations))
+    result = fit(model, d_train, fit_params(cfg, iterations))
     wall = time.perf_counter() - t0
     nominal = build_model(cfg)
     metrics: dict[str, Any] = {
@@ -109,7 +109,8 @@ def fit(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iter
         "final_loss": result.losses[-1] if result.losses else float("nan"),
         "data": trajectories.info, "held_out_trajectories": int(test_set.u.shape[0]),
     }
-    learned_err, nominal_err = evaluate(model, d_test, cfg.learner.eval_horizon_s), evaluate(nominal, d_test, cfg.learner.eval_horizon_s)
+    horizon = cfg.learner.eval_horizon_s
+    learned_err, nominal_err = evaluate_heldout(model, d_test, horizon), evaluate_heldout(nominal, d_test, horizon)
     if learned_err is not None and nominal_err is not None:
         metrics["heldout_pos_err_m"] = {"learned": learned_err["mean_m"], "nominal": nominal_err["mean_m"]}
         metrics["heldout_improvement"] = nominal_err["mean_m"] / max(learned_err["mean_m"], 1e-9)
@@ -318,12 +319,12 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     _check_data(ts, cfg)
     from tqdm import tqdm
 
-    from dlfo.model import TrainingError
+    from dlfo.model import FitError
 
     with tqdm(total=1, desc="train", unit="run") as bar:
         try:
-            outcome = fit(cfg, ts)
-        except TrainingError as exc:
+            outcome = fit_from_config(cfg, ts)
+        except FitError as exc:
             raise _train_error(f"{exc} (see learner.model_options)") from None
         bar.update(1)
     test = ts.split(cfg.learner.held_out)[1] if ts.u.shape[0] > cfg.learner.held_out else ts

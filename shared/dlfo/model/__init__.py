@@ -6,10 +6,10 @@ Neural ODE Networks on Lie Groups for Robot Dynamics Learning and Control".
 
 Quick start::
 
-    from dlfo.model import PortHamiltonianSE3, make_nominal, make_dataset, train, TrainParams
+    from dlfo.model import FitParams, PortHamiltonianSE3, fit, make_dataset, make_nominal
     data = make_dataset(n_traj=8, n_steps=100, n_points=20)      # synthetic correspondences
     model = PortHamiltonianSE3(make_nominal())                    # equals the nominal model
-    result = train(model, data, TrainParams(iterations=150))
+    result = fit(model, data, FitParams(iterations=150))
     print(result.identifiable["Minv_g"], result.identifiable["Minv_D"])
 
 Every public name is imported on first use (PEP 562), so a light module of this package
@@ -29,7 +29,10 @@ _LAZY = {
     "load_weights": "dlfo.model.checkpoint",
     "save_weights": "dlfo.model.checkpoint",
     "weights_sha256": "dlfo.model.checkpoint",
-    "open_loop_error": "dlfo.model.evaluate",
+    "FitError": "dlfo.model.fitting",
+    "FitParams": "dlfo.model.fitting",
+    "FitResult": "dlfo.model.fitting",
+    "fit": "dlfo.model.fitting",
     "ModelOptions": "dlfo.model.hamiltonian",
     "PortHamiltonianSE3": "dlfo.model.hamiltonian",
     "IntegratorParams": "dlfo.model.integrate",
@@ -41,13 +44,10 @@ _LAZY = {
     "NominalParams": "dlfo.model.nominal",
     "make_nominal": "dlfo.model.nominal",
     "odometry_states": "dlfo.model.odometry",
+    "open_loop_error": "dlfo.model.open_loop",
     "CorrespondenceData": "dlfo.model.synthetic",
     "make_dataset": "dlfo.model.synthetic",
     "perturbed_truth": "dlfo.model.synthetic",
-    "TrainingError": "dlfo.model.training",
-    "TrainParams": "dlfo.model.training",
-    "TrainResult": "dlfo.model.training",
-    "train": "dlfo.model.training",
 }
 
 if TYPE_CHECKING:
@@ -62,14 +62,14 @@ if TYPE_CHECKING:
         save_weights,
         weights_sha256,
     )
-    from dlfo.model.evaluate import open_loop_error
+    from dlfo.model.fitting import FitError, FitParams, FitResult, fit
     from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
     from dlfo.model.integrate import IntegratorParams, rollout
     from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
     from dlfo.model.nominal import NominalParams, make_nominal
     from dlfo.model.odometry import odometry_states
+    from dlfo.model.open_loop import open_loop_error
     from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
-    from dlfo.model.training import TrainingError, TrainParams, TrainResult, train
 
 
 def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
@@ -84,10 +84,9 @@ def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
 
 
 __all__ = [
-    "BlackBoxODE", "CheckpointError", "CorrespondenceData", "HamiltonianAdapter",
-    "IntegratorParams", "ModelOptions", "NominalParams", "PortHamiltonianSE3",
-    "StabilityReport", "TrainParams", "TrainResult", "TrainingError", "check_stability",
-    "fingerprint", "load_weights", "make_dataset", "make_nominal", "observation_loss",
-    "odometry_states", "open_loop_error", "penalty", "perturbed_truth", "predict_points",
-    "rollout", "save_weights", "state_loss", "train", "weights_sha256",
+    "BlackBoxODE", "CheckpointError", "CorrespondenceData", "FitError", "FitParams", "FitResult",
+    "HamiltonianAdapter", "IntegratorParams", "ModelOptions", "NominalParams", "PortHamiltonianSE3",
+    "StabilityReport", "check_stability", "fingerprint", "fit", "load_weights", "make_dataset",
+    "make_nominal", "observation_loss", "odometry_states", "open_loop_error", "penalty",
+    "perturbed_truth", "predict_points", "rollout", "save_weights", "state_loss", "weights_sha256",
 ]

@@ -14,12 +14,12 @@ import numpy as np
 import torch
 
 from dlfo.model.adapter import HamiltonianAdapter
-from dlfo.model.evaluate import open_loop_error
+from dlfo.model.fitting import FitParams, batch_loss, fit, make_batch, resolve_device
 from dlfo.model.hamiltonian import PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
 from dlfo.model.nominal import make_nominal
+from dlfo.model.open_loop import open_loop_error
 from dlfo.model.synthetic import make_dataset, perturbed_truth
-from dlfo.model.training import TrainParams, batch_loss, make_batch, resolve_device, train
 
 #: Untimed warm-up iterations (the allocator settles), timed iterations, timed f calls.
 ITER_WARMUP, ITER_REPEATS, F_REPEATS = 3, 3, 20
@@ -29,7 +29,7 @@ F_BATCH = 1024
 HELD_OUT_TRAJECTORIES = 8
 
 
-def _time_iteration(model: PortHamiltonianSE3, data, params: TrainParams
+def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams
                     ) -> tuple[float, float, float, int]:
     device = resolve_device(params.device)
     model.to(device=device, dtype=torch.float32)
@@ -90,7 +90,7 @@ def run_bench(n_traj: int = 32, n_steps: int = 250, n_points: int = 40, dt: floa
     try:
         truth = perturbed_truth()
         data = make_dataset(truth, n_traj, n_steps, n_points, dt, seed=seed)
-        params = TrainParams(device=device)
+        params = FitParams(device=device)
         model = PortHamiltonianSE3(make_nominal())
         fwd, bwd, cold, steps = _time_iteration(model, data, params)
         iter_s = fwd + bwd
@@ -109,12 +109,12 @@ def run_bench(n_traj: int = 32, n_steps: int = 250, n_points: int = 40, dt: floa
         torch.set_num_threads(previous)
 
 
-def _full_training(data, truth, params: TrainParams, seed: int) -> dict[str, float | int]:
+def _full_training(data, truth, params: FitParams, seed: int) -> dict[str, float | int]:
     test = make_dataset(truth, HELD_OUT_TRAJECTORIES, data.n_steps, 8, data.dt, seed=seed + 1)
     model = PortHamiltonianSE3(make_nominal())
     nominal_err = open_loop_error(model, test.states, test.u, test.dt)["mean_m"]
     t0 = time.perf_counter()
-    result = train(model, data, params)
+    result = fit(model, data, params)
     wall = time.perf_counter() - t0
     err = open_loop_error(model, test.states, test.u, test.dt)["mean_m"]
     with torch.no_grad():

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from dlfo.wire import messages as m
-from dlfo.learning.dataset import Recording, build_trajectories
 from dlfo.geometry import yaw_to_quat
+from dlfo.learning.dataset import Recording, build_trajectories
+from dlfo.model.fitting import FitParams, make_batch
 from dlfo.model.synthetic import CorrespondenceData
-from dlfo.model.training import TrainParams, make_batch
+from dlfo.wire import messages as m
 
 DT = 0.05
 STEP = int(DT * 1e9)
@@ -76,11 +76,11 @@ def test_training_windows_never_cross_an_unknown_input():
                               dt=DT, mask=torch.ones(D, n, P, dtype=torch.bool), x0=x0,
                               states=x0[:, None].expand(D, n + 1, 18).clone(), u_mask=u_mask)
     full = make_batch(CorrespondenceData(**{**data.__dict__, "u_mask": None}),
-                      TrainParams(window=5, stride=1, initial_state="true"))
-    batch = make_batch(data, TrainParams(window=5, stride=1, initial_state="true"))
+                      FitParams(window=5, stride=1, initial_state="true"))
+    batch = make_batch(data, FitParams(window=5, stride=1, initial_state="true"))
     # windows of trajectory 0 starting at 3..7 contain interval 7: five windows fewer
     assert full.x0.shape[0] - batch.x0.shape[0] == 5
-    roll = make_batch(data, TrainParams(scheme="rollout"))
+    roll = make_batch(data, FitParams(scheme="rollout"))
     assert roll.mask[0, :7].all() and not roll.mask[0, 7:].any() and roll.mask[1].all()
 
 

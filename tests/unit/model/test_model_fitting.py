@@ -9,13 +9,13 @@ import pytest
 import torch
 
 from dlfo.model.blackbox import BlackBoxODE
-from dlfo.model.evaluate import open_loop_error
+from dlfo.model.fitting import FitError, FitParams, fit, make_batch
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
 from dlfo.model.nominal import make_nominal
 from dlfo.model.odometry import odometry_states
+from dlfo.model.open_loop import open_loop_error
 from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
-from dlfo.model.training import TrainingError, TrainParams, make_batch, train
 
 #: Identifiable entries compared with the truth: (row, column) of M^-1 g and of M^-1 D.
 GAIN_ENTRIES = [(0, 0), (0, 1), (5, 0), (5, 1)]
@@ -37,7 +37,7 @@ def test_learning_recovers_identifiable_terms_and_prediction(dataset) -> None:
     truth = PortHamiltonianSE3(perturbed_truth(1.38, 2.5), dtype=torch.float64).identifiable()
     model = PortHamiltonianSE3(make_nominal())
     nominal_err = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
-    result = train(model, train_set, TrainParams(iterations=150))
+    result = fit(model, train_set, FitParams(iterations=150))
     assert not result.diverged
     assert result.losses[-1] < 0.6 * result.losses[0]  # the rest is noise and outliers
     learned = result.identifiable
@@ -54,7 +54,7 @@ def test_learning_recovers_identifiable_terms_and_prediction(dataset) -> None:
 def test_default_training_stays_finite(seed: int) -> None:
     data = make_dataset(n_traj=3, n_steps=40, n_points=12, seed=100 + seed)
     model = PortHamiltonianSE3(make_nominal())
-    result = train(model, data, TrainParams(iterations=25))
+    result = fit(model, data, FitParams(iterations=25))
     assert not result.diverged and result.iterations == 25
     assert all(math.isfinite(v) for v in result.losses)
     assert all(torch.isfinite(p).all() for p in model.parameters())
@@ -68,7 +68,7 @@ def test_paper_rollout_scheme_improves_on_nominal(dataset) -> None:
     sub = train_set.subset(slice(0, 4))
     short = CorrespondenceData(u=sub.u[:, :50], src=sub.src[:, :50], tgt=sub.tgt[:, :50],
                                mask=sub.mask[:, :50], dt=sub.dt, x0=sub.x0)
-    result = train(model, short, TrainParams(scheme="rollout", iterations=20))
+    result = fit(model, short, FitParams(scheme="rollout", iterations=20))
     after = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
     assert not result.diverged
     assert after < 0.5 * before
@@ -78,10 +78,10 @@ def test_state_supervised_and_black_box_baselines_train(dataset) -> None:
     train_set, test_set = dataset
     small = train_set.subset(slice(0, 3))
     ph = PortHamiltonianSE3(make_nominal())
-    res = train(ph, small, TrainParams(supervision="state", initial_state="true", iterations=40))
+    res = fit(ph, small, FitParams(supervision="state", initial_state="true", iterations=40))
     assert res.losses[-1] < 0.2 * res.losses[0]
     bb = BlackBoxODE(n_inputs=2, hidden=32)
-    res_bb = train(bb, small, TrainParams(iterations=20, lr=0.003))
+    res_bb = fit(bb, small, FitParams(iterations=20, lr=0.003))
     assert not res_bb.diverged and res_bb.losses[-1] < res_bb.losses[0]
     assert math.isfinite(open_loop_error(bb, test_set.states, test_set.u, test_set.dt)["mean_m"])
 
@@ -98,22 +98,22 @@ def test_odometry_recovers_true_states_from_exact_pairs() -> None:
 
 def test_windows_weight_each_pair_once_and_bad_settings_raise() -> None:
     data = make_dataset(n_traj=2, n_steps=20, n_points=5, seed=4)
-    batch = make_batch(data, TrainParams(window=10, stride=5))
+    batch = make_batch(data, FitParams(window=10, stride=5))
     assert batch.x0.shape == (2 * 3, 18) and batch.src.shape == (6, 10, 5, 3)
     assert batch.weight == pytest.approx(2 * 20 / (6 * 10))
     broken = make_dataset(n_traj=2, n_steps=20, n_points=5, seed=4)
     broken.tgt[0, 5] += 3.0  # a failed registration: a 60 m/s jump
-    kept = make_batch(broken, TrainParams(window=10, stride=5))
+    kept = make_batch(broken, FitParams(window=10, stride=5))
     assert kept.x0.shape[0] < 6 and kept.x0[:, 12:15].norm(dim=-1).max() <= 5.0
-    with pytest.raises(TrainingError, match="normals"):
-        make_batch(data, TrainParams(residual="plane"))
-    with pytest.raises(TrainingError, match="window"):
-        make_batch(data, TrainParams(window=30))
+    with pytest.raises(FitError, match="normals"):
+        make_batch(data, FitParams(residual="plane"))
+    with pytest.raises(FitError, match="window"):
+        make_batch(data, FitParams(window=30))
     model = PortHamiltonianSE3(make_nominal(), ModelOptions(max_damping_rate=80.0))
-    with pytest.raises(TrainingError, match="RK4 limit"):
-        train(model, data, TrainParams(iterations=1))
+    with pytest.raises(FitError, match="RK4 limit"):
+        fit(model, data, FitParams(iterations=1))
     with pytest.raises(ValueError):
-        TrainParams(scheme="adjoint_rollout")
+        FitParams(scheme="adjoint_rollout")
     np.testing.assert_equal(data.u.shape, (2, 20, 2))
 
 
@@ -122,7 +122,7 @@ def test_point_to_plane_training_improves_prediction() -> None:
     train_set, test_set = data.subset(slice(0, 3)), data.subset(slice(3, 5))
     model = PortHamiltonianSE3(make_nominal())
     before = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
-    result = train(model, train_set, TrainParams(residual="plane", iterations=100))
+    result = fit(model, train_set, FitParams(residual="plane", iterations=100))
     after = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
     assert not result.diverged and after < 0.3 * before
 
@@ -135,6 +135,6 @@ def test_point_to_plane_training_improves_prediction() -> None:
 def test_training_runs_for_structured_and_state_dependent_models(options, integrator) -> None:
     data = make_dataset(n_traj=2, n_steps=20, n_points=20, seed=9)
     model = PortHamiltonianSE3(make_nominal(), options)
-    result = train(model, data, TrainParams(iterations=6), integrator)
+    result = fit(model, data, FitParams(iterations=6), integrator)
     assert not result.diverged and result.losses[-1] < result.losses[0]
     assert all(torch.isfinite(p).all() for p in model.parameters())

@@ -1,4 +1,4 @@
-"""Training: the paper's rollout scheme, multiple shooting, and two baselines.
+"""Fitting: the paper's rollout scheme, multiple shooting, and two baselines.
 
 Schemes (DLFO paper Sec. 3.2 and Eq. (8)):
 - ``rollout``: the paper's scheme, one open-loop rollout per trajectory from its x0.
@@ -32,7 +32,7 @@ from dlfo.model.odometry import odometry_states
 from dlfo.model.synthetic import CorrespondenceData
 
 
-class TrainParams(BaseModel):
+class FitParams(BaseModel):
     """Training settings (defaults: the recipe that recovered a known system best).
 
     Attributes:
@@ -98,8 +98,8 @@ class Batch:
 
 
 @dataclass
-class TrainResult:
-    """Outcome of :func:`train`; ``losses`` per iteration, identifiable terms as numpy."""
+class FitResult:
+    """Outcome of :func:`fit`; ``losses`` per iteration, identifiable terms as numpy."""
 
     losses: list[float] = field(default_factory=list)
     iterations: int = 0
@@ -108,7 +108,7 @@ class TrainResult:
     identifiable: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-class TrainingError(RuntimeError):
+class FitError(RuntimeError):
     """Training could not run on the given data and settings."""
 
 
@@ -116,31 +116,31 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        raise TrainingError("device 'cuda' requested but CUDA is not available")
+        raise FitError("device 'cuda' requested but CUDA is not available")
     return torch.device(name)
 
 
 def window_starts(n_steps: int, window: int, stride: int) -> list[int]:
     """Start indices 0, stride, ... of windows of ``window`` intervals inside n_steps."""
     if window > n_steps:
-        raise TrainingError(f"window {window} longer than the trajectories ({n_steps} steps)")
+        raise FitError(f"window {window} longer than the trajectories ({n_steps} steps)")
     return list(range(0, n_steps - window + 1, stride))
 
 
-def make_batch(data: CorrespondenceData, params: TrainParams) -> Batch:
+def make_batch(data: CorrespondenceData, params: FitParams) -> Batch:
     """Cut the dataset into the batch of the chosen scheme."""
     if params.residual == "plane" and data.normals is None:
-        raise TrainingError("point-to-plane residual needs target normals in the data")
+        raise FitError("point-to-plane residual needs target normals in the data")
     needs_states = params.supervision == "state" or params.initial_state == "true"
     if needs_states and data.states is None:
-        raise TrainingError("state supervision / true initial states need data.states")
+        raise FitError("state supervision / true initial states need data.states")
     normals = data.normals if params.residual == "plane" else None
     if params.scheme == "rollout":
         x0 = data.x0
         if x0 is None and data.states is not None:
             x0 = data.states[:, 0]
         if x0 is None:
-            raise TrainingError("the rollout scheme needs x0 (or states) for every trajectory")
+            raise FitError("the rollout scheme needs x0 (or states) for every trajectory")
         mask = data.mask
         if data.u_mask is not None:  # nothing after the first unknown input is predictable
             known = torch.cumprod(data.u_mask.to(torch.int8), dim=1).bool()
@@ -162,14 +162,14 @@ def make_batch(data: CorrespondenceData, params: TrainParams) -> Batch:
     if data.u_mask is not None:  # windows through an unknown input are left out
         keep &= data.u_mask[:, idx].all(-1).flatten(0, 1)
     if not keep.any():
-        raise TrainingError("no window has a plausible initial twist (registration failed?)")
+        raise FitError("no window has a plausible initial twist (registration failed?)")
     pick = lambda t: None if t is None else t[keep]  # noqa: E731
     weight = data.n_trajectories * data.n_steps / (int(keep.sum()) * K)
     return Batch(x0[keep], pick(cut(data.u)), pick(cut(data.src)), pick(cut(data.tgt)),
                  pick(cut(data.mask)), pick(cut(normals)), pick(states), weight)
 
 
-def batch_loss(model: nn.Module, batch: Batch, dt: float, params: TrainParams,
+def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
                integrator: IntegratorParams) -> tuple[torch.Tensor, torch.Tensor]:
     """(total loss, predicted states (B, K + 1, 18)) for one pass over the batch."""
     X = rollout(model, batch.x0, batch.u, dt, integrator)
@@ -189,20 +189,20 @@ def _check_step_stability(model: nn.Module, dt: float, integrator: IntegratorPar
     h = dt / integrator.substeps
     if (integrator.method == "rk4" and integrator.damping == "explicit" and bound is not None
             and h * bound >= RK4_STABILITY_LIMIT):
-        raise TrainingError(f"max_damping_rate {bound} 1/s is beyond the RK4 limit "
+        raise FitError(f"max_damping_rate {bound} 1/s is beyond the RK4 limit "
                             f"{RK4_STABILITY_LIMIT / h:.1f} 1/s at step {h} s")
 
 
-def train(model: nn.Module, data: CorrespondenceData, params: TrainParams | None = None,
-          integrator: IntegratorParams | None = None) -> TrainResult:
+def fit(model: nn.Module, data: CorrespondenceData, params: FitParams | None = None,
+          integrator: IntegratorParams | None = None) -> FitResult:
     """Fit ``model`` to ``data`` in place (full batch, Adam, cosine decay); see the module doc.
 
     The model is moved to ``params.device`` and cast to ``params.dtype``. On a non-finite
     loss or gradient the last finite parameters are restored and training stops with
-    ``diverged=True``. ``TrainResult.identifiable`` holds M^-1 g and M^-1 D for models with
+    ``diverged=True``. ``FitResult.identifiable`` holds M^-1 g and M^-1 D for models with
     constant terms (state-dependent models: use ``model.identifiable(x)``).
     """
-    params = params or TrainParams()
+    params = params or FitParams()
     integrator = integrator or IntegratorParams()
     device = resolve_device(params.device)
     dtype = torch.float64 if params.dtype == "float64" else torch.float32
@@ -212,7 +212,7 @@ def train(model: nn.Module, data: CorrespondenceData, params: TrainParams | None
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=params.iterations, eta_min=params.lr * params.lr_final_fraction)
-    result = TrainResult()
+    result = FitResult()
     last_good = {k: v.detach().clone() for k, v in model.state_dict().items()}
     t0 = time.perf_counter()
     for it in range(params.iterations):
@@ -246,7 +246,7 @@ def train(model: nn.Module, data: CorrespondenceData, params: TrainParams | None
     return result
 
 
-def _converged(losses: list[float], params: TrainParams) -> bool:
+def _converged(losses: list[float], params: FitParams) -> bool:
     w = params.convergence_window
     if params.convergence_rtol is None or len(losses) <= w:
         return False
