@@ -58,6 +58,16 @@ from dlfo.config import DlfoConfig
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
 from dlfo.runtime.service import run_service
 from dlfo_services.learner import worker
+from dlfo_services.learner.rounds import (
+    DataCounts,
+    Decision,
+    RoundPolicy,
+    RoundState,
+    begin_round,
+    check_usable,
+    decide,
+    end_round,
+)
 
 log = logging.getLogger("dlfo.learner")
 
@@ -177,9 +187,8 @@ class Learner:
         self.bus, self.cfg, self.lc = bus, cfg, cfg.learner
         self.data = OnlineDataset(self.lc.max_trajectories)
         self.version = 0
-        self.rounds = 0
-        self._settled = False
-        self._full_round_done = False
+        self.policy = RoundPolicy.from_config(self.lc)
+        self.round_state = RoundState()  # changed only by run(), through begin_round / end_round
         self.start_blob: bytes | None = None  # weights the next round warm-starts from
         self.published_blob: bytes | None = None  # the model last pushed (a bar to beat)
         self.architecture = ""
@@ -264,18 +273,21 @@ class Learner:
         log.info("published model v%d %s", self.version, flat)
 
     # -- training rounds ----------------------------------------------------------------
-    def due(self) -> bool:
-        """Enough new data, or data has stopped arriving and the full-budget round is owed."""
-        d = self.data
-        if self.data.ends() < self.lc.min_train_trajectories + self.lc.held_out or d.last_pair_t == 0.0:
-            return False
-        with d.lock:
-            if d.new_intervals >= self.lc.retrain_every_intervals:
-                self._settled = False
-                return True
-            # Once data stops arriving: one full-budget round on everything there is.
-            self._settled = time.monotonic() - d.last_pair_t > 1.0
-            return self._settled and (d.new_intervals > 0 or not self._full_round_done)
+    @property
+    def rounds(self) -> int:
+        """Rounds run so far (failed ones included)."""
+        return self.round_state.rounds
+
+    def counts(self) -> DataCounts:
+        """What the data set holds now (see :class:`~dlfo_services.learner.rounds.DataCounts`)."""
+        ends = self.data.ends()
+        with self.data.lock:
+            return DataCounts(ends, self.data.new_intervals, self.data.last_pair_t)
+
+    def due(self) -> Decision:
+        """Whether a round is due, why, and its budget; a query, it changes nothing
+        (see :func:`~dlfo_services.learner.rounds.decide`)."""
+        return decide(self.policy, self.round_state, self.counts(), time.monotonic())
 
     def dataset(self) -> TrajectorySet | None:
         """This round's data set: the snapshot's trajectories with enough pairs."""
@@ -294,8 +306,8 @@ class Learner:
             np.savez(out / f"round_{self.rounds + 1:03d}.npz", **ts.arrays())
         keep = usable_trajectories(ts, self.lc.min_pair_fraction)
         self.bus.info.update(last_round_left_out=int((~keep).sum()))
-        need = self.lc.min_train_trajectories + self.lc.held_out
-        if keep.sum() < need:
+        need = self.policy.min_trajectories
+        if check_usable(self.policy, int(keep.sum())) is not None:
             self.bus.diagnostic("not_enough_data", f"{int(keep.sum())} of {ts.u.shape[0]} complete trajectories have "
                                 f"pairs on >= {self.lc.min_pair_fraction:.0%} of their intervals; {need} needed",
                                 level="info")
@@ -312,10 +324,10 @@ class Learner:
         dt = recording_dt(rec)
         return dt if dt is not None else self.cfg.collect.dt_s
 
-    def round(self, stop: threading.Event) -> bool:
-        """One training round; returns True when a new model was published."""
-        self._full_round_done = self._settled  # also when this round finds nothing to train on
-        full = self._settled
+    def round(self, stop: threading.Event, decision: Decision) -> bool:
+        """One training round with ``decision``'s budget; returns True when a new model was
+        published."""
+        full = decision.full
         self.bus.info.update(last_round_full=False, last_round_trajectories=0, last_round_pairs=0)
         ts = self.dataset()
         if ts is None:
@@ -324,7 +336,7 @@ class Learner:
         req = {"config": self.cfg.model_dump(mode="json"), "arrays": ts.arrays(), "dt": ts.dt, "info": ts.info,
                "input_mode": ts.input_mode,
                "start_blob": self.start_blob, "published_blob": self.published_blob,
-               "iterations": self.lc.iterations if full else self.lc.online_iterations,
+               "iterations": decision.iterations,
                "held_out": self.lc.held_out, "plot_dir": str(self.ckpt)}
         res = self._call(stop, worker.train_round, req)
         if res is None:
@@ -354,15 +366,19 @@ class Learner:
                 if time.monotonic() - last_prune > 5.0:
                     last_prune = time.monotonic()
                     self.bus.count("messages_pruned", self.data.prune())
-                if not self.due():
+                decision = self.due()
+                if not decision.due:
                     continue
+                log.debug("round due: %s", decision.reason)
                 t0 = time.monotonic()
+                # a round on settled data counts as the full round even when it finds nothing to train on
+                self.round_state = begin_round(self.round_state, decision)
                 try:
-                    self.round(stop)
+                    self.round(stop, decision)
                 except Exception as exc:  # noqa: BLE001 - the learner keeps serving its last model
                     log.exception("training round failed")
                     self.bus.diagnostic("training_error", repr(exc), level="error")
-                self.rounds += 1
+                self.round_state = end_round(self.round_state)
                 # reported once the round (and any push from it) is complete
                 self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds, training=False)
         finally:
