@@ -3,7 +3,9 @@
 Pipeline (DLFO paper Sec. 3.2 and 5.1): a sensor-frame sweep is filtered into the body frame
 (:mod:`~dlfo.registration.filtering`, or decoded first from ROS 2 ``PointCloud2`` by
 :mod:`~dlfo.registration.pointcloud2`), registered against the previous scan
-(:mod:`~dlfo.registration.register`: ``T_n_next`` maps body(n+1) into body(n)), turned into
+(:mod:`~dlfo.registration.register`: ``T_n_next`` maps body(n+1) into body(n); prepared by
+:mod:`~dlfo.registration.prepare`, aligned by :mod:`~dlfo.registration.methods`, scored by
+:mod:`~dlfo.registration.quality`, streamed by :mod:`~dlfo.registration.registrar`), turned into
 M random point correspondences for the observation-space loss
 (:mod:`~dlfo.registration.correspondences`) and composed into LiDAR odometry
 (:mod:`~dlfo.registration.odometry`).
@@ -57,9 +59,11 @@ from dlfo.registration.pointcloud2 import DecodedCloud, decode_pointcloud2
 _LAZY = {
     **dict.fromkeys(("CorrespondenceQuality", "Correspondences", "fit_rigid_transform", "implied_transform",
                      "sample_correspondences"), "dlfo.registration.correspondences"),
-    **dict.fromkeys(("DEFAULT_METHOD", "REGISTRATION_METHODS", "PreparedScan", "Registrar", "RegistrationQuality",
-                     "RegistrationResult", "get_method", "gicp_available", "method_available", "prepare_scan",
-                     "register_method", "register_scans"), "dlfo.registration.register"),
+    **dict.fromkeys(("PreparedScan", "prepare_scan"), "dlfo.registration.prepare"),
+    **dict.fromkeys(("DEFAULT_METHOD", "REGISTRATION_METHODS", "get_method", "gicp_available", "method_available",
+                     "register_method", "register_scans"), "dlfo.registration.methods"),
+    **dict.fromkeys(("RegistrationQuality", "RegistrationResult"), "dlfo.registration.quality"),
+    "Registrar": "dlfo.registration.registrar",
 }
 
 if TYPE_CHECKING:
@@ -70,20 +74,18 @@ if TYPE_CHECKING:
         implied_transform,
         sample_correspondences,
     )
-    from dlfo.registration.register import (
+    from dlfo.registration.methods import (
         DEFAULT_METHOD,
         REGISTRATION_METHODS,
-        PreparedScan,
-        Registrar,
-        RegistrationQuality,
-        RegistrationResult,
         get_method,
         gicp_available,
         method_available,
-        prepare_scan,
         register_method,
         register_scans,
     )
+    from dlfo.registration.prepare import PreparedScan, prepare_scan
+    from dlfo.registration.quality import RegistrationQuality, RegistrationResult
+    from dlfo.registration.registrar import Registrar
 
 
 def __getattr__(name: str):  # PEP 562 module attribute hook

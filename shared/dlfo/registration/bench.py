@@ -3,7 +3,7 @@
 ``run_bench()`` simulates short constant-twist drives (about 1 m/s, yaw rate up to
 0.6 rad/s, scans 0.05 s apart, 1 cm range noise) through random rooms with
 :mod:`dlfo.registration.synthetic`, then streams each drive through a
-:class:`~dlfo.registration.register.Registrar` per method, as a registration service would
+:class:`~dlfo.registration.registrar.Registrar` per method, as a registration service would
 (each scan filtered and prepared once, the previous scan's preparation reused, the previous
 motion as initial guess; the first pair of each drive starts from identity).
 
@@ -36,15 +36,11 @@ from dlfo.registration.correspondences import (
     sample_correspondences,
 )
 from dlfo.registration.filtering import FilterParams, preprocess_scan
-from dlfo.registration.register import (
-    DEFAULT_METHOD,
-    REGISTRATION_METHODS,
-    PreparedScan,
-    Registrar,
-    RegistrationParams,
-    RegistrationResult,
-    method_available,
-)
+from dlfo.registration.methods import DEFAULT_METHOD, REGISTRATION_METHODS, method_available
+from dlfo.registration.params import RegistrationParams
+from dlfo.registration.prepare import PreparedScan
+from dlfo.registration.quality import RegistrationResult
+from dlfo.registration.registrar import Registrar
 from dlfo.registration.transforms import transform_error
 
 #: Scan sizes benchmarked: name -> LiDAR model.

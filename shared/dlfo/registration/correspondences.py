@@ -54,7 +54,8 @@ from dlfo.geometry import invert_transform, kabsch, make_transform
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.filtering import as_points, check_transform
 from dlfo.registration.params import CorrespondenceParams
-from dlfo.registration.register import PreparedScan, RegistrationResult
+from dlfo.registration.prepare import PreparedScan
+from dlfo.registration.quality import RegistrationResult
 
 
 class CorrespondenceQuality(enum.StrEnum):

@@ -35,7 +35,9 @@ from dlfo.registration.correspondences import Correspondences, sample_correspond
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.filtering import FilterParams, preprocess_scan
 from dlfo.registration.params import CorrespondenceParams, RegistrationParams
-from dlfo.registration.register import PreparedScan, Registrar, RegistrationResult
+from dlfo.registration.prepare import PreparedScan
+from dlfo.registration.quality import RegistrationResult
+from dlfo.registration.registrar import Registrar
 
 
 def cloud_stamp_ns(ros_msg: object, log_time_ns: int) -> int:

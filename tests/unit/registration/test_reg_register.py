@@ -12,9 +12,9 @@ from dlfo.registration.errors import (
     UnknownMethodError,
 )
 from dlfo.registration.filtering import preprocess_scan
+from dlfo.registration.methods import METHOD_REQUIREMENTS
 from dlfo.registration.register import (
     DEFAULT_METHOD,
-    METHOD_REQUIREMENTS,
     REGISTRATION_METHODS,
     Registrar,
     RegistrationQuality,
@@ -169,7 +169,7 @@ def test_registrar_streams_with_motion_prior(robot, filter_params, reg_params):
 
 
 def test_method_with_missing_package_fails_at_lookup(monkeypatch):
-    from dlfo.registration import register as reg_mod
+    from dlfo.registration import methods as reg_mod
 
     monkeypatch.setitem(reg_mod.REGISTRATION_METHODS, "fake", reg_mod.REGISTRATION_METHODS["icp"])
     monkeypatch.setitem(reg_mod.METHOD_REQUIREMENTS, "fake", "no_such_module_for_dlfo")
@@ -179,7 +179,7 @@ def test_method_with_missing_package_fails_at_lookup(monkeypatch):
 
 
 def test_evaluate_flags_implausible_and_non_finite(pairs16, reg_params):
-    from dlfo.registration.register import MethodOutput, evaluate
+    from dlfo.registration.quality import MethodOutput, evaluate
 
     p = pairs16[0]
     jump = syn.pose_xyz_yaw(3.0, 0.0, 0.0, 0.0) @ p.T_true
