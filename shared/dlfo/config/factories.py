@@ -73,8 +73,7 @@ def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
     from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal
 
     lc = cfg.learner
-    input_mode = "torque" if cfg.sim.input.mode == "torque" else "delta_omega"
-    nominal = make_nominal(robot=lc.nominal_robot, input_mode=input_mode, damping=lc.nominal_damping)
+    nominal = make_nominal(robot=lc.nominal_robot, input_mode=cfg.sim.input.mode, damping=lc.nominal_damping)
     dtype = torch.float64 if lc.dtype == "float64" else torch.float32
     return PortHamiltonianSE3(nominal, ModelOptions(**lc.model_options), dtype=dtype)
 

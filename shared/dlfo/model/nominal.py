@@ -8,7 +8,7 @@ the body frame with twist order (v_x, v_y, v_z, omega_x, omega_y, omega_z) and i
 Input modes:
 - ``torque``: u = (tau_L, tau_R) wheel torques [N m]; a wheel torque tau gives a body force
   tau / r and a yaw torque -/+ tau w / (2 r).
-- ``delta_omega``: u = (Delta omega_L, Delta omega_R) [rad/s], the gap between commanded and
+- ``velocity``: u = (Delta omega_L, Delta omega_R) [rad/s], the gap between commanded and
   measured wheel speed of a wheel-speed loop with time constant alpha (paper Sec. 5.2): the
   loop's torque is about eta Delta omega / alpha, so g_bar = eta / alpha times the torque map.
 """
@@ -39,7 +39,10 @@ PAPER_SMALL_DAMPING = 1e-3
 #: The paper's real-robot nominal dissipation factor, Lambda_bar = 0.1 I (Sec. 5.2).
 PAPER_JACKAL_DAMPING_FACTOR = 0.1
 
-InputMode = Literal["torque", "delta_omega"]
+#: The input modes, spelled as the simulator, the messages and the recordings spell them.
+InputMode = Literal["torque", "velocity"]
+#: Former spellings still found in saved checkpoints.
+_LEGACY_INPUT_MODES = {"delta_omega": "velocity"}
 
 
 class NominalParams(BaseModel):
@@ -62,6 +65,11 @@ class NominalParams(BaseModel):
     input_mode: InputMode = "torque"
     gravity_mass_kg: float = 0.0
     name: str = "nominal"
+
+    @field_validator("input_mode", mode="before")
+    @classmethod
+    def _legacy_mode(cls, value: object) -> object:
+        return _LEGACY_INPUT_MODES.get(value, value) if isinstance(value, str) else value
 
     @field_validator("mass", "damping")
     @classmethod
@@ -113,16 +121,17 @@ def make_nominal(
       damping (:func:`dlfo.physics.jackal.wheel_damping`), ``damping="paper"`` uses the paper's D_0 = 1e-3 I.
     - ``robot="jackal"``: the real Jackal numbers (paper Sec. 5.2); ``damping="paper"`` uses
       Lambda_bar = 0.1 I (D_bar = 0.01 I), ``"physical"`` the wheel-sized damping.
-    - ``input_mode="delta_omega"`` scales the torque map by eta / alpha (wheel inertia over the
+    - ``input_mode="velocity"`` scales the torque map by eta / alpha (wheel inertia over the
       wheel-loop time constant), i.e. g_bar of paper Sec. 5.2.
     """
     if robot not in ("sim", "jackal"):
         raise ValueError(f"unknown robot {robot!r}; expected 'sim' or 'jackal'")
-    if input_mode not in ("torque", "delta_omega"):
-        raise ValueError(f"unknown input_mode {input_mode!r}; expected 'torque' or 'delta_omega'")
+    input_mode = _LEGACY_INPUT_MODES.get(input_mode, input_mode)  # type: ignore[assignment]
+    if input_mode not in ("torque", "velocity"):
+        raise ValueError(f"unknown input_mode {input_mode!r}; expected 'torque' or 'velocity'")
     M = rigid_body_mass(mass_kg, inertia_kgm2)
     g = torque_input_gain(wheel_radius_m, track_m)
-    if input_mode == "delta_omega":
+    if input_mode == "velocity":
         g = g * JACKAL_DELTA_OMEGA_GAIN_NMS
     if damping == "physical":
         D = wheel_damping(wheel_damping_nms, wheel_radius_m, track_m)

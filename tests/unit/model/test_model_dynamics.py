@@ -240,7 +240,7 @@ def test_invalid_inputs_raise_clear_errors() -> None:
 
 
 def test_jackal_delta_omega_nominal_matches_paper() -> None:
-    nom = make_nominal(robot="jackal", input_mode="delta_omega", damping="paper")
+    nom = make_nominal(robot="jackal", input_mode="velocity", damping="paper")
     _, D, g = nom.arrays()
     eta, alpha, r, w = 0.0458, 0.147, 0.098, 0.31
     np.testing.assert_allclose(g[0], [eta / (alpha * r)] * 2)
@@ -251,3 +251,15 @@ def test_jackal_delta_omega_nominal_matches_paper() -> None:
     np.testing.assert_allclose(np.diag(Ds), [2 * 0.1 / r**2, 320, 320, 1, 1,
                                              2 * 0.1 * (w / 2) ** 2 / r**2])
     np.testing.assert_allclose(gs[5], [-w / (2 * r), w / (2 * r)])
+
+
+def test_input_mode_has_one_spelling_and_old_checkpoints_still_load() -> None:
+    """The wheel-speed-loop mode is "velocity" everywhere (simulator, messages, recordings,
+    model); a nominal saved with its former name, "delta_omega", loads as "velocity" with
+    the same terms."""
+    nom = make_nominal(robot="jackal", input_mode="velocity", damping="paper")
+    old = nom.model_dump(mode="json") | {"input_mode": "delta_omega"}
+    assert NominalParams.model_validate(old) == nom
+    assert make_nominal(robot="jackal", input_mode="delta_omega", damping="paper") == nom
+    with pytest.raises(ValueError, match="expected 'torque' or 'velocity'"):
+        make_nominal(input_mode="wheel_speed")
