@@ -22,6 +22,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterator
 
+from pydantic import ValidationError
+
+from dlfo.apps.report import DemoReport, as_report
+
 #: A pure-Python busy loop: one process keeps one core busy; it ends by itself once its
 #: parent (pid in argv[1]) is gone, so a bench killed with SIGKILL leaves no load behind.
 BUSY_LOOP = """import os, sys
@@ -79,37 +83,46 @@ def _max(values: list[float | None]) -> float | None:
     return float("nan") if any(math.isnan(v) for v in vals) else max(vals)
 
 
-def run_summary(report: dict | None) -> dict[str, Any]:
-    """The numbers of one demo report the bench aggregates (None where absent)."""
+def _no_summary(reason: str) -> dict[str, Any]:
+    return {"passed": False, "failed_checks": [reason], "learned_over_nominal": None,
+            "stab_final_dist_cm": None, "stab_final_yaw_deg": None, "heldout_err_cm": None, "wall_s": None}
+
+
+def run_summary(report: DemoReport | dict | None) -> dict[str, Any]:
+    """The numbers of one demo report (or its ``report.json`` dict) the bench aggregates
+    (None where absent); a report that is not a demo report fails as ``report_invalid``."""
     from dlfo.apps.demo import evaluate_checks, heldout_metres
 
     if report is None:
-        return {"passed": False, "failed_checks": ["report_missing"], "learned_over_nominal": None,
-                "stab_final_dist_cm": None, "stab_final_yaw_deg": None, "heldout_err_cm": None, "wall_s": None}
+        return _no_summary("report_missing")
+    try:
+        report = as_report(report)
+    except ValidationError:
+        return _no_summary("report_invalid")
     ratios = []
     for kind in ("circle", "lemniscate"):
-        rows = (report.get("tracking") or {}).get(kind) or {}
-        le, no = (rows.get(k, {}).get("rmse_pos_m") for k in ("learned", "nominal"))
-        if le is not None and no is not None:
-            ratios.append(le / max(no, 1e-9))
-    runs = ((report.get("stabilization") or {}).get("learned") or {}).get("runs") or []
-    learned_err, _ = heldout_metres((report.get("model") or {}).get("metrics") or {})
-    if "failed_checks" in report and "passed" in report:
-        failed, passed = list(report["failed_checks"]), bool(report["passed"])
+        rows = (report.tracking or {}).get(kind) or {}
+        if "learned" in rows and "nominal" in rows:
+            ratios.append(rows["learned"].rmse_pos_m / max(rows["nominal"].rmse_pos_m, 1e-9))
+    stab = (report.stabilization or {}).get("learned")
+    runs = stab.runs if stab is not None else []
+    learned_err, _ = heldout_metres(report.model.metrics if report.model else {})
+    if report.failed_checks is not None and report.passed is not None:
+        failed, passed = list(report.failed_checks), bool(report.passed)
     else:  # a report written before the checks were recorded
         checked = evaluate_checks(report)
-        failed, passed = checked["failed_checks"], checked["passed"]
+        failed, passed = checked.failed_checks, checked.passed
     return {
         "passed": passed, "failed_checks": failed, "learned_over_nominal": _max(ratios),
-        "stab_final_dist_cm": _max([100 * r["final_dist_m"] for r in runs if "final_dist_m" in r]),
-        "stab_final_yaw_deg": _max([abs(r["final_yaw_deg"]) for r in runs if "final_yaw_deg" in r]),
+        "stab_final_dist_cm": _max([100 * r.final_dist_m for r in runs]),
+        "stab_final_yaw_deg": _max([abs(r.final_yaw_deg) for r in runs]),
         "heldout_err_cm": None if learned_err is None else 100 * learned_err,
-        "wall_s": (report.get("wall_s") or {}).get("total"),
+        "wall_s": report.wall_s.total,
     }
 
 
 def aggregate(runs: list[dict[str, Any]], load: int) -> dict[str, Any]:
-    """One flat dict over runs; each run ``{"seed", "report" (dict or None), "exit_code",
+    """One flat dict over runs; each run ``{"seed", "report" (DemoReport, dict or None), "exit_code",
     "wall_s"}``. A missing report, or a non-zero exit code, fails the run."""
     summaries = []
     failed_parts = []
@@ -207,7 +220,7 @@ def run_bench(runs: int = 3, load: int = 0, keep: bool = False, overrides: list[
             code = _demo(cmd, run_dir / "demo.log", timeout_s)
             wall = time.monotonic() - t0
             report_path = run_dir / "report.json"
-            try:
+            try:  # read as a DemoReport by run_summary
                 report = json.loads(report_path.read_text())
             except (OSError, ValueError):
                 report = None

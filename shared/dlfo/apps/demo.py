@@ -62,6 +62,9 @@ from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, load_profile
 from dlfo.runtime.netutil import free_port, wait_endpoint
 from dlfo.runtime.service import install_stop_handlers, setup_logging
 from dlfo.config.sections import DemoSection
+from dlfo.apps.report import (AdaptationResult, Check, CheckResults, CollectResult, DemoReport, HeldoutError,
+                              LearningResult, ModelInfo, StabilisationResult, StabilisationRun, TrackingResult,
+                              as_report)
 
 log = logging.getLogger("dlfo.apps.demo")
 
@@ -222,7 +225,9 @@ def _xy_yaw(states: list[m.RobotState]) -> tuple[np.ndarray, np.ndarray, np.ndar
     return t - t[0], xy, yaw
 
 
-def stabilization_metrics(states: list[m.RobotState], start: tuple[float, float, float]) -> dict[str, Any]:
+def stabilization_metrics(states: list[m.RobotState], start: tuple[float, float, float],
+                          model_version: str) -> StabilisationRun:
+    """One stabilisation run from ``start`` (x [m], y [m], yaw [deg]) to the origin."""
     t, xy, yaw = _xy_yaw(states)
     dist = np.linalg.norm(xy, axis=1)
 
@@ -230,11 +235,13 @@ def stabilization_metrics(states: list[m.RobotState], start: tuple[float, float,
         idx = np.nonzero(dist < r)[0]
         return float(t[idx[0]]) if idx.size else None
 
-    return {"start": list(start), "final_dist_m": float(dist[-1]), "final_yaw_deg": float(np.degrees(yaw[-1])),
-            "time_to_5cm_s": first_below(0.05), "time_to_2cm_s": first_below(0.02)}
+    return StabilisationRun(start=list(start), final_dist_m=float(dist[-1]), final_yaw_deg=float(np.degrees(yaw[-1])),
+                            time_to_5cm_s=first_below(0.05), time_to_2cm_s=first_below(0.02),
+                            model_version=model_version)
 
 
-def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float) -> dict[str, Any]:
+def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float, model_version: str) -> TrackingResult:
+    """Tracking errors of ``states`` against ``ref_obj`` after the first ``period`` [s]."""
     t, xy, yaw = _xy_yaw(states)
     keep = t >= period
     ref = [ref_obj.sample(float(ti)) for ti in t]
@@ -242,9 +249,9 @@ def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float) ->
     ref_yaw = np.array([r.yaw for r in ref])
     e_pos = np.linalg.norm(xy - ref_xy, axis=1)
     e_yaw = np.angle(np.exp(1j * (yaw - ref_yaw)))
-    return {"rmse_pos_m": float(np.sqrt(np.mean(e_pos[keep] ** 2))),
-            "rmse_yaw_rad": float(np.sqrt(np.mean(e_yaw[keep] ** 2))),
-            "path": xy[::4].tolist(), "ref_path": ref_xy[::4].tolist()}
+    return TrackingResult(rmse_pos_m=float(np.sqrt(np.mean(e_pos[keep] ** 2))),
+                          rmse_yaw_rad=float(np.sqrt(np.mean(e_yaw[keep] ** 2))),
+                          path=xy[::4].tolist(), ref_path=ref_xy[::4].tolist(), model_version=model_version)
 
 
 def _path_samples(ref_obj: Any, period: float, step_s: float = 0.25) -> np.ndarray:
@@ -269,29 +276,36 @@ def _references(cfg: DlfoConfig) -> dict[str, tuple[Any, m.ReferenceTrajectory, 
 
 
 def evaluate_models(ex: Experiment, cfg: DlfoConfig, models: dict[str, str], stop: threading.Event,
-                    report: dict, progress: Any) -> None:
+                    report: DemoReport, progress: Any) -> None:
+    """Stabilisation from every start and tracking of every reference with each model.
+
+    Fills ``report.stabilization`` and ``report.tracking`` as each model finishes, so a
+    run that stops part-way still reports what it measured.
+    """
     dt = cfg.sim.physics.control_period_s
     goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
-    report.setdefault("stabilization", {})
-    report.setdefault("tracking", {})
+    if report.stabilization is None:
+        report.stabilization = {}
+    if report.tracking is None:
+        report.tracking = {}
     for label, model in models.items():
         runs = []
         for x, y, yaw in STARTS_DEG:
             if stop.is_set():
                 return
             states, version = ex.episode((x, y, np.radians(yaw)), goal, int(30.0 / dt), model)
-            runs.append(stabilization_metrics(states, (x, y, yaw)) | {"model_version": version})
-            progress(f"stabilisation {label} from {(x, y, yaw)}: {runs[-1]['final_dist_m'] * 100:.1f} cm")
-        report["stabilization"][label] = {"runs": runs}
+            runs.append(stabilization_metrics(states, (x, y, yaw), version))
+            progress(f"stabilisation {label} from {(x, y, yaw)}: {runs[-1].final_dist_m * 100:.1f} cm")
+        report.stabilization[label] = StabilisationResult(runs=runs)
         for kind, (ref_obj, msg, period) in _references(cfg).items():
             if stop.is_set():
                 return
             s0 = ref_obj.sample(0.0)
             states, version = ex.episode((float(s0.p[0]), float(s0.p[1]), float(s0.yaw)), msg,
                                          int(2 * period / dt), model)
-            res = tracking_metrics(states, ref_obj, period) | {"model_version": version}
-            report["tracking"].setdefault(kind, {})[label] = res
-            progress(f"{kind} {label}: RMSE {res['rmse_pos_m'] * 100:.1f} cm")
+            res = tracking_metrics(states, ref_obj, period, version)
+            report.tracking.setdefault(kind, {})[label] = res
+            progress(f"{kind} {label}: RMSE {res.rmse_pos_m * 100:.1f} cm")
 
 
 def _versions() -> dict[str, str]:
@@ -328,8 +342,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     run_dir = _run_dir(cfg)
     cfg = demo_config(cfg, args, endpoint, run_dir)
     (run_dir / "config.yaml").write_text(dump_config(cfg))
-    report: dict[str, Any] = {"config": cfg.model_dump(mode="json"), "seed": cfg.seed, "versions": _versions(),
-                              "wall_s": {}, "run_dir": str(run_dir), "scenario": args.scenario, "checks": {}}
+    report = DemoReport(config=cfg.model_dump(mode="json"), seed=cfg.seed, versions=_versions(),
+                        run_dir=str(run_dir), scenario=args.scenario)
     t_start = time.monotonic()
 
     def say(text: str) -> None:
@@ -337,7 +351,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
 
     robot = getattr(args, "robot", "sim")
     services = ROS2_SERVICES if robot == "ros2" else SERVICES
-    report["robot_interface"] = _robot_interface(cfg, robot)
+    report.robot_interface = _robot_interface(cfg, robot)
     launcher = Launcher(_profile(run_dir, endpoint, robot), cfg, out=open(run_dir / "services.log", "w"))
     thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     t0 = time.monotonic()
@@ -352,7 +366,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
                 wait_ready(bus, services, timeout_s=120)
             except TimeoutError as exc:
                 raise DemoError(str(exc)) from None
-            report["wall_s"]["launch"] = time.monotonic() - t0
+            report.wall_s.launch = time.monotonic() - t0
             ex.phase("collect")
             say(f"phase 1/5 launch: {', '.join(services)} ready (logs: {run_dir / 'services.log'})")
 
@@ -369,8 +383,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
                 say(f"phase 2/5 collect: trajectory {i + 1}/{len(plans)}, {ex.pairs} pairs, "
                     f"models pushed {len(ex.weights)} (latest v{ex.weights[-1].version if ex.weights else 0})")
             collector.stop_robot()
-            report["wall_s"]["collect"] = time.monotonic() - t0
-            report["collect"] = {"trajectories": len(plans), "steps": steps}
+            report.wall_s.collect = time.monotonic() - t0
+            report.collect = CollectResult(trajectories=len(plans), steps=steps)
 
             t0 = time.monotonic()
             while ex.last_pair_t and time.monotonic() - ex.last_pair_t < 2.0 and not stop.is_set():
@@ -381,15 +395,15 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             final = _wait_final_model(ex, len(plans), expected_pairs, cfg.demo.learn_timeout_s, stop)
             if final is None:
                 raise DemoError("the learner published no model")
-            report["wall_s"]["learn"] = time.monotonic() - t0
-            report["model"] = {"version": final.version, "sha256": final.sha256, "architecture": final.architecture,
-                               "metrics": final.metrics, "pushes": [w.version for w in ex.weights]}
+            report.wall_s.learn = time.monotonic() - t0
+            report.model = ModelInfo(version=final.version, sha256=final.sha256, architecture=final.architecture,
+                                     metrics=final.metrics, pushes=[w.version for w in ex.weights])
             learned_err, nominal_err = heldout_metres(final.metrics)
             obs_loss = final.metrics.get("heldout_obs_loss")
             if obs_loss is None and learned_err is None:
                 obs_loss = final.metrics.get("heldout_score")  # older learners: a loss without true states
-            report["learning"] = {"heldout_pos_err_2s_m": {"nominal": nominal_err, "learned": learned_err},
-                                  "heldout_obs_loss": obs_loss}
+            report.learning = LearningResult(
+                heldout_pos_err_2s_m=HeldoutError(nominal=nominal_err, learned=learned_err), heldout_obs_loss=obs_loss)
             if learned_err is not None:
                 nominal_text = f"{100 * nominal_err:.1f} cm" if nominal_err is not None else "-"
                 say(f"phase 3/5 learn: model v{final.version}, held-out 2 s error {100 * learned_err:.1f} cm "
@@ -411,60 +425,59 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
                 choices["nominal"] = str(_velocity_nominal(cfg, run_dir))
             models = {k: choices[k] for k in cfg.demo.models}
             evaluate_models(ex, cfg, models, stop, report, lambda s: say("phase 4/5 evaluate: " + s))
-            report["wall_s"]["evaluate"] = time.monotonic() - t0
+            report.wall_s.evaluate = time.monotonic() - t0
             if args.scenario == "payload-change":
-                report["adaptation"] = payload_change(ex, cfg, bus, stop, say)
+                report.adaptation = payload_change(ex, cfg, bus, stop, say)
             ex.phase("report")
     except DemoError as exc:
         say(f"stopped: {exc}")
-        report["error"] = str(exc)
+        report.error = str(exc)
     except Exception as exc:  # noqa: BLE001 - still write the report, then fail
         log.exception("the demo failed")
         say(f"stopped: {type(exc).__name__}: {exc}")
-        report["error"] = f"{type(exc).__name__}: {exc}"
+        report.error = f"{type(exc).__name__}: {exc}"
     finally:
         launcher.stop.set()
         thread.join(20)
-    if stop.is_set() and not report.get("error"):
-        report["error"] = "interrupted"
+    if stop.is_set() and not report.error:
+        report.error = "interrupted"
     try:
         from dlfo.apps.bench_record import recording_figures
 
-        report["recording"] = recording_figures(run_dir / "run.mcap", cfg.sim.physics.control_period_s)
+        report.recording = recording_figures(run_dir / "run.mcap", cfg.sim.physics.control_period_s)
     except Exception as exc:  # noqa: BLE001 - a missing or damaged file is reported, not fatal
-        report["recording"] = {"error": f"{type(exc).__name__}: {exc}"}
+        report.recording = {"error": f"{type(exc).__name__}: {exc}"}
     try:
-        report["identifiable"] = identifiable(cfg, run_dir / "model.safetensors")
+        report.identifiable = identifiable(cfg, run_dir / "model.safetensors")
     except Exception as exc:  # noqa: BLE001 - the other numbers still count
         log.exception("identifiable quantities failed")
-        report["identifiable"] = {"error": f"{type(exc).__name__}: {exc}"}
-    report["wall_s"]["total"] = time.monotonic() - t_start
+        report.identifiable = {"error": f"{type(exc).__name__}: {exc}"}
+    report.wall_s.total = time.monotonic() - t_start
     checks(report)
     from dlfo.apps.report import write_report
 
     write_report(run_dir, report)
     print_table(report)
-    rec = report["recording"]
+    rec = report.recording or {}
     size = f" ({rec['mcap_mb']:.0f} MB, {rec['driving_min']:.1f} min of driving)" if "mcap_mb" in rec else ""
     say(f"done: {run_dir}/report.md, report.json, run.mcap{size}")
-    if not report["passed"]:
-        say("FAILED checks: " + ", ".join(report["failed_checks"]))
-    return 0 if report["passed"] else 1
+    if not report.passed:
+        say("FAILED checks: " + ", ".join(report.failed_checks or []))
+    return 0 if report.passed else 1
 
 
-def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any) -> dict:
+def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any) -> AdaptationResult:
     """Track the lemniscate before a payload change, right after it, and on the new model."""
     ref_obj, msg, period = _references(cfg)["lemniscate"]
     s0 = ref_obj.sample(0.0)
     start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
     steps = int(2 * period / cfg.sim.physics.control_period_s)
-    out: dict[str, Any] = {}
     states, v = ex.episode(start, msg, steps, "latest")
-    out["before"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    before = tracking_metrics(states, ref_obj, period, v)
     ex.sim.put(ex.stamped(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12))))
     time.sleep(0.5)
     states, v = ex.episode(start, msg, steps, "latest")
-    out["after_change"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
+    after_change = tracking_metrics(states, ref_obj, period, v)
     say("adaptation: payload added; re-collecting and waiting for a new model")
     n_before = len(ex.weights)
     ex.phase("collect", "adaptation")  # new training data: recorded whole
@@ -480,13 +493,13 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     deadline = time.monotonic() + cfg.demo.learn_timeout_s
     while len(ex.weights) == n_before and time.monotonic() < deadline and not stop.is_set():
         time.sleep(0.5)
-    out["pushes_after_change"] = [w.version for w in ex.weights[n_before:]]
+    pushes = [w.version for w in ex.weights[n_before:]]
     ex.phase("evaluate", "adaptation")
     ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
     time.sleep(0.5)
     states, v = ex.episode(start, msg, steps, "latest")
-    out["new_model"] = tracking_metrics(states, ref_obj, period) | {"model_version": v}
-    return out
+    return AdaptationResult(before=before, after_change=after_change, pushes_after_change=pushes,
+                            new_model=tracking_metrics(states, ref_obj, period, v))
 
 
 #: Check limits (``demo`` section keys) and their defaults, used where a report has no config.
@@ -520,26 +533,28 @@ def heldout_metres(metrics: dict[str, Any]) -> tuple[float | None, float | None]
     return learned, nominal
 
 
-def _check(value: Any, limit: float | None, passed: bool | None, reason: str | None = None) -> dict[str, Any]:
-    return {"value": value, "limit": limit, "passed": passed, "reason": reason}
+def _check(value: float | str | None, limit: float | None, passed: bool | None, reason: str | None = None) -> Check:
+    return Check(value=value, limit=limit, passed=passed, reason=reason)
 
 
-def evaluate_checks(report: dict) -> dict[str, Any]:
-    """The demo's success criteria from a report dict alone (a pure function).
+def evaluate_checks(report: DemoReport | dict) -> CheckResults:
+    """The demo's success criteria from a report alone (a pure function); a ``report.json``
+    dict is read as a :class:`DemoReport`.
 
-    Returns ``{"checks": {name: {"value", "limit", "passed", "reason"}}, "failed_checks":
-    [names], "passed": bool}``. ``passed`` of one check is None when it does not apply
-    (``demo.models`` leaves out a model it needs); a check whose data is missing fails.
-    Limits come from the report's ``config.demo`` (defaults: :data:`CHECK_LIMITS`).
+    Returns the checks by name (``value``, ``limit``, ``passed``, ``reason``), the names of
+    the failed ones and whether all passed. ``passed`` of one check is None when it does
+    not apply (``demo.models`` leaves out a model it needs); a check whose data is missing
+    fails. Limits come from the report's ``config.demo`` (defaults: :data:`CHECK_LIMITS`).
     """
-    demo_cfg = (report.get("config") or {}).get("demo") or {}
+    report = as_report(report)
+    demo_cfg = (report.config or {}).get("demo") or {}
     lim = {k: float(demo_cfg.get(k, v)) for k, v in CHECK_LIMITS.items()}
     models = demo_cfg.get("models", ["nominal", "learned", "oracle"])
-    out: dict[str, dict[str, Any]] = {}
-    error = report.get("error")
+    out: dict[str, Check] = {}
+    error = report.error
     out["completed"] = _check(error or None, None, not error, f"the demo stopped: {error}" if error else None)
 
-    tr = report.get("tracking") or {}
+    tr = report.tracking or {}
     ratio_lim = lim["check_learned_over_nominal_max"]
     for kind in ("circle", "lemniscate"):
         name = f"{kind}_learned_over_nominal"
@@ -547,8 +562,8 @@ def evaluate_checks(report: dict) -> dict[str, Any]:
             out[name] = _check(None, ratio_lim, None, "not evaluated: demo.models needs nominal and learned")
             continue
         rows = tr.get(kind) or {}
-        learned = _number((rows.get("learned") or {}).get("rmse_pos_m"))
-        nominal = _number((rows.get("nominal") or {}).get("rmse_pos_m"))
+        learned = _number(rows["learned"].rmse_pos_m) if "learned" in rows else None
+        nominal = _number(rows["nominal"].rmse_pos_m) if "nominal" in rows else None
         if learned is None or nominal is None:
             missing = [k for k, v in (("learned", learned), ("nominal", nominal)) if v is None]
             out[name] = _check(None, ratio_lim, False, f"no {' and '.join(missing)} {kind} tracking in the report")
@@ -558,14 +573,15 @@ def evaluate_checks(report: dict) -> dict[str, Any]:
         out[name] = _check(ratio, ratio_lim, ok, None if ok else
                            f"learned {100 * learned:.2f} cm is {ratio:.2f} of nominal {100 * nominal:.2f} cm")
 
-    runs = ((report.get("stabilization") or {}).get("learned") or {}).get("runs") or []
+    stab = (report.stabilization or {}).get("learned")
+    runs = stab.runs if stab is not None else []
     for name, key, limit, unit in (
             ("stabilization_learned_dist_m", "final_dist_m", lim["check_stabilization_dist_m"], "m"),
             ("stabilization_learned_yaw_deg", "final_yaw_deg", lim["check_stabilization_yaw_deg"], "deg")):
         if "learned" not in models:
             out[name] = _check(None, limit, None, "not evaluated: demo.models has no learned model")
             continue
-        vals = [abs(v) for v in (_number(r.get(key)) for r in runs) if v is not None]
+        vals = [abs(v) for v in (_number(getattr(r, key)) for r in runs) if v is not None]
         if len(vals) < len(STARTS_DEG):
             out[name] = _check(max(vals, default=None), limit, False,
                                f"{len(vals)} of {len(STARTS_DEG)} learned stabilisation runs in the report")
@@ -575,23 +591,23 @@ def evaluate_checks(report: dict) -> dict[str, Any]:
         out[name] = _check(worst, limit, ok, None if ok else f"worst of {len(vals)} starts {worst:.4g} {unit}")
 
     limit = lim["check_heldout_pos_err_m"]
-    model = report.get("model")
+    model = report.model
     if not model:
         out["heldout_pos_err_m"] = _check(None, limit, False, "no published model")
     else:
-        learned, _ = heldout_metres(model.get("metrics") or {})
+        learned, _ = heldout_metres(model.metrics)
         if learned is None:
             out["heldout_pos_err_m"] = _check(None, limit, False, NO_HELDOUT_METRES)
         else:
             ok = bool(learned <= limit)
             out["heldout_pos_err_m"] = _check(learned, limit, ok, None if ok else f"{100 * learned:.2f} cm")
-    failed = [k for k, c in out.items() if c["passed"] is False]
-    return {"checks": out, "failed_checks": failed, "passed": not failed}
+    failed = [k for k, c in out.items() if c.passed is False]
+    return CheckResults(checks=out, failed_checks=failed, passed=not failed)
 
 
-def checks(report: dict) -> None:
+def checks(report: DemoReport) -> None:
     """Record :func:`evaluate_checks` in the report (never tuned to the run)."""
-    report.update(evaluate_checks(report))
+    report.record_checks(evaluate_checks(report))
 
 
 def identifiable(cfg: DlfoConfig, model_path: Path) -> dict[str, Any]:
@@ -637,26 +653,28 @@ def _velocity_nominal(cfg: DlfoConfig, run_dir: Path) -> Path:
     return path
 
 
-def print_table(report: dict) -> None:
+def print_table(report: DemoReport | dict) -> None:
+    """The demo's summary table on stdout: tracking, stabilisation, held-out error, checks."""
+    report = as_report(report)
     print()
-    ri = report.get("robot_interface") or {}
+    ri = report.robot_interface or {}
     if ri:
         where = f" {ri['namespace']} over {ri['rmw']}" if ri.get("robot") == "ros2" else ""
         print(f"robot interface: {ri.get('interface')}{where} ({ri.get('input_mode')} input)")
     print(f"{'metric':44s} {'nominal':>10s} {'learned':>10s} {'oracle':>10s}")
     for kind in ("circle", "lemniscate"):
-        row = report.get("tracking", {}).get(kind, {})
-        vals = [row.get(k, {}).get("rmse_pos_m") for k in ("nominal", "learned", "oracle")]
+        row = (report.tracking or {}).get(kind, {})
+        vals = [row[k].rmse_pos_m if k in row else None for k in ("nominal", "learned", "oracle")]
         print(f"{kind + ' position RMSE [cm]':44s} " + _cells(vals))
-    st = report.get("stabilization", {})
+    st = report.stabilization or {}
     for key, name, scale in (("final_dist_m", "stabilisation worst final distance [cm]", 100.0),
                              ("final_yaw_deg", "stabilisation worst final |yaw| [deg]", 1.0)):
-        vals = [max((abs(r[key]) for r in st.get(k, {}).get("runs", [])), default=None)
+        vals = [max((abs(getattr(r, key)) for r in (st[k].runs if k in st else [])), default=None)
                 for k in ("nominal", "learned", "oracle")]
         print(f"{name:44s} " + _cells(vals, scale))
-    lr = report.get("learning", {}).get("heldout_pos_err_2s_m", {})
-    print(f"{'held-out 2 s open-loop error [cm]':44s} " + _cells([lr.get("nominal"), lr.get("learned"), None]))
-    ident = report.get("identifiable") or {}
+    lr = report.learning.heldout_pos_err_2s_m if report.learning else HeldoutError(nominal=None, learned=None)
+    print(f"{'held-out 2 s open-loop error [cm]':44s} " + _cells([lr.nominal, lr.learned, None]))
+    ident = report.identifiable or {}
     if "nominal" in ident:
         from dlfo.model.identify import QUANTITIES
 
@@ -665,14 +683,14 @@ def print_table(report: dict) -> None:
         for q in QUANTITIES:
             print(f"{q:44s} " + _cells([ident.get(k, {}).get(q) for k in ("nominal", "learned", "true")], 1.0))
     print()
-    for name, c in report.get("checks", {}).items():
-        state = {True: "pass", False: "FAIL", None: "n/a"}[c.get("passed")]
-        value = c.get("value")
+    for name, c in report.checks.items():
+        state = {True: "pass", False: "FAIL", None: "n/a"}[c.passed]
+        value = c.value
         text = f"{value:.4g}" if isinstance(value, float) else ("-" if value is None else str(value))
-        limit = f" (limit {c['limit']:.4g})" if c.get("limit") is not None else ""
-        why = f": {c['reason']}" if c.get("reason") and c.get("passed") is not True else ""
+        limit = f" (limit {c.limit:.4g})" if c.limit is not None else ""
+        why = f": {c.reason}" if c.reason and c.passed is not True else ""
         print(f"check {name:36s} {state:4s} {text}{limit}{why}")
-    if "passed" in report:
-        failed = ", ".join(report.get("failed_checks", []))
-        print("checks: " + ("all passed" if report["passed"] else f"FAILED {failed}"))
-    print("wall time [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in report.get("wall_s", {}).items()))
+    if report.passed is not None:
+        failed = ", ".join(report.failed_checks or [])
+        print("checks: " + ("all passed" if report.passed else f"FAILED {failed}"))
+    print("wall time [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in report.wall_s.model_dump().items()))

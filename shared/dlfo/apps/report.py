@@ -1,4 +1,14 @@
-"""The demo's report: ``report.json`` (every metric) and ``report.md`` with PNG plots."""
+"""The demo's report: ``report.json`` (every metric) and ``report.md`` with PNG plots.
+
+Each phase of ``dlfo demo`` returns a typed result (:class:`CollectResult`,
+:class:`ModelInfo`, :class:`LearningResult`, :class:`StabilisationResult`,
+:class:`TrackingResult`, :class:`AdaptationResult`, :class:`CheckResults`) and
+:class:`DemoReport` holds them all. ``report.json`` is ``DemoReport.model_dump(mode="json")``:
+the field names are the file's keys, and a phase that did not run (``None``) has no key,
+so ``DemoReport.model_validate(json.loads(text))`` reads a stored report back unchanged.
+Units are in the field names (``_m``, ``_deg``, ``_rad``, ``_s``) or, where a key has
+none, in the field's docstring.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, field_validator, model_serializer
 
 log = logging.getLogger(__name__)
 
@@ -27,20 +38,198 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-def plot_tracking(run_dir: Path, report: dict) -> list[str]:
+class _Result(BaseModel):
+    """A part of the report: keys it does not know (from other versions) are kept."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class _Sparse(_Result):
+    """A part of the report whose ``None`` fields are left out of the dump (not run, not measured)."""
+
+    @model_serializer(mode="wrap")
+    def _drop_none(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out = handler(self)
+        return {k: v for k, v in out.items() if v is not None or k in (self.model_extra or {})}
+
+
+class WallTimes(_Sparse):
+    """Wall-clock time of each phase [s] (``report.json`` ``wall_s``); a phase not reached has no key."""
+
+    launch: float | None = None
+    """Router and services up and ready [s]."""
+    collect: float | None = None
+    """Driving the collection trajectories [s]."""
+    learn: float | None = None
+    """Registration catching up and the final model [s]."""
+    evaluate: float | None = None
+    """Stabilisation and tracking with every model [s]."""
+    total: float | None = None
+    """The whole run, report included [s]."""
+
+
+class CollectResult(_Result):
+    """What the collection phase drove."""
+
+    trajectories: int
+    """Number of persistently exciting trajectories driven."""
+    steps: int
+    """Control steps driven over all trajectories."""
+
+
+class ModelInfo(_Result):
+    """The learner's model the evaluation uses (``report.json`` ``model``)."""
+
+    version: int
+    sha256: str
+    architecture: str
+    """Architecture fingerprint."""
+    metrics: dict[str, float]
+    """The learner's metrics of the push (``ModelWeights.metrics``; see :func:`dlfo.apps.demo.heldout_metres`)."""
+    pushes: list[int]
+    """Versions of every model pushed during the run, in order."""
+
+
+class HeldoutError(_Result):
+    """Held-out 2 s open-loop position error [m] from true states; None where not in metres."""
+
+    nominal: float | None
+    learned: float | None
+
+
+class LearningResult(_Result):
+    """The learn phase's held-out figures."""
+
+    heldout_pos_err_2s_m: HeldoutError
+    heldout_obs_loss: float | None
+    """Held-out observation loss (no unit) where the learner had no metre figure, else None."""
+
+
+class StabilisationRun(_Result):
+    """One pose stabilisation to the origin, 30 s from one start."""
+
+    start: list[float]
+    """(x [m], y [m], yaw [deg]) of the start."""
+    final_dist_m: float
+    final_yaw_deg: float
+    time_to_5cm_s: float | None
+    """First time within 5 cm of the goal [s], None if never."""
+    time_to_2cm_s: float | None
+    """First time within 2 cm of the goal [s], None if never."""
+    model_version: str
+    """The controller's model version during most of the run."""
+
+
+class StabilisationResult(_Result):
+    """Pose stabilisation of one model from each start (``STARTS_DEG`` order)."""
+
+    runs: list[StabilisationRun]
+
+
+class TrackingResult(_Result):
+    """One model tracking one reference for two periods; errors over the second period."""
+
+    rmse_pos_m: float
+    rmse_yaw_rad: float
+    path: list[list[float]]
+    """Driven (x, y) [m], every 4th state."""
+    ref_path: list[list[float]]
+    """Reference (x, y) [m] at the same times."""
+    model_version: str
+    """The controller's model version during most of the run."""
+
+
+class AdaptationResult(_Result):
+    """``--scenario payload-change``: lemniscate tracking around a payload change."""
+
+    before: TrackingResult
+    after_change: TrackingResult
+    pushes_after_change: list[int]
+    """Versions of the models pushed after the change."""
+    new_model: TrackingResult
+
+
+class Check(_Result):
+    """One success check: ``passed`` is None where it does not apply."""
+
+    value: float | str | None
+    """The checked figure, in the unit of the check's name (``_m``, ``_deg``; a ratio has none)."""
+    limit: float | None
+    passed: bool | None
+    reason: str | None
+
+
+class CheckResults(_Result):
+    """The demo's success criteria (see :func:`dlfo.apps.demo.evaluate_checks`)."""
+
+    checks: dict[str, Check]
+    failed_checks: list[str]
+    passed: bool
+
+
+class DemoReport(_Sparse):
+    """Everything ``dlfo demo`` measured: ``report.json`` is its ``model_dump(mode="json")``.
+
+    Fields are in the file's key order; a phase that did not run is None and has no key.
+    """
+
+    config: dict[str, Any] | None = None
+    """The effective configuration (``DlfoConfig`` as JSON)."""
+    seed: int | None = None
+    versions: dict[str, str] | None = None
+    """Python and package versions."""
+    wall_s: WallTimes = Field(default_factory=WallTimes)
+    run_dir: str | None = None
+    scenario: str | None = None
+    checks: dict[str, Check] = Field(default_factory=dict)
+    robot_interface: dict[str, Any] | None = None
+    """Which robot interface the run used (``robot``, ``interface``, ``input_mode``, ...)."""
+    collect: CollectResult | None = None
+    model: ModelInfo | None = None
+    learning: LearningResult | None = None
+    stabilization: dict[str, StabilisationResult] | None = None
+    """Per model label (``nominal``, ``learned``, ``oracle``)."""
+    tracking: dict[str, dict[str, TrackingResult]] | None = None
+    """Per reference (``circle``, ``lemniscate``), then per model label."""
+    adaptation: AdaptationResult | None = None
+    error: str | None = None
+    """Why the run stopped early; None when it completed."""
+    recording: dict[str, Any] | None = None
+    """Size of ``run.mcap`` (``mcap_mb``, ``driving_min``, ...) or ``error``."""
+    identifiable: dict[str, Any] | None = None
+    """M^-1 g and diag(M^-1 D) of the models (see :func:`dlfo.apps.demo.identifiable`) or ``error``."""
+    failed_checks: list[str] | None = None
+    passed: bool | None = None
+
+    @field_validator("config", "robot_interface", "recording", "identifiable", mode="before")
+    @classmethod
+    def _plain(cls, value: Any) -> Any:
+        return _json_safe(value)
+
+    def record_checks(self, result: CheckResults) -> None:
+        """Store the checks' outcome (``checks``, ``failed_checks``, ``passed``)."""
+        self.checks, self.failed_checks, self.passed = result.checks, result.failed_checks, result.passed
+
+
+def as_report(report: DemoReport | dict) -> DemoReport:
+    """A :class:`DemoReport` from a report or a ``report.json`` dict."""
+    return report if isinstance(report, DemoReport) else DemoReport.model_validate(report)
+
+
+def plot_tracking(run_dir: Path, report: DemoReport) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     files = []
-    for kind, rows in report.get("tracking", {}).items():
+    for kind, rows in (report.tracking or {}).items():
         fig, ax = plt.subplots(figsize=(5.5, 5))
-        ref = next(iter(rows.values()))["ref_path"]
+        ref = next(iter(rows.values())).ref_path
         ax.plot(*np.asarray(ref).T, "k--", lw=1, label="reference")
         for label, res in rows.items():
-            ax.plot(*np.asarray(res["path"]).T, color=COLORS.get(label), lw=1.2,
-                    label=f"{label} ({100 * res['rmse_pos_m']:.1f} cm RMSE)")
+            ax.plot(*np.asarray(res.path).T, color=COLORS.get(label), lw=1.2,
+                    label=f"{label} ({100 * res.rmse_pos_m:.1f} cm RMSE)")
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -51,16 +240,16 @@ def plot_tracking(run_dir: Path, report: dict) -> list[str]:
         fig.savefig(run_dir / name, dpi=110)
         plt.close(fig)
         files.append(name)
-    st = report.get("stabilization", {})
+    st = report.stabilization or {}
     if st:
         fig, ax = plt.subplots(figsize=(6, 3.5))
         labels = list(st)
         width = 0.8 / max(len(labels), 1)
         for i, label in enumerate(labels):
-            d = [100 * r["final_dist_m"] for r in st[label]["runs"]]
+            d = [100 * r.final_dist_m for r in st[label].runs]
             ax.bar(np.arange(len(d)) + i * width, d, width, color=COLORS.get(label), label=label)
         ax.set_yscale("log")
-        ax.set_xticks(np.arange(5) + width, [str(tuple(int(v) for v in r["start"])) for r in st[labels[0]]["runs"]],
+        ax.set_xticks(np.arange(5) + width, [str(tuple(int(v) for v in r.start)) for r in st[labels[0]].runs],
                       fontsize=7)
         ax.set_ylabel("final distance [cm]")
         ax.set_title("pose stabilisation after 30 s")
@@ -76,11 +265,11 @@ def plot_tracking(run_dir: Path, report: dict) -> list[str]:
 TRUE_COLOR = "tab:gray"
 
 
-def plot_identifiable(run_dir: Path, report: dict) -> list[str]:
+def plot_identifiable(run_dir: Path, report: DemoReport) -> list[str]:
     """``identifiable.png``: each identifiable quantity, nominal, learned and true side by side."""
     from dlfo.model.identify import DAMPING_ENTRIES, GAIN_ENTRIES
 
-    ident = report.get("identifiable") or {}
+    ident = report.identifiable or {}
     labels = [k for k in ("nominal", "learned", "true") if isinstance(ident.get(k), dict)]
     if not labels:
         return []
@@ -111,8 +300,10 @@ def plot_identifiable(run_dir: Path, report: dict) -> list[str]:
     return ["identifiable.png"]
 
 
-def write_report(run_dir: str | Path, report: dict) -> None:
+def write_report(run_dir: str | Path, report: DemoReport | dict) -> None:
+    """``report.json`` (``report.model_dump(mode="json")``), ``report.md`` and the plots in ``run_dir``."""
     run_dir = Path(run_dir)
+    report = as_report(report)
     plots: list[str] = []
     try:
         plots = plot_tracking(run_dir, report)
@@ -127,62 +318,60 @@ def write_report(run_dir: str | Path, report: dict) -> None:
         if (learner_dir / name).exists():
             shutil.copy(learner_dir / name, run_dir / name)
             plots.append(name)
-    (run_dir / "report.json").write_text(json.dumps(_json_safe(report), indent=2))
+    (run_dir / "report.json").write_text(json.dumps(report.model_dump(mode="json"), indent=2))
     (run_dir / "report.md").write_text(markdown(report, plots))
 
 
-def markdown(report: dict, plots: list[str]) -> str:
+def markdown(report: DemoReport, plots: list[str]) -> str:
     lines = ["# dlfo demo report", ""]
-    if report.get("error"):
-        lines += [f"**The run stopped early:** {report['error']}", ""]
-    lr = report.get("learning", {}).get("heldout_pos_err_2s_m", {})
-    model = report.get("model", {})
+    if report.error:
+        lines += [f"**The run stopped early:** {report.error}", ""]
+    lr = report.learning.heldout_pos_err_2s_m if report.learning else None
+    model = report.model
     if model:
-        lines += [f"Model v{model.get('version')} (sha256 `{model.get('sha256', '')[:16]}...`), "
-                  f"pushes seen: {model.get('pushes')}.", ""]
+        lines += [f"Model v{model.version} (sha256 `{model.sha256[:16]}...`), "
+                  f"pushes seen: {model.pushes}.", ""]
     if lr:
-        n, le = lr.get("nominal"), lr.get("learned")
+        n, le = lr.nominal, lr.learned
         if le is not None:
             vs = f", nominal {100 * n:.1f} cm ({n / max(le, 1e-12):.1f}x)" if n is not None else ""
             lines += [f"Held-out 2 s open-loop position error: learned {100 * le:.2f} cm{vs}.", ""]
         else:
             lines += ["Held-out 2 s open-loop position error: not available in metres (the held-out "
                       "trajectories had no complete true states).", ""]
-    if report.get("checks"):
-        if report.get("passed"):
+    if report.checks:
+        if report.passed:
             lines += ["**All checks passed.**", ""]
         else:
-            lines += ["**Failed checks:** " + ", ".join(report.get("failed_checks", [])), ""]
+            lines += ["**Failed checks:** " + ", ".join(report.failed_checks or []), ""]
     lines += ["## Tracking (position RMSE after the first period)", "", "| reference | nominal | learned | oracle |",
               "| --- | --- | --- | --- |"]
-    for kind, rows in report.get("tracking", {}).items():
-        cells = [f"{100 * rows[k]['rmse_pos_m']:.2f} cm" if k in rows else "-" for k in ("nominal", "learned", "oracle")]
+    for kind, rows in (report.tracking or {}).items():
+        cells = [f"{100 * rows[k].rmse_pos_m:.2f} cm" if k in rows else "-" for k in ("nominal", "learned", "oracle")]
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
     lines += ["", "## Pose stabilisation (after 30 s)", "", "| start (x, y, yaw deg) | model | final distance | final yaw | t < 5 cm | t < 2 cm |",
               "| --- | --- | --- | --- | --- | --- |"]
-    for label, st in report.get("stabilization", {}).items():
-        for r in st["runs"]:
-            t5 = "-" if r["time_to_5cm_s"] is None else f"{r['time_to_5cm_s']:.1f} s"
-            t2 = "-" if r["time_to_2cm_s"] is None else f"{r['time_to_2cm_s']:.1f} s"
-            lines.append(f"| {tuple(r['start'])} | {label} | {100 * r['final_dist_m']:.2f} cm | "
-                         f"{r['final_yaw_deg']:.2f} deg | {t5} | {t2} |")
-    lines += identifiable_markdown(report.get("identifiable") or {})
-    if report.get("adaptation"):
+    for label, st in (report.stabilization or {}).items():
+        for r in st.runs:
+            t5 = "-" if r.time_to_5cm_s is None else f"{r.time_to_5cm_s:.1f} s"
+            t2 = "-" if r.time_to_2cm_s is None else f"{r.time_to_2cm_s:.1f} s"
+            lines.append(f"| {tuple(r.start)} | {label} | {100 * r.final_dist_m:.2f} cm | "
+                         f"{r.final_yaw_deg:.2f} deg | {t5} | {t2} |")
+    lines += identifiable_markdown(report.identifiable or {})
+    if report.adaptation:
         lines += ["", "## Adaptation to a payload change (lemniscate RMSE)", ""]
-        for phase, res in report["adaptation"].items():
-            if not isinstance(res, dict):
+        ad = report.adaptation
+        for phase, res in (("before", ad.before), ("after_change", ad.after_change),
+                           ("pushes_after_change", ad.pushes_after_change), ("new_model", ad.new_model)):
+            if not isinstance(res, TrackingResult):
                 lines.append(f"- {phase}: {res}")
                 continue
-            lines.append(f"- {phase}: {100 * res['rmse_pos_m']:.2f} cm (model {res['model_version']})")
+            lines.append(f"- {phase}: {100 * res.rmse_pos_m:.2f} cm (model {res.model_version})")
     lines += ["", "## Checks", "", "| check | result | value | limit | note |", "| --- | --- | --- | --- | --- |"]
-    for name, c in report.get("checks", {}).items():
-        if not isinstance(c, dict):
-            lines.append(f"| {name} | - | {c} | - | - |")
-            continue
-        state = {True: "pass", False: "**FAIL**", None: "n/a"}[c.get("passed")]
-        value, limit = c.get("value"), c.get("limit")
-        lines.append(f"| {name} | {state} | {_fmt(value)} | {_fmt(limit)} | {c.get('reason') or ''} |")
-    lines += ["", "## Wall time", ""] + [f"- {k}: {v:.1f} s" for k, v in report.get("wall_s", {}).items()]
+    for name, c in report.checks.items():
+        state = {True: "pass", False: "**FAIL**", None: "n/a"}[c.passed]
+        lines.append(f"| {name} | {state} | {_fmt(c.value)} | {_fmt(c.limit)} | {c.reason or ''} |")
+    lines += ["", "## Wall time", ""] + [f"- {k}: {v:.1f} s" for k, v in report.wall_s.model_dump().items()]
     lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
     lines += ["", "Recording: `run.mcap` (open it in Foxglove). Effective configuration: `config.yaml`.", ""]
     return "\n".join(lines)

@@ -20,7 +20,7 @@ from tests.unit.core.test_demo_checks import passing_report
 
 def checked(report: dict) -> dict:
     report = copy.deepcopy(report)
-    report.update(evaluate_checks(report))
+    report.update(evaluate_checks(report).model_dump(mode="json"))
     report["wall_s"] = {"total": 200.0}
     return report
 
@@ -178,3 +178,10 @@ def test_cli_parses_demo_bench() -> None:
                                       "--set", "collect.steps=40"])
     assert (args.name, args.runs, args.load, args.keep, args.json, args.overrides) == \
         ("demo", 4, 2, True, True, ["collect.steps=40"])
+
+
+def test_a_report_that_is_not_a_demo_report_fails() -> None:
+    bad = checked(passing_report())
+    bad["tracking"]["circle"]["learned"] = {"rmse": 0.01}  # no rmse_pos_m, path, ...
+    out = aggregate([{"seed": 0, "report": bad, "exit_code": 0}], load=0)
+    assert out["runs_passed"] == 0 and out["failed_runs"] == "0:report_invalid"
