@@ -94,7 +94,7 @@ def _synthetic_trajectories(n_traj: int, steps: int, m_corr: int, dt: float):
     step_ns = int(dt * 1e9)
     t = 10**9
     for d in range(n_traj):
-        X = data.states[d].double().numpy()
+        X = data.states[d]  # float64
 
         def state(k, stamp):
             R = X[k, 3:12].reshape(3, 3)
@@ -105,11 +105,11 @@ def _synthetic_trajectories(n_traj: int, steps: int, m_corr: int, dt: float):
                                         initial_state=state(0, t)))
         for k in range(steps):
             tk = t + k * step_ns
-            u = data.u[d, k].double().numpy()
+            u = data.u[d, k]
             applied.append(m.AppliedInput(stamp_ns=tk, left=float(u[0]), right=float(u[1]), dt_s=dt,
                                           state_after=state(k + 1, tk + step_ns)))
-            pairs.append(m.Correspondences(stamp_ns=tk + step_ns, src=data.src[d, k].numpy().astype("<f4"),
-                                           dst=data.tgt[d, k].numpy().astype("<f4"), requested=m_corr,
+            pairs.append(m.Correspondences(stamp_ns=tk + step_ns, src=data.src[d, k].astype("<f4"),
+                                           dst=data.tgt[d, k].astype("<f4"), requested=m_corr,
                                            scan_stamps_ns=(tk, tk + step_ns)))
         t += steps * step_ns
         events.append(m.TrajectoryEvent(stamp_ns=t, event="end", index=d, steps=steps, dt_s=dt))

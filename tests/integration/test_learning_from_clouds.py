@@ -49,15 +49,14 @@ def test_model_learned_from_clouds_beats_nominal_10x_and_matches_state_supervisi
     ts = build_trajectories(Recording.from_mcap([tmp_path / "data.mcap"]), dt=0.05, m_corr=40)
     assert ts.info["pairs_used"] >= 0.9 * ts.info["intervals"]  # registration kept up (lossless)
     train_set, test_set = ts.split(2)
-    d_train, d_test = train_set.to_training_data(), test_set.to_training_data()
     torch.manual_seed(0)
     torch.set_num_threads(2)
     learned = PortHamiltonianSE3(make_nominal(robot="sim"))
-    res = fit(learned, d_train, FitParams(iterations=150))  # correspondences only
+    res = fit(learned, train_set, FitParams(iterations=150))  # correspondences only
     supervised = PortHamiltonianSE3(make_nominal(robot="sim"))
-    fit(supervised, d_train, FitParams(iterations=150, supervision="state", initial_state="true"))
+    fit(supervised, train_set, FitParams(iterations=150, supervision="state", initial_state="true"))
     nominal = PortHamiltonianSE3(make_nominal(robot="sim"))
-    err = {name: open_loop_error(mdl, d_test.states, d_test.u, 0.05, horizon_s=2.0)["mean_m"]
+    err = {name: open_loop_error(mdl, test_set.states, test_set.u, 0.05, horizon_s=2.0)["mean_m"]
            for name, mdl in [("nominal", nominal), ("learned", learned), ("supervised", supervised)]}
     print("held-out 2 s position error [m]:", err)
     assert not res.diverged

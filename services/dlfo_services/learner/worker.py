@@ -88,9 +88,9 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
 
     from dlfo.config import validate_tree
     from dlfo.config.factories import build_model
-    from dlfo.learning.dataset import TrajectorySet
     from dlfo.learning.train import data_config, fit_from_config, heldout_score, plot_training
     from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
+    from dlfo.model.data import TrajectorySet
 
     cfg = validate_tree(req["config"])
     lc = cfg.learner
@@ -106,9 +106,9 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
     held = ts.split(H)[1]
     complete = held.complete_truth()
     if complete is not None and complete.u.shape[0] == H:
-        unit, test = UNIT_METRES, complete.to_training_data(lc.dtype)
+        unit, test = UNIT_METRES, complete
     else:  # some held-out truth or input is missing: the observation loss, on all of them
-        unit, test = UNIT_OBS_LOSS, dataclasses.replace(held, states=None).to_training_data(lc.dtype)
+        unit, test = UNIT_OBS_LOSS, dataclasses.replace(held, states=None)
 
     def score(model: Any) -> float:
         return heldout_score(model, test, cfg) if unit == UNIT_OBS_LOSS or test.states is not None else float("nan")

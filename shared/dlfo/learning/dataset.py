@@ -33,16 +33,17 @@ omega (3) [rad/s], as in :mod:`dlfo.model`.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
 from dlfo.config import DlfoConfig
+from dlfo.geometry import quat_to_matrix
+from dlfo.model.data import TrajectorySet
 from dlfo.wire import codec
 from dlfo.wire import messages as m
-from dlfo.geometry import quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -59,99 +60,6 @@ def state_vector(s: m.RobotState) -> np.ndarray:
 def rest_state() -> np.ndarray:
     """(18,) identity pose, zero twist."""
     return np.concatenate([np.zeros(3), np.eye(3).reshape(9), np.zeros(6)])
-
-
-@dataclass
-class TrajectorySet:
-    """Arrays of a data set (numpy; see :meth:`to_training_data` for the model's type).
-
-    Shapes: u (D, N, 2); src, tgt, normals (D, N, M, 3); mask (D, N, M) bool;
-    x0 (D, 18); states (D, N + 1, 18) or None (NaN where unknown); stamps (D, N + 1)
-    int64 [ns]; u_mask (D, N) bool, False where the input is unknown (u is 0 there).
-    ``dt`` [s] and ``input_mode`` are the facts the recording carried (see
-    :func:`recording_dt`, :func:`recording_input_mode`).
-    """
-
-    u: np.ndarray
-    src: np.ndarray
-    tgt: np.ndarray
-    normals: np.ndarray
-    mask: np.ndarray
-    x0: np.ndarray
-    dt: float
-    stamps: np.ndarray
-    states: np.ndarray | None = None
-    info: dict = field(default_factory=dict)
-    u_mask: np.ndarray | None = None
-    #: What u holds, as the inputs carried it (``AppliedInput.mode`` / ``WheelCommand.mode``):
-    #: "torque" [N m] or "velocity" (wheel-speed increments [rad/s]); None: not known.
-    input_mode: str | None = None
-
-    def __post_init__(self) -> None:
-        if self.u_mask is None:
-            self.u_mask = np.ones(self.u.shape[:2], bool)
-
-    def select(self, index: slice | np.ndarray) -> "TrajectorySet":
-        """The trajectories picked by ``index`` (a slice or a boolean/integer array)."""
-        mask = self.mask[index]
-        with_pairs = mask.any(-1)
-        u_mask = self.u_mask[index]
-        info = dict(self.info, trajectories=int(mask.shape[0]), intervals=int(with_pairs.size),
-                    pairs_used=int(with_pairs.sum()), correspondences=int(mask.sum()),
-                    intervals_missing_input=int((~u_mask).sum()),
-                    pair_fraction=[round(float(f), 4) for f in with_pairs.mean(axis=1)] if with_pairs.size else [])
-        return TrajectorySet(
-            u=self.u[index], src=self.src[index], tgt=self.tgt[index], normals=self.normals[index],
-            mask=mask, x0=self.x0[index], dt=self.dt, stamps=self.stamps[index],
-            states=None if self.states is None else self.states[index], info=info, u_mask=u_mask,
-            input_mode=self.input_mode,
-        )
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """Every array by name (states only when present): for saving and comparing."""
-        out = {k: getattr(self, k) for k in ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "u_mask")}
-        if self.states is not None:
-            out["states"] = self.states
-        return out
-
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        return tuple(self.src.shape[:3])  # type: ignore[return-value]
-
-    def split(self, held_out: int) -> tuple["TrajectorySet", "TrajectorySet"]:
-        """(training, held-out): the last ``held_out`` trajectories are held out."""
-        if not 0 < held_out < self.u.shape[0]:
-            raise ValueError(f"cannot hold out {held_out} of {self.u.shape[0]} trajectories")
-        k = self.u.shape[0] - held_out
-        return self.select(slice(0, k)), self.select(slice(k, None))
-
-    def to_training_data(self, dtype: str = "float32"):  # type: ignore[no-untyped-def]
-        """The model's :class:`dlfo.model.CorrespondenceData` (torch tensors)."""
-        import torch
-
-        from dlfo.model import CorrespondenceData
-
-        t = getattr(torch, dtype)
-        states = self.states
-        if states is not None and np.isnan(states).any():
-            states = None  # incomplete truth: see :meth:`complete_truth`
-        return CorrespondenceData(
-            u=torch.as_tensor(self.u, dtype=t), src=torch.as_tensor(self.src, dtype=t),
-            tgt=torch.as_tensor(self.tgt, dtype=t), dt=self.dt, mask=torch.as_tensor(self.mask),
-            normals=torch.as_tensor(self.normals, dtype=t), x0=torch.as_tensor(self.x0, dtype=t),
-            states=None if states is None else torch.as_tensor(states, dtype=t),
-            u_mask=None if self.u_mask.all() else torch.as_tensor(self.u_mask),
-        )
-
-    def complete_truth(self) -> "TrajectorySet | None":
-        """The trajectories whose true states and inputs are all known (for an open-loop
-        evaluation in metres), or None."""
-        if self.states is None:
-            return None
-        keep = np.isfinite(self.states).all(axis=(1, 2)) & self.u_mask.all(axis=1)
-        if not keep.any():
-            return None
-        return self.select(keep)
 
 
 class Recording:

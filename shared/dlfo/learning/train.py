@@ -39,17 +39,21 @@ class TrainOutcome:
     losses: list[float] = field(default_factory=list)
 
 
-def evaluate_heldout(model: Any, data: Any, horizon_s: float) -> dict[str, float] | None:
-    """Held-out open-loop position error, when the data carries true states."""
+def evaluate_heldout(model: Any, data: TrajectorySet, horizon_s: float, dtype: str = "float32"
+                     ) -> dict[str, float] | None:
+    """Held-out open-loop position error, when the data carries complete true states
+    (:meth:`TrajectorySet.known_states`); the arrays are taken as ``dtype``
+    (``learner.dtype``)."""
     from dlfo.model import open_loop_error
 
-    if data.states is None:
+    t = data.to_torch(dtype)
+    if t.states is None:
         return None
-    horizon = min(horizon_s, data.u.shape[1] * data.dt)
-    return open_loop_error(model, data.states, data.u, data.dt, horizon_s=horizon)
+    horizon = min(horizon_s, t.n_steps * t.dt)
+    return open_loop_error(model, t.states, t.u, t.dt, horizon_s=horizon)
 
 
-def heldout_score(model: Any, data: Any, cfg: DlfoConfig) -> float:
+def heldout_score(model: Any, data: TrajectorySet, cfg: DlfoConfig) -> float:
     """Held-out score, lower is better: the open-loop position error [m] when true states
     exist (simulation), else the observation loss on the held-out correspondences."""
     import torch
@@ -57,14 +61,13 @@ def heldout_score(model: Any, data: Any, cfg: DlfoConfig) -> float:
     from dlfo.model import IntegratorParams
     from dlfo.model.fitting import batch_loss, make_batch
 
-    err = evaluate_heldout(model, data, cfg.learner.eval_horizon_s)
+    err = evaluate_heldout(model, data, cfg.learner.eval_horizon_s, cfg.learner.dtype)
     if err is not None:
         return float(err["mean_m"])
     params = fit_params(cfg)
     dtype = next(model.parameters()).dtype
     with torch.no_grad():
-        loss, _ = batch_loss(model, make_batch(data.to(torch.device("cpu"), dtype), params), data.dt, params,
-                             IntegratorParams())
+        loss, _ = batch_loss(model, make_batch(data, params, "cpu", dtype), data.dt, params, IntegratorParams())
     return float(loss)
 
 
@@ -80,8 +83,8 @@ def data_config(cfg: DlfoConfig, trajectories: TrajectorySet) -> DlfoConfig:
     return cfg.model_copy(update={"sim": sim})
 
 
-def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, iterations: int | None = None,
-        held_out: int | None = None) -> TrainOutcome:
+def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None,
+                    iterations: int | None = None, held_out: int | None = None) -> TrainOutcome:
     """Train on all but the held-out trajectories and evaluate against the nominal model
     (both built for the data's input mode, :func:`data_config`)."""
     import torch
@@ -97,11 +100,10 @@ def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any 
     else:
         train_set, test_set = trajectories, trajectories
     dtype = cfg.learner.dtype
-    d_train = train_set.to_training_data(dtype)
-    d_test = (test_set.complete_truth() or test_set).to_training_data(dtype)
+    d_test = test_set.complete_truth() or test_set
     model = model if model is not None else build_model(cfg)
     t0 = time.perf_counter()
-    result = fit(model, d_train, fit_params(cfg, iterations))
+    result = fit(model, train_set, fit_params(cfg, iterations))
     wall = time.perf_counter() - t0
     nominal = build_model(cfg)
     metrics: dict[str, Any] = {
@@ -110,7 +112,8 @@ def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any 
         "data": trajectories.info, "held_out_trajectories": int(test_set.u.shape[0]),
     }
     horizon = cfg.learner.eval_horizon_s
-    learned_err, nominal_err = evaluate_heldout(model, d_test, horizon), evaluate_heldout(nominal, d_test, horizon)
+    learned_err = evaluate_heldout(model, d_test, horizon, dtype)
+    nominal_err = evaluate_heldout(nominal, d_test, horizon, dtype)
     if learned_err is not None and nominal_err is not None:
         metrics["heldout_pos_err_m"] = {"learned": learned_err["mean_m"], "nominal": nominal_err["mean_m"]}
         metrics["heldout_improvement"] = nominal_err["mean_m"] / max(learned_err["mean_m"], 1e-9)
@@ -119,21 +122,22 @@ def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any 
     return TrainOutcome(model=model, metrics=metrics, losses=list(result.losses))
 
 
-def so3_drift(model: Any, data: Any) -> np.ndarray:
+def so3_drift(model: Any, data: TrajectorySet) -> np.ndarray:
     """||R R^T - I|| along open-loop rollouts of the held-out data (per step)."""
     import torch
 
     from dlfo.model import rollout
 
+    t = data.to_torch(next(model.parameters()).dtype)
     with torch.no_grad():
-        x0 = data.states[:, 0] if data.states is not None else data.x0
-        X = rollout(model, x0, data.u, data.dt)
+        x0 = t.states[:, 0] if t.states is not None else t.x0
+        X = rollout(model, x0, t.u, t.dt)
         R = X[..., 3:12].reshape(*X.shape[:-1], 3, 3)
         err = (R @ R.transpose(-1, -2) - torch.eye(3, dtype=R.dtype)).flatten(-2).norm(dim=-1)
     return err.max(0).values.double().cpu().numpy()
 
 
-def write_outputs(out_dir: str | Path, cfg: DlfoConfig, outcome: TrainOutcome, test_data: Any) -> Path:
+def write_outputs(out_dir: str | Path, cfg: DlfoConfig, outcome: TrainOutcome, test_data: TrajectorySet) -> Path:
     """model.safetensors, metrics.json, config.yaml and the plots."""
     from dlfo.model import fingerprint, save_weights, weights_sha256
 
@@ -152,7 +156,8 @@ def write_outputs(out_dir: str | Path, cfg: DlfoConfig, outcome: TrainOutcome, t
     return out
 
 
-def plot_training(out: Path, outcome: TrainOutcome, data: Any) -> None:
+def plot_training(out: Path, outcome: TrainOutcome, data: TrajectorySet) -> None:
+    """loss.png, so3_drift.png and terms.png (along the first trajectory of ``data``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -179,7 +184,8 @@ def plot_training(out: Path, outcome: TrainOutcome, data: Any) -> None:
     plt.close(fig)
 
     model = outcome.model
-    x = (data.states[0] if data.states is not None else data.x0[:1].expand(data.u.shape[1] + 1, -1))
+    t_data = data.to_torch(next(model.parameters()).dtype)
+    x = (t_data.states[0] if t_data.states is not None else t_data.x0[:1].expand(t_data.n_steps + 1, -1))
     n = len(x)
 
     def per_step(a: torch.Tensor) -> np.ndarray:  # constant terms come as (6, k): repeat them
@@ -328,7 +334,7 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             raise _train_error(f"{exc} (see learner.model_options)") from None
         bar.update(1)
     test = ts.split(cfg.learner.held_out)[1] if ts.u.shape[0] > cfg.learner.held_out else ts
-    write_outputs(out, cfg, outcome, test.to_training_data(cfg.learner.dtype))
+    write_outputs(out, cfg, outcome, test)
     err = outcome.metrics.get("heldout_pos_err_m")
     if err:
         print(f"held-out {cfg.learner.eval_horizon_s:g} s position error: nominal {err['nominal'] * 100:.1f} cm, "

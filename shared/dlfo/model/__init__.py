@@ -29,6 +29,7 @@ _LAZY = {
     "load_weights": "dlfo.model.checkpoint",
     "save_weights": "dlfo.model.checkpoint",
     "weights_sha256": "dlfo.model.checkpoint",
+    "TrajectorySet": "dlfo.model.data",
     "FitError": "dlfo.model.fitting",
     "FitParams": "dlfo.model.fitting",
     "FitResult": "dlfo.model.fitting",
@@ -45,7 +46,6 @@ _LAZY = {
     "make_nominal": "dlfo.model.nominal",
     "odometry_states": "dlfo.model.odometry",
     "open_loop_error": "dlfo.model.open_loop",
-    "CorrespondenceData": "dlfo.model.synthetic",
     "make_dataset": "dlfo.model.synthetic",
     "perturbed_truth": "dlfo.model.synthetic",
 }
@@ -62,6 +62,7 @@ if TYPE_CHECKING:
         save_weights,
         weights_sha256,
     )
+    from dlfo.model.data import TrajectorySet
     from dlfo.model.fitting import FitError, FitParams, FitResult, fit
     from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
     from dlfo.model.integrate import IntegratorParams, rollout
@@ -69,7 +70,7 @@ if TYPE_CHECKING:
     from dlfo.model.nominal import NominalParams, make_nominal
     from dlfo.model.odometry import odometry_states
     from dlfo.model.open_loop import open_loop_error
-    from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
+    from dlfo.model.synthetic import make_dataset, perturbed_truth
 
 
 def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
@@ -84,9 +85,9 @@ def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
 
 
 __all__ = [
-    "BlackBoxODE", "CheckpointError", "CorrespondenceData", "FitError", "FitParams", "FitResult",
-    "HamiltonianAdapter", "IntegratorParams", "ModelOptions", "NominalParams", "PortHamiltonianSE3",
-    "StabilityReport", "check_stability", "fingerprint", "fit", "load_weights", "make_dataset",
+    "BlackBoxODE", "CheckpointError", "FitError", "FitParams", "FitResult", "HamiltonianAdapter",
+    "IntegratorParams", "ModelOptions", "NominalParams", "PortHamiltonianSE3", "StabilityReport",
+    "TrajectorySet", "check_stability", "fingerprint", "fit", "load_weights", "make_dataset",
     "make_nominal", "observation_loss", "odometry_states", "open_loop_error", "penalty",
     "perturbed_truth", "predict_points", "rollout", "save_weights", "state_loss", "weights_sha256",
 ]

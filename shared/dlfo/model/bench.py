@@ -33,7 +33,7 @@ def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams
                     ) -> tuple[float, float, float, int]:
     device = resolve_device(params.device)
     model.to(device=device, dtype=torch.float32)
-    batch = make_batch(data.to(device, torch.float32), params)
+    batch = make_batch(data, params, device, torch.float32)
     integ = IntegratorParams()
     fwd, bwd = [], []
     for rep in range(ITER_WARMUP + ITER_REPEATS):

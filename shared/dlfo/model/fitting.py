@@ -25,11 +25,11 @@ import torch
 from pydantic import BaseModel, ConfigDict, field_validator
 from torch import nn
 
+from dlfo.model.data import TrajectorySet
 from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.loss import Penalty, Residual, gain_l1, observation_loss, state_loss
 from dlfo.model.odometry import odometry_states
-from dlfo.model.synthetic import CorrespondenceData
 
 
 class FitParams(BaseModel):
@@ -127,46 +127,49 @@ def window_starts(n_steps: int, window: int, stride: int) -> list[int]:
     return list(range(0, n_steps - window + 1, stride))
 
 
-def make_batch(data: CorrespondenceData, params: FitParams) -> Batch:
-    """Cut the dataset into the batch of the chosen scheme."""
-    if params.residual == "plane" and data.normals is None:
+def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | str | None = None,
+               dtype: torch.dtype | None = None) -> Batch:
+    """Cut the data set into the batch of the chosen scheme, as tensors of ``dtype`` (None:
+    as stored) on ``device`` (None: the CPU); see :meth:`TrajectorySet.to_torch`."""
+    d = data.to_torch(dtype, device)
+    if params.residual == "plane" and d.normals is None:
         raise FitError("point-to-plane residual needs target normals in the data")
     needs_states = params.supervision == "state" or params.initial_state == "true"
-    if needs_states and data.states is None:
+    if needs_states and d.states is None:
         raise FitError("state supervision / true initial states need data.states")
-    normals = data.normals if params.residual == "plane" else None
+    normals = d.normals if params.residual == "plane" else None
     if params.scheme == "rollout":
-        x0 = data.x0
-        if x0 is None and data.states is not None:
-            x0 = data.states[:, 0]
+        x0 = d.x0
+        if x0 is None and d.states is not None:
+            x0 = d.states[:, 0]
         if x0 is None:
             raise FitError("the rollout scheme needs x0 (or states) for every trajectory")
-        mask = data.mask
-        if data.u_mask is not None:  # nothing after the first unknown input is predictable
-            known = torch.cumprod(data.u_mask.to(torch.int8), dim=1).bool()
-            mask = known[..., None].expand(data.src.shape[:-1]) if mask is None else mask & known[..., None]
-        return Batch(x0, data.u, data.src, data.tgt, mask, normals, data.states, 1.0)
+        mask = d.mask
+        if d.u_mask is not None:  # nothing after the first unknown input is predictable
+            known = torch.cumprod(d.u_mask.to(torch.int8), dim=1).bool()
+            mask = mask & known[..., None]
+        return Batch(x0, d.u, d.src, d.tgt, mask, normals, d.states, 1.0)
     K = params.window
-    starts = window_starts(data.n_steps, K, params.stride)
-    if params.initial_state == "true" and data.states is not None:
-        init = data.states
+    starts = window_starts(d.n_steps, K, params.stride)
+    if params.initial_state == "true" and d.states is not None:
+        init = d.states
     else:
-        init = odometry_states(data.src, data.tgt, data.mask, data.dt, data.x0)
+        init = odometry_states(d.src, d.tgt, d.mask, d.dt, d.x0)
     idx = torch.tensor(starts)[:, None] + torch.arange(K)  # (S, K)
     cut = lambda t: None if t is None else t[:, idx].flatten(0, 1)  # noqa: E731  (D*S, K, ...)
     idx1 = torch.tensor(starts)[:, None] + torch.arange(K + 1)
-    states = None if data.states is None else data.states[:, idx1].flatten(0, 1)
+    states = None if d.states is None else d.states[:, idx1].flatten(0, 1)
     x0 = init[:, starts].flatten(0, 1)  # (D*S, 18)
     keep = (torch.isfinite(x0).all(-1) & (x0[:, 12:15].norm(dim=-1) <= params.max_initial_speed)
             & (x0[:, 15:18].norm(dim=-1) <= params.max_initial_rate))
-    if data.u_mask is not None:  # windows through an unknown input are left out
-        keep &= data.u_mask[:, idx].all(-1).flatten(0, 1)
+    if d.u_mask is not None:  # windows through an unknown input are left out
+        keep &= d.u_mask[:, idx].all(-1).flatten(0, 1)
     if not keep.any():
         raise FitError("no window has a plausible initial twist (registration failed?)")
     pick = lambda t: None if t is None else t[keep]  # noqa: E731
-    weight = data.n_trajectories * data.n_steps / (int(keep.sum()) * K)
-    return Batch(x0[keep], pick(cut(data.u)), pick(cut(data.src)), pick(cut(data.tgt)),
-                 pick(cut(data.mask)), pick(cut(normals)), pick(states), weight)
+    weight = d.n_trajectories * d.n_steps / (int(keep.sum()) * K)
+    return Batch(x0[keep], pick(cut(d.u)), pick(cut(d.src)), pick(cut(d.tgt)),
+                 pick(cut(d.mask)), pick(cut(normals)), pick(states), weight)
 
 
 def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
@@ -193,7 +196,7 @@ def _check_step_stability(model: nn.Module, dt: float, integrator: IntegratorPar
                             f"{RK4_STABILITY_LIMIT / h:.1f} 1/s at step {h} s")
 
 
-def fit(model: nn.Module, data: CorrespondenceData, params: FitParams | None = None,
+def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
           integrator: IntegratorParams | None = None) -> FitResult:
     """Fit ``model`` to ``data`` in place (full batch, Adam, cosine decay); see the module doc.
 
@@ -208,7 +211,7 @@ def fit(model: nn.Module, data: CorrespondenceData, params: FitParams | None = N
     dtype = torch.float64 if params.dtype == "float64" else torch.float32
     _check_step_stability(model, data.dt, integrator)
     model.to(device=device, dtype=dtype)
-    batch = make_batch(data.to(device, dtype), params)
+    batch = make_batch(data, params, device, dtype)
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=params.iterations, eta_min=params.lr * params.lr_final_fraction)

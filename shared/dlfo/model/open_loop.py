@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -14,14 +15,15 @@ DEFAULT_EVAL_STRIDE = 10
 
 
 @torch.no_grad()
-def open_loop_error(model: nn.Module, states: torch.Tensor, u: torch.Tensor, dt: float,
+def open_loop_error(model: nn.Module, states: torch.Tensor | np.ndarray, u: torch.Tensor | np.ndarray, dt: float,
                     horizon_s: float = DEFAULT_HORIZON_S, stride: int = DEFAULT_EVAL_STRIDE,
                     integrator: IntegratorParams | None = None) -> dict[str, float]:
     """Position error [m] after an open-loop rollout of ``horizon_s`` from true states.
 
     Args:
-        states: (D, N + 1, 18) true states; windows start at n = 0, stride, ...
-        u: (D, N, m) controls.
+        states: (D, N + 1, 18) true states (tensor or array, e.g. ``TrajectorySet.states``);
+            windows start at n = 0, stride, ...
+        u: (D, N, m) controls (tensor or array).
     Returns:
         ``mean_m``, ``median_m``, ``max_m`` of ||p_pred - p_true|| at the horizon, and
         ``n_windows``.
@@ -33,7 +35,7 @@ def open_loop_error(model: nn.Module, states: torch.Tensor, u: torch.Tensor, dt:
     p = next(model.parameters(), None)
     dtype = p.dtype if p is not None else torch.float64
     device = p.device if p is not None else torch.device("cpu")
-    states, u = states.to(device, dtype), u.to(device, dtype)
+    states, u = torch.as_tensor(states).to(device, dtype), torch.as_tensor(u).to(device, dtype)
     starts = torch.arange(0, N - K + 1, stride)
     idx = starts[:, None] + torch.arange(K)
     X = rollout(model, states[:, starts].flatten(0, 1), u[:, idx].flatten(0, 1), dt, integrator)

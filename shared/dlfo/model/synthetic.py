@@ -8,12 +8,11 @@ y_{n+1} = T_{n+1}^-1 T_n y_n, optionally with noise, gross outliers and missing 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 
 from dlfo.geometry.tensor import rot_z
+from dlfo.model.data import TrajectorySet
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.nominal import NominalParams, make_nominal
@@ -30,82 +29,6 @@ POINT_EXTENT_M = 8.0
 POINT_HEIGHT_RANGE_M = (-0.3, 2.0)
 #: Sub-steps of the ground-truth RK4 integration per sample interval.
 TRUTH_SUBSTEPS = 4
-
-
-@dataclass
-class CorrespondenceData:
-    """A training set of D trajectories of N intervals (DLFO paper Problem 1).
-
-    Attributes:
-        u: (D, N, m) controls held over each interval.
-        src: (D, N, P, 3) points y_n in body frame n [m].
-        tgt: (D, N, P, 3) correspondences y_{n+1} in body frame n+1 [m].
-        dt: sample interval [s].
-        mask: (D, N, P) bool validity of each pair (None: all valid).
-        normals: (D, N, P, 3) unit normals at the targets (point-to-plane), or None.
-        x0: (D, 18) initial states (needed by the rollout scheme), or None.
-        states: (D, N + 1, 18) true states (state-supervised baseline, evaluation), or None.
-        u_mask: (D, N) bool, False where the input of an interval is unknown (lost on the
-            way and not recovered), or None: all known. A rollout through an unknown input
-            is meaningless, so no training window contains one.
-    """
-
-    u: torch.Tensor
-    src: torch.Tensor
-    tgt: torch.Tensor
-    dt: float
-    mask: torch.Tensor | None = None
-    normals: torch.Tensor | None = None
-    x0: torch.Tensor | None = None
-    states: torch.Tensor | None = None
-    u_mask: torch.Tensor | None = None
-
-    def __post_init__(self) -> None:
-        if self.u.dim() != 3:
-            raise ValueError(f"u must be (D, N, m), got {tuple(self.u.shape)}")
-        D, N = self.u.shape[:2]
-        if self.src.dim() != 4 or self.src.shape[:2] != (D, N) or self.src.shape[-1] != 3:
-            raise ValueError(f"src must be (D={D}, N={N}, P, 3), got {tuple(self.src.shape)}")
-        if self.tgt.shape != self.src.shape:
-            raise ValueError(f"tgt must match src {tuple(self.src.shape)}, "
-                             f"got {tuple(self.tgt.shape)}")
-        if self.mask is not None and self.mask.shape != self.src.shape[:-1]:
-            raise ValueError(f"mask must be {tuple(self.src.shape[:-1])}, "
-                             f"got {tuple(self.mask.shape)}")
-        if self.normals is not None and self.normals.shape != self.src.shape:
-            raise ValueError("normals must match src")
-        if self.x0 is not None and self.x0.shape != (D, 18):
-            raise ValueError(f"x0 must be (D, 18), got {tuple(self.x0.shape)}")
-        if self.states is not None and self.states.shape != (D, N + 1, 18):
-            raise ValueError(f"states must be (D, N + 1, 18), got {tuple(self.states.shape)}")
-        if self.u_mask is not None and tuple(self.u_mask.shape) != (D, N):
-            raise ValueError(f"u_mask must be (D, N) = {(D, N)}, got {tuple(self.u_mask.shape)}")
-        if not self.dt > 0.0:
-            raise ValueError("dt must be positive")
-
-    @property
-    def n_trajectories(self) -> int:
-        return int(self.u.shape[0])
-
-    @property
-    def n_steps(self) -> int:
-        return int(self.u.shape[1])
-
-    def subset(self, index: slice | list[int]) -> "CorrespondenceData":
-        """Trajectories selected by index (e.g. a train/test split)."""
-        pick = lambda t: None if t is None else t[index]  # noqa: E731
-        return CorrespondenceData(u=self.u[index], src=self.src[index], tgt=self.tgt[index],
-                                  dt=self.dt, mask=pick(self.mask), normals=pick(self.normals),
-                                  x0=pick(self.x0), states=pick(self.states), u_mask=pick(self.u_mask))
-
-    def to(self, device: torch.device | str, dtype: torch.dtype) -> "CorrespondenceData":
-        cast = lambda t: None if t is None else t.to(device=device, dtype=dtype)  # noqa: E731
-        return CorrespondenceData(u=cast(self.u), src=cast(self.src), tgt=cast(self.tgt),
-                                  dt=self.dt,
-                                  mask=None if self.mask is None else self.mask.to(device),
-                                  normals=cast(self.normals), x0=cast(self.x0),
-                                  states=cast(self.states),
-                                  u_mask=None if self.u_mask is None else self.u_mask.to(device))
 
 
 def perturbed_truth(mass_scale: float = 1.38, forward_damping_scale: float = 2.5,
@@ -187,8 +110,9 @@ def target_normals(states: torch.Tensor, n_points: int, rng: np.random.Generator
 def make_dataset(truth: NominalParams | None = None, n_traj: int = 32, n_steps: int = 250,
                  n_points: int = 40, dt: float = 0.05, seed: int = 0, noise_std_m: float = 0.01,
                  outlier_fraction: float = 0.075, missing_fraction: float = 0.0,
-                 with_normals: bool = False) -> CorrespondenceData:
-    """A dataset of the paper's shape (defaults (N, D, M, dt) = (250, 32, 40, 0.05)), float64."""
+                 with_normals: bool = False) -> TrajectorySet:
+    """A dataset of the paper's shape (defaults (N, D, M, dt) = (250, 32, 40, 0.05)), float64,
+    with the true states (no stamps: ``stamps`` is None)."""
     rng = np.random.default_rng(seed)
     truth = truth or perturbed_truth()
     u = torch.tensor(ou_torques(rng, n_traj, n_steps, dt))
@@ -196,5 +120,6 @@ def make_dataset(truth: NominalParams | None = None, n_traj: int = 32, n_steps: 
     src, tgt, mask = correspondences(states, n_points, rng, noise_std_m, outlier_fraction,
                                      missing_fraction)
     normals = target_normals(states, n_points, rng) if with_normals else None
-    return CorrespondenceData(u=u, src=src, tgt=tgt, dt=dt, mask=mask, normals=normals,
-                              x0=states[:, 0].clone(), states=states)
+    return TrajectorySet(u=u.numpy(), src=src.numpy(), tgt=tgt.numpy(), dt=dt, mask=mask.numpy(),
+                         normals=None if normals is None else normals.numpy(),
+                         x0=states[:, 0].numpy().copy(), states=states.numpy())

@@ -59,7 +59,10 @@ def test_the_simulator_names_still_resolve_on_first_use():
 @pytest.mark.timeout(60)
 def test_the_model_package_loads_no_torch_until_a_name_is_used():
     assert _loaded_after_import(["dlfo.model"], ("torch",)) == []
-    code = "import sys\nfrom dlfo.model import make_nominal\nprint('torch' in sys.modules)"
+    # the data set container is numpy only: the learner service builds data sets without torch
+    assert _loaded_after_import(["dlfo.model.data"], ("torch",)) == []
+    assert _loaded_after_import(["dlfo.learning.dataset"], ("torch",)) == []
+    code = "import sys\nfrom dlfo.model import PortHamiltonianSE3\nprint('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=50, check=True)
     assert out.stdout.strip().splitlines()[-1] == "True"  # the names resolve on first use
 

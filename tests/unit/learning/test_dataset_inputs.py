@@ -3,14 +3,15 @@ masked (never zero-filled or held over), and training windows never cross one.""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
-import torch
 
 from dlfo.geometry import yaw_to_quat
 from dlfo.learning.dataset import Recording, build_trajectories
+from dlfo.model.data import TrajectorySet
 from dlfo.model.fitting import FitParams, make_batch
-from dlfo.model.synthetic import CorrespondenceData
 from dlfo.wire import messages as m
 
 DT = 0.05
@@ -68,15 +69,14 @@ def test_a_missing_input_is_masked_not_zero_filled_or_held(applied):
 
 def test_training_windows_never_cross_an_unknown_input():
     D, n, P = 2, 20, 3
-    u_mask = torch.ones(D, n, dtype=torch.bool)
+    u_mask = np.ones((D, n), bool)
     u_mask[0, 7] = False
-    x0 = torch.zeros(D, 18)
-    x0[:, 3:12] = torch.eye(3).reshape(9)
-    data = CorrespondenceData(u=torch.zeros(D, n, 2), src=torch.zeros(D, n, P, 3), tgt=torch.zeros(D, n, P, 3),
-                              dt=DT, mask=torch.ones(D, n, P, dtype=torch.bool), x0=x0,
-                              states=x0[:, None].expand(D, n + 1, 18).clone(), u_mask=u_mask)
-    full = make_batch(CorrespondenceData(**{**data.__dict__, "u_mask": None}),
-                      FitParams(window=5, stride=1, initial_state="true"))
+    x0 = np.zeros((D, 18), np.float32)
+    x0[:, 3:12] = np.eye(3).reshape(9)
+    data = TrajectorySet(u=np.zeros((D, n, 2), np.float32), src=np.zeros((D, n, P, 3), np.float32),
+                         tgt=np.zeros((D, n, P, 3), np.float32), dt=DT, mask=np.ones((D, n, P), bool), x0=x0,
+                         states=np.repeat(x0[:, None], n + 1, axis=1), u_mask=u_mask)
+    full = make_batch(dataclasses.replace(data, u_mask=None), FitParams(window=5, stride=1, initial_state="true"))
     batch = make_batch(data, FitParams(window=5, stride=1, initial_state="true"))
     # windows of trajectory 0 starting at 3..7 contain interval 7: five windows fewer
     assert full.x0.shape[0] - batch.x0.shape[0] == 5

@@ -9,13 +9,14 @@ import pytest
 import torch
 
 from dlfo.model.blackbox import BlackBoxODE
+from dlfo.model.data import TrajectorySet
 from dlfo.model.fitting import FitError, FitParams, fit, make_batch
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
 from dlfo.model.nominal import make_nominal
 from dlfo.model.odometry import odometry_states
 from dlfo.model.open_loop import open_loop_error
-from dlfo.model.synthetic import CorrespondenceData, make_dataset, perturbed_truth
+from dlfo.model.synthetic import make_dataset, perturbed_truth
 
 #: Identifiable entries compared with the truth: (row, column) of M^-1 g and of M^-1 D.
 GAIN_ENTRIES = [(0, 0), (0, 1), (5, 0), (5, 1)]
@@ -27,7 +28,7 @@ def dataset():
     """1.38x mass and 2.5x forward damping; 1 cm noise, 7.5 % outliers, 5 % missing pairs."""
     data = make_dataset(perturbed_truth(1.38, 2.5), n_traj=12, n_steps=100, n_points=20,
                         seed=0, noise_std_m=0.01, outlier_fraction=0.075, missing_fraction=0.05)
-    return data.subset(slice(0, 8)), data.subset(slice(8, 12))
+    return data.select(slice(0, 8)), data.select(slice(8, 12))
 
 
 @pytest.mark.slow
@@ -65,9 +66,9 @@ def test_paper_rollout_scheme_improves_on_nominal(dataset) -> None:
     train_set, test_set = dataset
     model = PortHamiltonianSE3(make_nominal())
     before = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
-    sub = train_set.subset(slice(0, 4))
-    short = CorrespondenceData(u=sub.u[:, :50], src=sub.src[:, :50], tgt=sub.tgt[:, :50],
-                               mask=sub.mask[:, :50], dt=sub.dt, x0=sub.x0)
+    sub = train_set.select(slice(0, 4))
+    short = TrajectorySet(u=sub.u[:, :50], src=sub.src[:, :50], tgt=sub.tgt[:, :50],
+                          mask=sub.mask[:, :50], dt=sub.dt, x0=sub.x0)
     result = fit(model, short, FitParams(scheme="rollout", iterations=20))
     after = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
     assert not result.diverged
@@ -76,7 +77,7 @@ def test_paper_rollout_scheme_improves_on_nominal(dataset) -> None:
 
 def test_state_supervised_and_black_box_baselines_train(dataset) -> None:
     train_set, test_set = dataset
-    small = train_set.subset(slice(0, 3))
+    small = train_set.select(slice(0, 3))
     ph = PortHamiltonianSE3(make_nominal())
     res = fit(ph, small, FitParams(supervision="state", initial_state="true", iterations=40))
     assert res.losses[-1] < 0.2 * res.losses[0]
@@ -89,10 +90,11 @@ def test_state_supervised_and_black_box_baselines_train(dataset) -> None:
 def test_odometry_recovers_true_states_from_exact_pairs() -> None:
     data = make_dataset(n_traj=2, n_steps=30, n_points=15, seed=3, noise_std_m=0.0,
                         outlier_fraction=0.0)
-    est = odometry_states(data.src, data.tgt, data.mask, data.dt, data.x0)
-    torch.testing.assert_close(est[..., :12], data.states[..., :12], rtol=0, atol=1e-9)
+    t = data.to_torch()
+    est = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0)
+    torch.testing.assert_close(est[..., :12], t.states[..., :12], rtol=0, atol=1e-9)
     # twists by central differences: the error follows the (piecewise constant) acceleration
-    err = est[:, 1:-1, 12:] - data.states[:, 1:-1, 12:]
+    err = est[:, 1:-1, 12:] - t.states[:, 1:-1, 12:]
     assert err.abs().max() < 0.15 and err.square().mean().sqrt() < 0.03
 
 
@@ -119,7 +121,7 @@ def test_windows_weight_each_pair_once_and_bad_settings_raise() -> None:
 
 def test_point_to_plane_training_improves_prediction() -> None:
     data = make_dataset(n_traj=5, n_steps=60, n_points=15, seed=7, with_normals=True)
-    train_set, test_set = data.subset(slice(0, 3)), data.subset(slice(3, 5))
+    train_set, test_set = data.select(slice(0, 3)), data.select(slice(3, 5))
     model = PortHamiltonianSE3(make_nominal())
     before = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
     result = fit(model, train_set, FitParams(residual="plane", iterations=100))
