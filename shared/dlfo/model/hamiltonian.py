@@ -36,8 +36,8 @@ from torch import nn
 
 from dlfo.geometry.tensor import hat
 from dlfo.model.nominal import NominalParams
-from dlfo.physics.params import GRAVITY_M_S2
 from dlfo.model.terms import NominalResidual, mlp
+from dlfo.physics.params import GRAVITY_M_S2
 
 #: Number of entries of a 6x6 lower-triangular factor.
 N_TRIL = 21
@@ -342,11 +342,43 @@ class PortHamiltonianSE3(nn.Module):
             return terms.D
         return self.bound_damping(self.raw_damping(q, P), L)
 
-    def _momentum_rate(self, R: torch.Tensor, zeta: torch.Tensor, P: torch.Tensor,
-                       dHdq: torch.Tensor | None, D: torch.Tensor | None, g: torch.Tensor,
-                       u: torch.Tensor) -> torch.Tensor:
-        """P_dot (..., 6) of paper Eq. (3); dHdq (..., 12) or None when H has no q part."""
+    def port_hamiltonian(self, q: torch.Tensor, zeta: torch.Tensor, P: torch.Tensor,
+                         dHdq: torch.Tensor | None, u: torch.Tensor, L: torch.Tensor,
+                         terms: Terms, include_damping: bool = True
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Port-Hamiltonian dynamics on SE(3), paper Eq. (3): (q_dot, P_dot).
+
+        The three state forms (:meth:`f`, and :meth:`ode_rhs` in (q, zeta) or (q, P)) differ
+        only in how they get zeta, P and dH/dq; the dynamics themselves are this function:
+
+            p_dot   = R v                       R_dot = R hat(omega)   (r_i_dot = r_i x omega)
+            Pv_dot  = Pv x omega - R^T dH/dp                 - (D zeta)_v + (g u)_v
+            Pw_dot  = Pw x omega + Pv x v + sum_i r_i x dH/dr_i - (D zeta)_w + (g u)_w
+
+        with D = D(q, P) (bounded, see :meth:`bound_damping`) and g = g(q).
+
+        Args:
+            q: (..., 12) configuration (p, r1, r2, r3): p world position [m], r_i the rows
+                of R (body-to-world, row-major).
+            zeta: (..., 6) body twist (v [m/s], omega [rad/s]) = dH/dP.
+            P: (..., 6) body momentum (Pv, Pw) = M(q) zeta.
+            dHdq: (..., 12) dH/dq at fixed P as (dH/dp (world frame, [N]), dH/dr1, dH/dr2,
+                dH/dr3), or None when H has no q part (then those terms vanish).
+            u: (..., m) input.
+            L: Cholesky factor of M, (6, 6) or (..., 6, 6): the damping rate bound uses it.
+            terms: constants from :meth:`prepare`; D and g are evaluated at (q, P) where
+                they are not cached there.
+            include_damping: False drops the - D zeta term.
+
+        Returns:
+            q_dot (..., 12) as (p_dot, R_dot row-major) and P_dot (..., 6) in the body frame.
+        """
+        R = q[..., 3:].reshape(*q.shape[:-1], 3, 3)
         v, w = zeta[..., :3], zeta[..., 3:]
+        pdot = (R @ v.unsqueeze(-1)).squeeze(-1)
+        Rdot = (R @ hat(w)).reshape(*q.shape[:-1], 9)
+        qdot = torch.cat((pdot, Rdot), -1)
+
         Pv, Pw = P[..., :3], P[..., 3:]
         fv = torch.linalg.cross(Pv, w, dim=-1)  # (..., 3)
         fw = torch.linalg.cross(Pw, w, dim=-1) + torch.linalg.cross(Pv, v, dim=-1)
@@ -355,38 +387,29 @@ class PortHamiltonianSE3(nn.Module):
             dHdR = dHdq[..., 3:].reshape(*dHdq.shape[:-1], 3, 3)
             fv = fv - torch.einsum("...ji,...j->...i", R, dHdp)  # - R^T dH/dp
             fw = fw + torch.linalg.cross(R, dHdR, dim=-1).sum(-2)  # sum_i r_i x dH/dr_i
-        F = torch.cat((fv, fw), -1)
-        if D is not None:
-            F = F - _matvec(D, zeta)
-        return F + _matvec(g, u)
-
-    @staticmethod
-    def kinematics(x: torch.Tensor) -> torch.Tensor:
-        """q_dot (..., 12): p_dot = R v, R_dot = R hat(omega), from x (..., 18)."""
-        R = x[..., 3:12].reshape(*x.shape[:-1], 3, 3)
-        v, w = x[..., 12:15], x[..., 15:18]
-        pdot = (R @ v.unsqueeze(-1)).squeeze(-1)
-        Rdot = (R @ hat(w)).reshape(*x.shape[:-1], 9)
-        return torch.cat((pdot, Rdot), -1)
+        Pdot = torch.cat((fv, fw), -1)
+        if include_damping:
+            Pdot = Pdot - _matvec(self.damping(q, P, L, terms), zeta)
+        g = terms.g if terms.g is not None else self.gain(q)
+        return qdot, Pdot + _matvec(g, u)
 
     def _rhs_velocity(self, x: torch.Tensor, u: torch.Tensor, terms: Terms,
                       include_damping: bool, create_graph: bool) -> torch.Tensor:
-        """x_dot for constant M, state (q, zeta); zeta_dot = M^-1 P_dot (M constant)."""
+        """x_dot for constant M, state (q, zeta): P = M zeta, dH/dq = dV/dq (M constant),
+        zeta_dot = M^-1 P_dot."""
         q, zeta = x[..., :12], x[..., 12:]
-        R = q[..., 3:].reshape(*q.shape[:-1], 3, 3)
         P = zeta @ terms.M.T  # (..., 6)
         dHdq = None
         if self.has_potential:
             dVdp, dVdR = self.potential_gradient(q, create_graph)
             dHdq = torch.cat((dVdp, dVdR.flatten(-2)), -1)
-        D = self.damping(q, P, terms.L, terms) if include_damping else None
-        g = terms.g if terms.g is not None else self.gain(q)
-        Pdot = self._momentum_rate(R, zeta, P, dHdq, D, g, u)
-        return torch.cat((self.kinematics(x), Pdot @ terms.Minv.T), -1)
+        qdot, Pdot = self.port_hamiltonian(q, zeta, P, dHdq, u, terms.L, terms, include_damping)
+        return torch.cat((qdot, Pdot @ terms.Minv.T), -1)
 
     def _rhs_momentum(self, xs: torch.Tensor, u: torch.Tensor, terms: Terms,
                       include_damping: bool, create_graph: bool) -> torch.Tensor:
-        """(q_dot, P_dot) for state (q, P) with M(q): one autograd call for dH/dq at fixed P."""
+        """(q_dot, P_dot) for state (q, P) with M(q): zeta = M(q)^-1 P = dH/dP, and dH/dq at
+        fixed P from one autograd call of H = 1/2 P^T M(q)^-1 P + V(q)."""
         with torch.enable_grad():
             q = xs[..., :12]
             if not q.requires_grad:
@@ -398,11 +421,8 @@ class PortHamiltonianSE3(nn.Module):
             dHdq = torch.autograd.grad(H.sum(), q, create_graph=create_graph)[0]
         if not create_graph:
             zeta, L, q = zeta.detach(), L.detach(), q.detach()
-        R = q[..., 3:].reshape(*q.shape[:-1], 3, 3)
-        D = self.damping(q, P, L, terms) if include_damping else None
-        g = terms.g if terms.g is not None else self.gain(q)
-        Pdot = self._momentum_rate(R, zeta, P, dHdq, D, g, u)
-        return torch.cat((self.kinematics(torch.cat((q, zeta), -1)), Pdot), -1)
+        qdot, Pdot = self.port_hamiltonian(q, zeta, P, dHdq, u, L, terms, include_damping)
+        return torch.cat((qdot, Pdot), -1)
 
     def ode_rhs(self, xs: torch.Tensor, u: torch.Tensor, terms: Terms,
                 include_damping: bool = True) -> torch.Tensor:
@@ -448,9 +468,10 @@ class PortHamiltonianSE3(nn.Module):
     def f(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """x_dot = f(x, u) in the (q, zeta) state, batched: x (..., 18), u (..., m) -> (..., 18).
 
-        Constant M: zeta_dot = M^-1 P_dot. State-dependent M:
+        Constant M: zeta_dot = M^-1 P_dot. State-dependent M: P = M(q) zeta,
         zeta_dot = M^-1 (P_dot - M_dot zeta), with dH/dq at fixed P from one autograd call
-        (dH/dq = dV/dq - 1/2 zeta^T dM/dq zeta) and M_dot from one forward-mode jvp.
+        (dH/dq = dV/dq - 1/2 zeta^T dM/dq zeta) and M_dot from one forward-mode jvp along
+        q_dot; (q_dot, P_dot) from :meth:`port_hamiltonian`.
         """
         x, u = _broadcast(x, u)
         if not self.uses_momentum_state:
@@ -467,11 +488,7 @@ class PortHamiltonianSE3(nn.Module):
             E = self.potential(q) - 0.5 * (zeta * _matvec(M, zeta.detach())).sum(-1)
             dHdq = torch.autograd.grad(E.sum(), q, create_graph=True)[0]
         P = _matvec(M, zeta)
-        R = q[..., 3:].reshape(*q.shape[:-1], 3, 3)
-        D = self.damping(q, P, L, terms)
-        g = terms.g if terms.g is not None else self.gain(q)
-        Pdot = self._momentum_rate(R, zeta, P, dHdq, D, g, u)
-        qdot = self.kinematics(torch.cat((q, zeta), -1))
+        qdot, Pdot = self.port_hamiltonian(q, zeta, P, dHdq, u, L, terms)
         _, Mdot = torch.func.jvp(self.mass, (q,), (qdot,))
         rhs = (Pdot - _matvec(Mdot, zeta)).unsqueeze(-1)
         out = torch.cat((qdot, torch.cholesky_solve(rhs, L).squeeze(-1)), -1)
