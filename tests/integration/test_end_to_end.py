@@ -20,7 +20,7 @@ from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import Collector, make_plans
 from dlfo.config import load_config
-from dlfo.runtime.introspect import collect_status
+from dlfo.runtime.introspect import collect_status, wait_ready
 from tests.conftest import dlfo_argv, free_port, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -104,10 +104,15 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             collector = Collector(bus, cfg)
             plans = make_plans(cfg)
             collector.drive(0, plans[0])
+            # registration works through its queue of scans after the drive: let it finish
+            # the first trajectory (the learner needs >= 80 % of each trajectory's pairs)
+            wait_for(lambda: seen.get("registration/pairs", 0) >= 0.9 * (cfg.collect.steps - 1), 60,
+                     what="pairs of the first trajectory")
             # -- fault: SIGKILL registration mid-run; it is restarted and pairs resume
             before = _pid_of(cfg, "registration")
             os.kill(before, signal.SIGKILL)
             wait_for(lambda: _pids(cfg).get("registration", before) != before, 60, what="registration restarted")
+            wait_ready(bus, ["registration"], 30.0)
             pairs_before = seen.get("registration/pairs", 0)
             for i, plan in enumerate(plans[1:], start=1):
                 collector.drive(i, plan)
