@@ -70,22 +70,18 @@ def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
     """The untrained model (equal to the nominal) the learner starts from."""
     import torch
 
-    from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal
+    from dlfo.model import PortHamiltonianSE3, make_nominal
 
     lc = cfg.learner
     nominal = make_nominal(robot=lc.nominal_robot, input_mode=cfg.sim.input.mode, damping=lc.nominal_damping)
     dtype = torch.float64 if lc.dtype == "float64" else torch.float32
-    return PortHamiltonianSE3(nominal, ModelOptions(**lc.model_options), dtype=dtype)
+    return PortHamiltonianSE3(nominal, lc.model_options, dtype=dtype)
 
 
 def fit_params(cfg: DlfoConfig, iterations: int | None = None) -> FitParams:
     """The fitting parameters from ``learner`` (``iterations`` overrides
     ``learner.iterations``)."""
-    from dlfo.model import FitParams
+    from dlfo.model.params import FitParams
 
     lc = cfg.learner
-    return FitParams(
-        scheme=lc.scheme, window=lc.window, stride=lc.stride, initial_state=lc.initial_state,
-        supervision=lc.supervision, penalty=lc.penalty, penalty_scale=lc.penalty_scale_m, residual=lc.residual,
-        g_l1=lc.g_l1, iterations=iterations or lc.iterations, lr=lc.lr, device=lc.device, dtype=lc.dtype,
-    )
+    return FitParams.from_settings(lc, iterations=iterations or lc.iterations)

@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.params import GuardParams, IdaPbcParams
+from dlfo.model.params import FitSettings, ModelOptions
 from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
@@ -103,28 +104,21 @@ class RegistrationSection(_Section):
     pairing: CorrespondenceParams = Field(default_factory=CorrespondenceParams)
 
 
-class LearnerSection(_Section):
-    """The learner (online service and ``dlfo train``); see ``dlfo.model.FitParams``."""
+class LearnerSection(FitSettings, _Section):
+    """The learner (online service and ``dlfo train``). Its fitting fields (``scheme``,
+    ``window``, ``stride``, ``initial_state``, ``supervision``, ``residual``, ``penalty``,
+    ``penalty_scale_m``, ``g_l1``, ``iterations``, ``lr``, ``device``, ``dtype``) are those of
+    :class:`dlfo.model.params.FitSettings`; ``model_options`` is a
+    :class:`dlfo.model.params.ModelOptions`."""
 
-    scheme: Literal["multiple_shooting", "rollout"] = "multiple_shooting"
-    window: int = Field(default=10, ge=2)
-    stride: int = Field(default=2, ge=1)
-    initial_state: Literal["odometry", "true"] = "odometry"
-    supervision: Literal["observation", "state"] = "observation"
-    residual: Literal["point", "plane"] = "point"
-    penalty: Literal["squared", "huber", "geman_mcclure"] = "geman_mcclure"
-    penalty_scale_m: float = Field(default=0.02, gt=0)
-    g_l1: float = Field(default=1e-3, ge=0)
+    #: Iterations of ``dlfo train`` and of the learner's full rounds.
     iterations: int = Field(default=150, ge=1)
-    lr: float = Field(default=0.03, gt=0)
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    dtype: Literal["float32", "float64"] = "float32"
     threads: int = Field(default=2, ge=1)
     #: Nominal model the residuals start from: the simulated robot or the paper's Jackal.
     nominal_robot: Literal["sim", "jackal"] = "sim"
     nominal_damping: Literal["physical", "paper"] = "physical"
-    #: Options of ``dlfo.model.ModelOptions`` (validated when the learner starts).
-    model_options: dict = Field(default_factory=dict)
+    #: Structure of the learned residuals.
+    model_options: ModelOptions = Field(default_factory=ModelOptions)
     #: M, correspondences per interval (must match ``registration.correspondences``).
     correspondences: int = Field(default=40, ge=1)
     #: Trajectories held out for evaluation (the last ones). The online learner publishes

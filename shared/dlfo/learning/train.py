@@ -266,16 +266,17 @@ def _rk4_safe_damping(cfg: DlfoConfig) -> DlfoConfig:
     """At a long LiDAR period the model's damping bound (``max_damping_rate``, 50 1/s) can
     be beyond what fixed-step RK4 integrates stably over one interval (2.785 / dt: 27.9 1/s
     at 0.1 s): lower it to 90 % of that limit, and say so."""
-    from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT, ModelOptions
+    from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
 
-    opts = dict(cfg.learner.model_options)
-    bound = opts.get("max_damping_rate", ModelOptions().max_damping_rate)
+    opts = cfg.learner.model_options
+    bound = opts.max_damping_rate
     limit = RK4_STABILITY_LIMIT / cfg.collect.dt_s
     if bound is None or bound < limit:
         return cfg
-    opts["max_damping_rate"] = round(0.9 * limit, 3)
+    safe = round(0.9 * limit, 3)
     print(f"learner.model_options.max_damping_rate {bound:g} 1/s is beyond the RK4 limit {limit:.1f} 1/s at "
-          f"dt {cfg.collect.dt_s:g} s: training with {opts['max_damping_rate']:g} 1/s")
+          f"dt {cfg.collect.dt_s:g} s: training with {safe:g} 1/s")
+    opts = opts.model_copy(update={"max_damping_rate": safe})
     return cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"model_options": opts})})
 
 

@@ -18,11 +18,9 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, field_validator
 from torch import nn
 
 from dlfo.model.data import TrajectorySet
@@ -30,57 +28,7 @@ from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.loss import Penalty, Residual, gain_l1, observation_loss, state_loss
 from dlfo.model.odometry import odometry_states
-
-
-class FitParams(BaseModel):
-    """Training settings (defaults: the recipe that recovered a known system best).
-
-    Attributes:
-        scheme: ``multiple_shooting`` or ``rollout`` (paper).
-        window, stride: multiple-shooting window length K and start spacing [steps].
-        initial_state: window starts from ``odometry`` (registration) or ``true`` states.
-        max_initial_speed, max_initial_rate: windows whose initial twist exceeds these
-            [m/s, rad/s] (a failed registration) are left out.
-        supervision: ``observation`` loss or ``state`` loss (baseline).
-        penalty, penalty_scale: robust penalty and its scale [m].
-        residual: ``point`` (paper) or ``plane`` (needs normals).
-        g_l1: weight of ||g||_1 against the summed data loss.
-        iterations, lr, lr_final_fraction: Adam with cosine decay to lr * fraction.
-        convergence_rtol, convergence_window: stop once the loss improved by less than this
-            relative amount over the last ``convergence_window`` iterations (None: never).
-        grad_clip: max gradient norm (None: off).
-        device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
-        dtype: ``float32`` or ``float64``.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    scheme: Literal["multiple_shooting", "rollout"] = "multiple_shooting"
-    window: int = 10
-    stride: int = 2
-    initial_state: Literal["odometry", "true"] = "odometry"
-    supervision: Literal["observation", "state"] = "observation"
-    penalty: Penalty = "geman_mcclure"
-    penalty_scale: float = 0.02
-    residual: Residual = "point"
-    g_l1: float = 1e-3
-    iterations: int = 200
-    lr: float = 0.03
-    lr_final_fraction: float = 0.05
-    max_initial_speed: float = 5.0
-    max_initial_rate: float = 6.0
-    convergence_rtol: float | None = None
-    convergence_window: int = 20
-    grad_clip: float | None = None
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    dtype: Literal["float32", "float64"] = "float32"
-
-    @field_validator("window", "stride", "iterations")
-    @classmethod
-    def _positive(cls, value: int) -> int:
-        if value < 1:
-            raise ValueError("must be >= 1")
-        return value
+from dlfo.model.params import FitParams
 
 
 @dataclass
@@ -180,7 +128,7 @@ def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
         data = state_loss(X, batch.states)
     else:
         data = observation_loss(X, batch.src, batch.tgt, batch.mask, batch.normals,
-                                params.penalty, params.penalty_scale)
+                                params.penalty, params.penalty_scale_m)
     loss = batch.weight * data
     if params.g_l1 > 0.0 and hasattr(model, "gain"):
         loss = loss + params.g_l1 * gain_l1(model, batch.x0[..., :12])

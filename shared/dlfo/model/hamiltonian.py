@@ -27,15 +27,14 @@ Off-diagonals are L_ij = L_bar_ij + s_ij L_bar_ii and g rows g_bar_r + s_r max|g
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, field_validator
 from torch import nn
 
 from dlfo.geometry.tensor import hat
 from dlfo.model.nominal import NominalParams
+from dlfo.model.params import ModelOptions
 from dlfo.model.terms import NominalResidual, mlp
 from dlfo.physics.params import GRAVITY_M_S2
 
@@ -49,59 +48,6 @@ POWER_ITERATIONS = 30
 RK4_STABILITY_LIMIT = 2.785
 
 _TRIL_ROWS, _TRIL_COLS = np.tril_indices(6)
-
-
-class ModelOptions(BaseModel):
-    """Structure of the learned residuals.
-
-    Attributes:
-        mass, damping, gain: ``constant`` (learned constants) or ``state`` (learned constant
-            plus ``state_residual_scale`` times an MLP of q; for D an MLP of (q, momentum)).
-        block_diagonal_mass, block_diagonal_damping: no coupling between v and omega blocks.
-        gain_rows: rows of g whose residual is learned (default v_x and omega_z).
-        mirror_symmetric: tie left/right: g rows of mirror-even twist components get equal
-            entries for both wheels, mirror-odd rows opposite ones, and M, D lose the
-            even/odd couplings. Needs two inputs ordered (left, right).
-        potential: learn a residual potential V~(q) (MLP); otherwise V = V_bar.
-        gauge: M, D and g scaled together leave the motion unchanged. ``mass`` keeps M at
-            nominal; ``mass_vx`` keeps only M_vx at nominal; ``none`` leaves the gauge free.
-        max_damping_rate: soft bound [1/s] on the spectral radius of M^-1 D (RK4 at step h
-            needs h * rate < 2.785, e.g. 55.7 1/s at h = 0.05 s); ``None`` disables it.
-        damping_rate_knee: fraction of the bound below which D is left untouched.
-        hidden, depth: MLP width and number of hidden layers for state-dependent terms.
-        state_residual_scale: factor on the MLP outputs (keeps Adam's first steps small).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    mass: Literal["constant", "state"] = "constant"
-    damping: Literal["constant", "state"] = "constant"
-    gain: Literal["constant", "state"] = "constant"
-    block_diagonal_mass: bool = False
-    block_diagonal_damping: bool = False
-    gain_rows: tuple[int, ...] = (0, 5)
-    mirror_symmetric: bool = False
-    potential: bool = False
-    gauge: Literal["none", "mass", "mass_vx"] = "mass_vx"
-    max_damping_rate: float | None = 50.0
-    damping_rate_knee: float = 0.8
-    hidden: int = 32
-    depth: int = 2
-    state_residual_scale: float = 0.1
-
-    @field_validator("gain_rows")
-    @classmethod
-    def _rows(cls, value: tuple[int, ...]) -> tuple[int, ...]:
-        if len(set(value)) != len(value) or any(r < 0 or r > 5 for r in value):
-            raise ValueError(f"gain_rows must be distinct indices in 0..5, got {value}")
-        return tuple(sorted(value))
-
-    @field_validator("damping_rate_knee")
-    @classmethod
-    def _knee(cls, value: float) -> float:
-        if not 0.0 < value < 1.0:
-            raise ValueError("damping_rate_knee must be in (0, 1)")
-        return value
 
 
 @dataclass

@@ -16,8 +16,7 @@ from typing import Literal
 
 import torch
 
-Penalty = Literal["squared", "huber", "geman_mcclure"]
-Residual = Literal["point", "plane"]
+from dlfo.model.params import Penalty, Residual
 
 #: Default scale of the robust penalties [m] (Geman-McClure sigma, Huber delta).
 DEFAULT_PENALTY_SCALE_M = 0.02

@@ -34,12 +34,33 @@ def test_file_then_overrides(tmp_path):
         (["bus.status_period_s=-1"], "'bus.status_period_s'"),
         (["learner=3"], "'learner'"),
         (["no_equals_sign"], "section.key=value"),
+        (["learner.model_options.massy=state"], "'learner.model_options.massy'"),
+        (["learner.model_options.mass=heavy"], "'learner.model_options.mass'"),
+        (["learner.window=1"], "'learner.window'"),
     ],
 )
 def test_bad_keys_and_types_are_named(override, fragment):
     with pytest.raises(ConfigError) as info:
         load_config(None, override)
     assert fragment in str(info.value)
+
+
+def test_the_learner_section_is_the_model_core_s_parameter_models():
+    """The learner's fitting fields are declared once (FitSettings) and its model options
+    are the model's own typed options: a config value reaches the fit unchanged."""
+    from dlfo.config.factories import fit_params
+    from dlfo.model.params import FitParams, FitSettings, ModelOptions
+
+    cfg = load_config(None, ["learner.lr=0.01", "learner.penalty_scale_m=0.05", "learner.window=6",
+                             "learner.model_options.mass=state", "learner.model_options.gain_rows=[5, 0]"])
+    assert isinstance(cfg.learner, FitSettings)
+    assert cfg.learner.model_options == ModelOptions(mass="state", gain_rows=(0, 5))
+    fp = fit_params(cfg, iterations=7)
+    assert isinstance(fp, FitParams)
+    assert (fp.lr, fp.penalty_scale_m, fp.window, fp.iterations) == (0.01, 0.05, 6, 7)
+    assert fit_params(cfg).iterations == cfg.learner.iterations == 150
+    assert {n: getattr(fp, n) for n in FitSettings.model_fields if n != "iterations"} == {
+        n: getattr(cfg.learner, n) for n in FitSettings.model_fields if n != "iterations"}
 
 
 def test_bad_file_is_named(tmp_path):

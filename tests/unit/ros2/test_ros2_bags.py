@@ -129,7 +129,7 @@ def test_a_10hz_lidar_lowers_the_damping_bound_to_what_rk4_integrates():
     from dlfo.learning.train import _rk4_safe_damping
 
     cfg = _rk4_safe_damping(load_config(None, ["collect.dt_s=0.1"]))
-    bound = cfg.learner.model_options["max_damping_rate"]
+    bound = cfg.learner.model_options.max_damping_rate
     assert bound * 0.1 < RK4_STABILITY_LIMIT and bound == pytest.approx(0.9 * RK4_STABILITY_LIMIT / 0.1, rel=1e-3)
     same = load_config(None, ["collect.dt_s=0.05"])
     assert _rk4_safe_damping(same) is same  # 50 1/s is within the limit at 20 Hz
