@@ -17,7 +17,10 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(ROS2_ENV) $(VENV)/bin/dlfo demo $(ARGS)
 
+# the layer contract (pyproject.toml [tool.importlinter]) and the linter first, then the suite
 test: $(STAMP)
+	$(VENV)/bin/lint-imports --no-cache
+	$(VENV)/bin/ruff check shared services tests deploy
 	$(ROS2_ENV) $(VENV)/bin/python -m pytest -q $(ARGS)
 
 bench: $(STAMP)

@@ -20,16 +20,16 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 import zenoh
 
+from dlfo.config import BusSection
 from dlfo.runtime import graph
 from dlfo.runtime.bus import zenoh_config
-from dlfo.config import BusSection
 from dlfo.runtime.pki import make_dev_pki
 from tests.conftest import REPO, dlfo_argv, free_port, stop_process, wait_port
 
@@ -171,7 +171,7 @@ def test_each_service_declares_only_its_own_presence_tokens(pki, robot_router):
         for s in sessions.values():
             stack.callback(s.close)
         # the robot id carries the declarer, the last chunk the service it claims to be
-        for i, (n, s) in enumerate(sessions.items()):
+        for i, (_n, s) in enumerate(sessions.items()):
             for svc in services:
                 for kind in ("alive", "ready"):
                     tokens.append(s.liveliness().declare_token(f"dlfo/{robot}x{i}/{kind}/{svc}"))

@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
+from dlfo.runtime.bus import Bus
 from dlfo.wire import messages as m
 from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from tests.conftest import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]

@@ -13,10 +13,10 @@ import time
 import numpy as np
 import pytest
 
+from dlfo.control.references import CircleReference
+from dlfo.runtime.bus import Bus
 from dlfo.wire import messages as m
 from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
-from dlfo.control.references import CircleReference
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -30,7 +30,8 @@ MAX_REACTION_S = 1.0
 
 def _procs(bus_sets):
     sim = subprocess.Popen(
-        dlfo_argv("run", "sim_robot", *set_args(bus_sets + ["sim.clock=lockstep", "sim.nominal=true", "sim.world=empty"])),
+        dlfo_argv("run", "sim_robot",
+                  *set_args(bus_sets + ["sim.clock=lockstep", "sim.nominal=true", "sim.world=empty"])),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     ctl = subprocess.Popen(
         dlfo_argv("run", "controller", *set_args(bus_sets + ["controller.trigger=state", "controller.model=latest"])),
@@ -46,8 +47,8 @@ def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
     import torch
 
     from dlfo.config import load_config
-    from dlfo.model import check_stability, fingerprint, save_weights
     from dlfo.config.factories import build_model
+    from dlfo.model import check_stability, fingerprint, save_weights
 
     model = build_model(load_config(None, []))
     if negate_gain:

@@ -12,11 +12,11 @@ import time
 import numpy as np
 import pytest
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.control.references import CircleReference, LemniscateReference
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
+from dlfo.runtime.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -27,7 +27,8 @@ DT = 0.05
 
 def _procs(bus_sets, *controller_sets):
     sim = subprocess.Popen(
-        dlfo_argv("run", "sim_robot", *set_args(bus_sets + ["sim.clock=lockstep", "sim.nominal=true", "sim.world=empty"])),
+        dlfo_argv("run", "sim_robot",
+                  *set_args(bus_sets + ["sim.clock=lockstep", "sim.nominal=true", "sim.world=empty"])),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     ctl = subprocess.Popen(
         dlfo_argv("run", "controller", *set_args(bus_sets + ["controller.trigger=state", *controller_sets])),
@@ -90,7 +91,7 @@ def test_pose_stabilisation_from_the_five_reference_starts(bus_cfg, bus_sets):
     finally:
         stop_process(ctl)
         stop_process(sim)
-    for (x, y, yaw), (d, e_yaw, rebound) in zip(STARTS, results):
+    for (x, y, yaw), (d, e_yaw, rebound) in zip(STARTS, results, strict=False):
         assert d < 0.01, f"start {(x, y, yaw)}: {d * 100:.2f} cm from the goal after 30 s"
         assert e_yaw < 2.0, f"start {(x, y, yaw)}: {e_yaw:.2f} deg yaw error"
         assert rebound < 0.05, f"start {(x, y, yaw)}: rebound {rebound:.3f} m"
@@ -100,7 +101,8 @@ def test_pose_stabilisation_from_the_five_reference_starts(bus_cfg, bus_sets):
 @pytest.mark.parametrize("kind", ["circle", "lemniscate"])
 def test_tracking_rmse_after_the_first_period(bus_cfg, bus_sets, kind):
     if kind == "circle":
-        ref_obj, params, period = CircleReference(radius_m=2.0, period_s=20.0), {"radius_m": 2.0, "period_s": 20.0}, 20.0
+        ref_obj, params, period = (CircleReference(radius_m=2.0, period_s=20.0),
+                                   {"radius_m": 2.0, "period_s": 20.0}, 20.0)
     else:
         ref_obj, params, period = LemniscateReference(a_m=2.0, period_s=30.0), {"a_m": 2.0, "period_s": 30.0}, 30.0
     s0 = ref_obj.sample(0.0)

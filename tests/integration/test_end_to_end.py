@@ -12,16 +12,14 @@ import numpy as np
 import pytest
 import yaml
 
-from dlfo.wire import codec
-
-from dlfo.recording import mcaplog
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import Collector, make_plans
 from dlfo.config import load_config
+from dlfo.recording import mcaplog
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.introspect import collect_status, wait_ready
-from tests.conftest import dlfo_argv, free_port, set_args, stop_process, wait_for
+from dlfo.wire import codec, topics
+from dlfo.wire import messages as m
+from tests.conftest import dlfo_argv, free_port, set_args, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -122,7 +120,8 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             # -- the controller takes the push and drives with it
             pub_ref.put(m.ReferenceTrajectory(kind="pose", samples=[[0, 0, 1.0, 0]]))
             ctl.put(m.ControllerCommand(action="activate"))
-            wait_for(lambda: any(s.model_version.startswith("v") for s in ctl_status), 30, what="controller uses the push")
+            wait_for(lambda: any(s.model_version.startswith("v") for s in ctl_status), 30,
+                     what="controller uses the push")
             version = [s.model_version for s in ctl_status if s.model_version.startswith("v")][-1]
 
             # -- fault: SIGKILL the learner; the controller keeps driving on its model
@@ -134,7 +133,8 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
 
             # -- fault: a corrupted weights message is refused
             blob = np.frombuffer(b"\x00" * 512, np.uint8)
-            wpub.put(m.ModelWeights(version=999, sha256=hashlib.sha256(b"other").hexdigest(), architecture="x", blob=blob))
+            wpub.put(m.ModelWeights(version=999, sha256=hashlib.sha256(b"other").hexdigest(), architecture="x",
+                                    blob=blob))
             wait_for(lambda: any(d.code == "model_refused" and d.source == "controller" for d in diags), 20,
                      what="corrupted weights refused")
 

@@ -86,7 +86,8 @@ def test_sigterm_stops_everything_within_5_s(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert elapsed < 5.0
     time.sleep(0.3)
-    left = [pid for pid in everything if psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE]
+    left = [pid for pid in everything
+            if psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE]
     assert left == [], f"processes left behind: {left}"
     assert (tmp_path / "r.mcap").stat().st_size > 0
 

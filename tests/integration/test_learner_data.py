@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import yaml
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import collect
 from dlfo.config import load_config
 from dlfo.learning.dataset import Recording, build_trajectories
+from dlfo.runtime.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, free_port, set_args, stop_process, wait_endpoint, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -96,7 +96,7 @@ def _synthetic_trajectories(n_traj: int, steps: int, m_corr: int, dt: float):
     for d in range(n_traj):
         X = data.states[d]  # float64
 
-        def state(k, stamp):
+        def state(k, stamp, X=X):
             R = X[k, 3:12].reshape(3, 3)
             return m.RobotState(stamp_ns=stamp, position=X[k, :3], orientation=matrix_to_quat(R),
                                 linear_velocity=X[k, 12:15], angular_velocity=X[k, 15:18])
@@ -141,7 +141,7 @@ def test_training_in_a_worker_loses_no_input_and_no_status_window(tmp_path, bus_
             t_train = time.monotonic()
             # while it trains: 200 more applied inputs and pairs at 50 Hz
             extra = applied[-200:]
-            for a, p in zip(extra, pairs[-200:]):
+            for a, p in zip(extra, pairs[-200:], strict=False):
                 pub_a.put(a.model_copy())
                 pub_p.put(p.model_copy())
                 time.sleep(0.02)

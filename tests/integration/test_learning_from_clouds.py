@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 
-import numpy as np
 import pytest
 import torch
 
@@ -14,7 +13,6 @@ from dlfo.config import load_config
 from dlfo.learning.dataset import Recording, build_trajectories
 from dlfo.model import FitParams, PortHamiltonianSE3, fit, make_nominal, open_loop_error
 from dlfo.runtime.bus import Bus
-from dlfo.wire import messages as m
 from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 

@@ -5,16 +5,15 @@ and bad clouds are reported without stopping anything."""
 from __future__ import annotations
 
 import subprocess
-import time
 
 import numpy as np
 import pytest
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import Collector, make_plans
 from dlfo.geometry import invert_transform, make_transform, quat_to_matrix
+from dlfo.runtime.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]

@@ -9,16 +9,14 @@ import sys
 import textwrap
 import time
 
-import numpy as np
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from dlfo.wire import codec
-
 from dlfo.recording import mcaplog
-from dlfo.wire import messages as m
-from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
+from dlfo.wire import codec, topics
+from dlfo.wire import messages as m
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -124,7 +122,7 @@ def test_sigkilled_recorder_leaves_a_recoverable_file(tmp_path, bus_cfg, bus_set
     finally:
         stop_process(rec)
     with open(path, "rb") as f:  # no footer: a seeking reader cannot open it
-        with pytest.raises(Exception):
+        with pytest.raises(McapError):
             list(make_reader(f).iter_messages())
     out = subprocess.run(dlfo_argv("record", "--recover", str(path), "-o", str(fixed)),
                          capture_output=True, text=True, timeout=60)

@@ -14,9 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from dlfo.wire import codec
-
 from dlfo.recording import mcaplog
+from dlfo.wire import codec
 from dlfo.wire import messages as m
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 

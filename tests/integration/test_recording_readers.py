@@ -28,13 +28,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from dlfo.wire import codec
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.learning.dataset import Recording
-from dlfo.runtime.introspect import wait_ready
 from dlfo.recording.views import WALL_MIN_NS
+from dlfo.runtime.bus import Bus
+from dlfo.runtime.introspect import wait_ready
+from dlfo.wire import codec, topics
+from dlfo.wire import messages as m
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -56,7 +55,7 @@ def _drive(bus, states, cmd, status, steps):
         cmd.put(m.WheelCommand(stamp_ns=s.stamp_ns, left=1.0, right=1.2))
         status.put(m.ControllerStatus(stamp_ns=s.stamp_ns, model_version="v1", reference_kind="circle",
                                       position_error_m=0.01 * n, yaw_error_rad=0.001))
-        wait_for(lambda: len(states) > n, 20, what="the next simulated state")
+        wait_for(lambda n=n: len(states) > n, 20, what="the next simulated state")
 
 
 def _record_lockstep(tmp_path, bus_cfg, bus_sets):

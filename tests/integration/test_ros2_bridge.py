@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import yaml
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import Collector, make_plans
 from dlfo.config import load_config
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.introspect import collect_status
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, free_port, set_args, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

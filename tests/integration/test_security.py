@@ -17,19 +17,19 @@ import ssl
 import subprocess
 import time
 import uuid
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 import pytest
 import zenoh
 
+from dlfo.config import BusSection
+from dlfo.runtime.bus import Bus
+from dlfo.runtime.pki import CA_CERT, PkiError, make_dev_pki
 from dlfo.wire import messages as m
 from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
-from dlfo.config import BusSection
-from dlfo.runtime.pki import CA_CERT, PkiError, make_dev_pki
 from tests.conftest import REPO, dlfo_argv, free_port, stop_process, wait_for, wait_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]

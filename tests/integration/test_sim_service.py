@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from dlfo.wire import messages as m
-from dlfo.recording import mcaplog
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.apps.collect import collect
 from dlfo.config import load_config
+from dlfo.recording import mcaplog
+from dlfo.runtime.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -69,10 +69,11 @@ def test_lockstep_is_deterministic_and_drives_like_a_diff_drive(bus_cfg, bus_set
     a_states, a_clouds = _run_lockstep(bus_cfg, bus_sets, commands)
     b_states, b_clouds = _run_lockstep(bus_cfg, bus_sets, commands)
     assert len(a_states) == len(commands)
-    for x, y in zip(a_states, b_states):
+    for x, y in zip(a_states, b_states, strict=False):
         assert np.array_equal(x.position, y.position) and np.array_equal(x.orientation, y.orientation)
         assert x.stamp_ns == y.stamp_ns  # lockstep stamps are simulation time
-    assert len(a_clouds) == len(b_clouds) and all(np.array_equal(p, q) for p, q in zip(a_clouds, b_clouds))
+    assert len(a_clouds) == len(b_clouds) and all(
+        np.array_equal(p, q) for p, q in zip(a_clouds, b_clouds, strict=False))
     # equal torques drove it forward, opposite torques turned it in place
     fwd = a_states[19]
     assert fwd.linear_velocity[0] > 0.3 and abs(fwd.linear_velocity[1]) < 0.01

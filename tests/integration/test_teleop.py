@@ -12,13 +12,12 @@ import sys
 import time
 
 import numpy as np
+import pexpect  # noqa: E402
 import pytest
 
-from dlfo.wire import topics
 from dlfo.runtime.bus import Bus
+from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
-
-import pexpect  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -106,8 +105,9 @@ def test_teleop_drives_the_simulator_in_a_terminal(bus_sets, bus_cfg):
 
 
 def test_teleop_drives_a_ros2_robot_through_the_bridge(bus_sets, bus_cfg):
-    import rclpy  # noqa: F401 - the ros2 extra, installed by make test
     import uuid
+
+    import rclpy  # noqa: F401 - the ros2 extra, installed by make test
 
     from tests.integration.test_ros2_bridge import ros2_test_env
 

@@ -49,10 +49,10 @@ def _write_bag(path, runs=3, steps=60):
         cloud_schema = w.register_msgdef("sensor_msgs/msg/PointCloud2", POINTCLOUD2_MSGDEF)
         cmd_schema = w.register_msgdef("std_msgs/msg/Float64MultiArray", FLOAT64_MULTIARRAY)
         t = 10**9
-        for run in range(runs):
+        for _run in range(runs):
             robot.reset(*robot.sample_start_pose(rng, clearance=2.5))
             c = d = 0.0
-            for k in range(steps + 1):
+            for _k in range(steps + 1):
                 scan = robot.scan()
                 w.write_message("/points", cloud_schema, _cloud_msg(scan.points, t), log_time=t, publish_time=t)
                 c = 0.9 * c + 0.1 * rng.normal(3.0, 1.0)
@@ -72,7 +72,8 @@ def test_train_from_a_ros2_bag(tmp_path):
     _write_bag(bag)
     out = tmp_path / "train"
     proc = subprocess.run(dlfo_argv("train", "--mcap", str(bag), "-o", str(out),
-                                    "--set", "learner.ros2_cloud_topic=/points", "--set", "learner.ros2_command_topic=/cmd",
+                                    "--set", "learner.ros2_cloud_topic=/points",
+                                    "--set", "learner.ros2_command_topic=/cmd",
                                     "--set", "learner.iterations=30", "--set", "learner.held_out=1"),
                           capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stderr[-2000:]

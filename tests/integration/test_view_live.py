@@ -115,7 +115,8 @@ def _check(channels: dict, messages: list[tuple[str, bytes]], robot: str) -> Non
 @pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
 def test_official_client_receives_decodable_cloud_transform_and_plot(sim_profile):
     if not (CLIENT / "node_modules/@foxglove/ws-protocol").exists():
-        pytest.fail("the node client is not installed: run deploy/setup.sh (npm install in tests/integration/ws_client)")
+        pytest.fail("the node client is not installed: "
+                    "run deploy/setup.sh (npm install in tests/integration/ws_client)")
     port, robot = sim_profile
     t = _topics(robot)
     out = subprocess.run(["node", str(CLIENT / "client.mjs"), f"ws://127.0.0.1:{port}", ",".join(t.values()),

@@ -81,9 +81,6 @@ from pathlib import Path
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.config.factories import reference_from_config, sim_params
 from dlfo.control.guard import ModelGuard, TrackingMonitor, Verdict
@@ -92,7 +89,10 @@ from dlfo.control.models import nominal_jackal_model
 from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal, Reference, WaypointTrajectory
 from dlfo.geometry import quat_to_matrix
 from dlfo.physics.terms import HamiltonianModelLike
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_periodic, run_service
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from dlfo.wire.topics import Topic
 
 log = logging.getLogger("dlfo.controller")

@@ -51,12 +51,12 @@ from typing import Any
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_service
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 from dlfo_services.learner import worker
 from dlfo_services.learner.rounds import (
     DataCounts,
@@ -166,7 +166,7 @@ class OnlineDataset:
                 inside = (i >= 0) & (t <= hi[np.maximum(i, 0)]) if lo.size else np.zeros(t.size, bool)
                 keep = inside | (t >= horizon)
                 if not keep.all():
-                    setattr(self.rec, name, [x for x, k in zip(lst, keep) if k])
+                    setattr(self.rec, name, [x for x, k in zip(lst, keep, strict=False) if k])
                     dropped += int((~keep).sum())
             return dropped
 

@@ -24,19 +24,19 @@ import logging
 import re
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.learning.pipeline import scan_filter
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.pipeline import cloud_stamp_ns, iter_ros2_messages
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_service
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.lidar_ingest")
 

@@ -21,9 +21,9 @@ import logging
 import threading
 import time
 
-from dlfo.runtime.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig, dump_config
 from dlfo.recording.mcaplog import RecordingError, open_recorder
+from dlfo.runtime.bus import Bus, payload_bytes
 from dlfo.runtime.service import run_service
 
 log = logging.getLogger("dlfo.recorder")

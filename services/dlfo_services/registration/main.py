@@ -26,16 +26,16 @@ import threading
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.geometry import matrix_to_quat
 from dlfo.learning.dataset import interval_command
 from dlfo.learning.pipeline import pair_message, scan_registration
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.odometry import LidarOdometry
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_service
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.registration")
 

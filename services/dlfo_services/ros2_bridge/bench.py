@@ -89,8 +89,8 @@ def rclpy_probe(topic: str, timeout_s: float) -> None:
 def bus_probe(timeout_s: float, sets: list[str]) -> None:
     """A dlfo subscriber of ``lidar/points`` (its own process, as a service is): prints the
     publish-to-callback latencies of the clouds in frame ``measure`` once one in ``stop`` comes."""
-    from dlfo.runtime.bus import Bus
     from dlfo.config import load_config
+    from dlfo.runtime.bus import Bus
 
     cfg = load_config(None, sets)
     lat: list[float] = []
@@ -111,7 +111,6 @@ def bus_probe(timeout_s: float, sets: list[str]) -> None:
 
 
 def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, watchdog_s: float = 0.25) -> dict:
-    from dlfo.runtime.bus import Bus
     from dlfo.config import load_config
     from dlfo.runtime.netutil import free_port, wait_endpoint
 
@@ -164,7 +163,8 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
     node = rclpy.create_node("bench_robot", context=ctx)
     name = lambda key: ros2.topic_name(rc.namespace, getattr(rc, key))  # noqa: E731
     pub_cloud = node.create_publisher(ros.PointCloud2, name("cloud_topic"), ros2.qos_profile(ros, "sensor_data", 10))
-    pub_joints = node.create_publisher(ros.JointState, name("joint_states_topic"), ros2.qos_profile(ros, "reliable", 10))
+    pub_joints = node.create_publisher(ros.JointState, name("joint_states_topic"),
+                                       ros2.qos_profile(ros, "reliable", 10))
     twists: list[tuple[float, float, float]] = []  # (arrival [s, monotonic], v, w)
     got_twist = threading.Event()
 
@@ -200,7 +200,7 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
                 time.sleep(0.2)
             time.sleep(1.0)
             msg.header.frame_id = "measure"
-            for k in range(clouds):
+            for _ in range(clouds):
                 t_next = time.monotonic() + 1.0 / cloud_hz
                 ros2.set_stamp(msg.header.stamp, time.time_ns())
                 pub_cloud.publish(msg)

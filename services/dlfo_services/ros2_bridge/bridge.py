@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dlfo.wire.ros2 import shutdown_node
 import json
 import logging
 import threading
@@ -13,10 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from dlfo.config import DlfoConfig
+from dlfo.runtime.bus import Bus
 from dlfo.wire import messages as m
 from dlfo.wire import ros2, topics
-from dlfo.runtime.bus import Bus
-from dlfo.config import DlfoConfig
+from dlfo.wire.ros2 import shutdown_node
 from dlfo_services.ros2_bridge.core import BridgeCore, Decision, IntervalRecord
 
 log = logging.getLogger("dlfo.ros2_bridge")

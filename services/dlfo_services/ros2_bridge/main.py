@@ -42,8 +42,8 @@ import logging
 import sys
 import threading
 
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
+from dlfo.runtime.bus import Bus
 
 log = logging.getLogger("dlfo.ros2_bridge")
 

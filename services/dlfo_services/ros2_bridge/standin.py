@@ -32,7 +32,6 @@ would be taken for the next state by a driver that answers each one).
 
 from __future__ import annotations
 
-from dlfo.wire.ros2 import shutdown_node
 import argparse
 import json
 import logging
@@ -46,10 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import ros2
 from dlfo.config import DlfoConfig, load_config
 from dlfo.runtime.service import die_with_parent, install_stop_handlers, setup_logging
+from dlfo.wire import messages as m
+from dlfo.wire import ros2
+from dlfo.wire.ros2 import shutdown_node
 
 log = logging.getLogger("dlfo.standin")
 
@@ -298,11 +298,13 @@ class StandinJackal:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dlfo_services.ros2_bridge.standin", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m dlfo_services.ros2_bridge.standin",
+                                     description=__doc__.splitlines()[0])
     parser.add_argument("--config", metavar="FILE")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--twist-log", metavar="FILE", help="append every received twist as a JSON line")
-    parser.add_argument("--cmd-timeout", type=float, default=0.5, help="zero wheel speeds after this long without a twist [s]")
+    parser.add_argument("--cmd-timeout", type=float, default=0.5,
+                        help="zero wheel speeds after this long without a twist [s]")
     parser.add_argument("--layout", choices=sorted(ros2.LAYOUTS), default="velodyne", help="PointCloud2 field layout")
     args = parser.parse_args(argv)
     setup_logging("standin")

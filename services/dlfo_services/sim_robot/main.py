@@ -20,17 +20,16 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-import time
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.config.factories import sim_params
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import SteadyWallClock, run_periodic, run_service
 from dlfo.sim import SimError, SimRobot
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.sim_robot")
 
@@ -75,7 +74,8 @@ class SimService:
                                 key=topics.CMD_WHEELS.name)
             return
         if not np.all(np.isfinite(u)) or np.any(np.abs(u) > self.sc.refuse_factor * self.limit):
-            self.bus.diagnostic("command_out_of_range", f"command {u.tolist()} outside +-{self.sc.refuse_factor * self.limit:g}",
+            self.bus.diagnostic("command_out_of_range",
+                                f"command {u.tolist()} outside +-{self.sc.refuse_factor * self.limit:g}",
                                 key=topics.CMD_WHEELS.name)
             return
         try:
@@ -158,7 +158,8 @@ class SimService:
         s, stamp = self.state, self._stamp() if stamp is None else stamp
         self.last_stamp = stamp  # the stamp of the state the next input starts from
         self.pub_truth.put(self._truth(stamp))
-        self.pub_odom.put(m.WheelOdometry(stamp_ns=stamp, left=float(s.wheel_speeds[0]), right=float(s.wheel_speeds[1])))
+        self.pub_odom.put(m.WheelOdometry(stamp_ns=stamp, left=float(s.wheel_speeds[0]),
+                                          right=float(s.wheel_speeds[1])))
         scan = self.robot.scan()
         self.pub_points.put(m.PointCloud(stamp_ns=stamp, points=scan.points, extrinsic=scan.T_body_sensor))
         self.pub_clock.put(m.Tick(stamp_ns=stamp, sim_time_s=self.clock_s, step=int(round(self.clock_s / self.dt))))

@@ -12,8 +12,8 @@ for a layout that shows it.
 from __future__ import annotations
 
 from dlfo.config import DlfoConfig
-from dlfo_services.view.server import run_view
 from dlfo.runtime.service import run_service
+from dlfo_services.view.server import run_view
 
 
 def main(cfg: DlfoConfig) -> int:

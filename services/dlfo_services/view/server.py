@@ -34,11 +34,11 @@ import threading
 import time
 from typing import Any
 
-from dlfo.wire import codec, topics
-from dlfo.wire import messages as m
-from dlfo.runtime.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig
 from dlfo.recording.views import RunClock, ViewConverter, ViewMessage, resolve_time_base
+from dlfo.runtime.bus import Bus, payload_bytes
+from dlfo.wire import codec, topics
+from dlfo.wire import messages as m
 
 log = logging.getLogger("dlfo.view")
 

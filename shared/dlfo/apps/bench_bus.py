@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from dlfo.wire import codec, topics
-from dlfo.runtime.bus import _QOS, Bus, payload_bytes
 from dlfo.config import BusSection
-from dlfo.wire.messages import PointCloud, WheelCommand
+from dlfo.runtime.bus import _QOS, Bus, payload_bytes
 from dlfo.runtime.netutil import free_port
+from dlfo.wire import codec, topics
+from dlfo.wire.messages import PointCloud, WheelCommand
 
 ROBOT = "bench"
 RAW_CLOUD_KEY = "bench/raw/cloud"
@@ -134,7 +134,7 @@ def _codec_times(n_points: int, repeats: int = 50) -> dict[str, float]:
         "cloud_bytes": len(payload),
         "cloud_encode_ms": statistics.median(enc),
         "cloud_decode_ms": statistics.median(dec),
-        "cloud_encode_decode_ms": statistics.median([a + b for a, b in zip(enc, dec)]),
+        "cloud_encode_decode_ms": statistics.median([a + b for a, b in zip(enc, dec, strict=True)]),
         "cmd_encode_decode_us": statistics.median(cmd_t),
     }
 

@@ -18,9 +18,10 @@ import subprocess
 import sys
 import threading
 import time
-from datetime import datetime, timezone
+from collections.abc import Iterator
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -202,7 +203,7 @@ def run_bench(runs: int = 3, load: int = 0, keep: bool = False, overrides: list[
 
     overrides = list(overrides or [])
     cfg = load_config(config, overrides)  # a bad override fails here, not N times
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     bench_dir = Path(output_dir) if output_dir else Path(cfg.demo.output_dir) / f"bench-demo-{stamp}"
     bench_dir.mkdir(parents=True, exist_ok=True)
     print(f"bench demo: {runs} runs, load {load}, output {bench_dir}", flush=True)

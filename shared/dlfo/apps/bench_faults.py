@@ -26,7 +26,8 @@ be 0), ``trajectories_duplicated`` (must be 0), and the details of both scenario
 operator would, over and over: collect one trajectory (controller inactive), then track a
 circle with the controller (learned models are pushed and hot-swapped meanwhile). Last
 line: ``rss_growth_mb_max`` (largest resident-memory growth of one service in the steady
-state: after the warm-up and the learner's first training round), ``restarts``, ``journal_lost`` (journal samples the learner did not get, counted
+state: after the warm-up and the learner's first training round), ``restarts``,
+``journal_lost`` (journal samples the learner did not get, counted
 between two pauses of the simulator), ``cmd_deadline_miss_pct`` (controller command gaps
 longer than 1.5 control periods at the robot, while tracking) and ``models_pushed``.
 
@@ -48,21 +49,22 @@ import threading
 import time
 import uuid
 from collections import Counter
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
 from dlfo.apps import REPO_ROOT
-from dlfo.runtime import acl
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import BusSection, load_config
+from dlfo.runtime import acl
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.graph import Host
 from dlfo.runtime.netutil import free_port, wait_endpoint
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.bench.faults")
 
@@ -175,10 +177,11 @@ class Site:
         proc.wait(5)
 
     def close(self) -> None:
-        for name in [n for n in self.procs if not n.startswith("router")] + [n for n in self.procs if n.startswith("router")]:
+        for name in ([n for n in self.procs if not n.startswith("router")]
+                     + [n for n in self.procs if n.startswith("router")]):
             _stop(self.procs[name])
 
-    def __enter__(self) -> "Site":
+    def __enter__(self) -> Site:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -217,7 +220,7 @@ class LinkRelay:
         while not self._closed.is_set():
             try:
                 conn, _ = self.server.accept()
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -279,7 +282,7 @@ class Watch:
     weights: list[int] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def attach(self, bus: Bus) -> "Watch":
+    def attach(self, bus: Bus) -> Watch:
         bus.subscribe(topics.ROBOT_APPLIED, self._on_applied)
         bus.subscribe(topics.CMD_WHEELS, self._on_cmd)
         bus.subscribe(topics.COLLECT_EVENTS, self._on_event)
@@ -332,7 +335,7 @@ class EventSender:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="events", daemon=True)
 
-    def start(self) -> "EventSender":
+    def start(self) -> EventSender:
         self._thread.start()
         return self
 
@@ -608,7 +611,6 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     for spec in prof.services:
         spec.set = [s for s in spec.set if s.partition("=")[0] not in overrides]
     cfg = load_config(prof.config, _with_overrides(list(prof.set), overrides))
-    services = [s.service for s in prof.services if s.service is not None]
     log_file = open(root / "launch.log", "w")
     launcher = Launcher(prof, cfg, out=log_file)
     runner = threading.Thread(target=launcher.run, name="launcher", daemon=True)

@@ -27,7 +27,7 @@ import tempfile
 import textwrap
 import time
 import uuid
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -158,7 +158,7 @@ def run_bench(mcap: str | None = None, demo: bool = True, seconds: float = 10.0,
     result: dict[str, Any] = {}
     if mcap or demo:
         path = Path(mcap) if mcap else _demo_file(
-            Path("out") / f"bench-record-{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+            Path("out") / f"bench-record-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}")
         fig = recording_figures(path, control_period_s)
         result.update(demo_mcap_mb=fig["mcap_mb"], bytes_per_min_driving=fig["bytes_per_min_driving"],
                       demo_driving_min=fig["driving_min"], demo_mcap=str(path))

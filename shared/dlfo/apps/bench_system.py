@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from dlfo.config import DlfoConfig, load_config
+from dlfo.runtime.bus import Bus
+from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, ServiceSpec
+from dlfo.runtime.netutil import free_port, wait_endpoint
 from dlfo.wire import messages as m
 from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
-from dlfo.config import DlfoConfig, load_config
-from dlfo.runtime.netutil import free_port, wait_endpoint
-from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, ServiceSpec
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -36,12 +36,13 @@ class _Stack:
     def __init__(self, services: list[str], sets: list[str]) -> None:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.cfg: DlfoConfig = load_config(None, [f"bus.connect=[{endpoint}]", "bus.robot_id=bench", *sets])
-        profile = Profile(router=RouterSpec(listen=[endpoint]), services=[ServiceSpec(name=s, service=s) for s in services])
+        profile = Profile(router=RouterSpec(listen=[endpoint]),
+                          services=[ServiceSpec(name=s, service=s) for s in services])
         self._log = tempfile.TemporaryFile("w+")
         self.launcher = Launcher(profile, self.cfg, out=self._log)
         self.thread = threading.Thread(target=self.launcher.run, daemon=True)
 
-    def __enter__(self) -> "_Stack":
+    def __enter__(self) -> _Stack:
         self.thread.start()
         wait_endpoint(self.cfg.bus.connect[0], 30.0)
         return self
@@ -108,7 +109,8 @@ def run_controller_bench(duration_s: float = 8.0) -> dict[str, Any]:
     plain = core_bench(learned_model=default)
     result["step_ms_p50_learned_default"] = plain["step_ms_p50_learned"]
     result["step_ms_p99_learned_default"] = plain["step_ms_p99_learned"]
-    sets = ["sim.world=empty", "controller.reference.kind=circle", "controller.model=nominal", "controller.trigger=state"]
+    sets = ["sim.world=empty", "controller.reference.kind=circle", "controller.model=nominal",
+            "controller.trigger=state"]
     with _Stack(["sim_robot", "controller"], sets) as stack:
         lat = _latencies(stack.cfg, duration_s, pushes=0)["cmd_latency_ms"]
     result["state_to_cmd_ms_p50"] = _pct(lat, 50)

@@ -12,8 +12,8 @@ import importlib
 import json
 import logging
 import sys
-import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from dlfo.config import ConfigError, DlfoConfig, dump_config, load_config
 

@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus, payload_bytes
 from dlfo.config import DlfoConfig, dump_config
 from dlfo.recording.mcaplog import open_recorder
+from dlfo.runtime.bus import Bus, payload_bytes
 from dlfo.runtime.service import setup_logging
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.apps.collect")
 
@@ -79,7 +79,8 @@ class Collector:
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
             st = self._next_state(self.cc.state_timeout_s + 10.0)
-            if np.hypot(st.position[0] - start[0], st.position[1] - start[1]) < 0.05 and np.linalg.norm(st.linear_velocity) < 1e-3:
+            if (np.hypot(st.position[0] - start[0], st.position[1] - start[1]) < 0.05
+                    and np.linalg.norm(st.linear_velocity) < 1e-3):
                 return st
         raise CollectionError(f"robot did not reach the reset pose {start}")
 
@@ -103,7 +104,8 @@ class Collector:
             st = self._next_state(self.cc.state_timeout_s)
             if self.cc.real_robot and np.linalg.norm(st.linear_velocity[:2]) > self.cc.max_speed_mps:
                 self.stop_robot()
-                log.warning("speed limit %.2f m/s exceeded: trajectory %d cut at step %d", self.cc.max_speed_mps, index, k)
+                log.warning("speed limit %.2f m/s exceeded: trajectory %d cut at step %d",
+                            self.cc.max_speed_mps, index, k)
                 n = k + 1
                 break
             if progress is not None:

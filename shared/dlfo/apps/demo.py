@@ -38,33 +38,43 @@ use.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import platform
 import queue
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
-from dlfo.apps.collect import PAPER_SHAPE, Collector, make_plans
-from dlfo.config import DlfoConfig, dump_config, validate_tree
-from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from dlfo.apps import REPO_ROOT
+from dlfo.apps.collect import PAPER_SHAPE, Collector, make_plans
+from dlfo.apps.report import (
+    AdaptationResult,
+    Check,
+    CheckResults,
+    CollectResult,
+    DemoReport,
+    HeldoutError,
+    LearningResult,
+    ModelInfo,
+    StabilisationResult,
+    StabilisationRun,
+    TrackingResult,
+    as_report,
+)
+from dlfo.config import DlfoConfig, dump_config, validate_tree
+from dlfo.config.sections import DemoSection
+from dlfo.geometry import quat_to_matrix, yaw_of_matrix
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, load_profile
 from dlfo.runtime.netutil import free_port, wait_endpoint
 from dlfo.runtime.service import install_stop_handlers, setup_logging
-from dlfo.config.sections import DemoSection
-from dlfo.apps.report import (AdaptationResult, Check, CheckResults, CollectResult, DemoReport, HeldoutError,
-                              LearningResult, ModelInfo, StabilisationResult, StabilisationRun, TrackingResult,
-                              as_report)
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.apps.demo")
 
@@ -109,7 +119,7 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
 
 
 def _run_dir(cfg: DlfoConfig) -> Path:
-    name = cfg.demo.run_name or datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    name = cfg.demo.run_name or datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     path = Path(cfg.demo.output_dir) / name
     path.mkdir(parents=True, exist_ok=True)
     return path
@@ -379,7 +389,6 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
                 if stop.is_set():
                     raise DemoError("interrupted")
                 steps += collector.drive(i, plan)
-                version = ex.ctl_status[-1].model_version if ex.ctl_status else "-"
                 say(f"phase 2/5 collect: trajectory {i + 1}/{len(plans)}, {ex.pairs} pairs, "
                     f"models pushed {len(ex.weights)} (latest v{ex.weights[-1].version if ex.weights else 0})")
             collector.stop_robot()
@@ -613,9 +622,9 @@ def checks(report: DemoReport) -> None:
 def identifiable(cfg: DlfoConfig, model_path: Path) -> dict[str, Any]:
     """M^-1 g and diag(M^-1 D) of the learned model (when saved), the nominal model and the
     simulated true robot, with relative errors to the truth (see ``dlfo.model.identify``)."""
+    from dlfo.config.factories import build_model, sim_params
     from dlfo.model import load_weights
     from dlfo.model.identify import compare, model_quantities, planar_quantities
-    from dlfo.config.factories import build_model, sim_params
     from dlfo.sim.truth import TrueDiffDriveModel
 
     models: dict[str, dict[str, float]] = {}
@@ -645,8 +654,8 @@ def _robot_interface(cfg: DlfoConfig, robot: str) -> dict[str, Any]:
 def _velocity_nominal(cfg: DlfoConfig, run_dir: Path) -> Path:
     """The nominal model in the Delta-omega input (the learner's start), as a file the
     controller loads: its built-in nominal model takes wheel torques."""
-    from dlfo.model import save_weights
     from dlfo.config.factories import build_model
+    from dlfo.model import save_weights
 
     path = run_dir / "nominal.safetensors"
     path.write_bytes(save_weights(build_model(cfg)))

@@ -282,8 +282,8 @@ def plot_identifiable(run_dir: Path, report: DemoReport) -> list[str]:
     # one panel per quantity: the gains and rates differ by orders of magnitude
     fig, axes = plt.subplots(2, 4, figsize=(10, 5))
     x = np.arange(len(labels))
-    for row, (unit, names) in zip(axes, rows):
-        for ax, name in zip(row, names):
+    for row, (unit, names) in zip(axes, rows, strict=False):
+        for ax, name in zip(row, names, strict=False):
             vals = [ident[label].get(name, np.nan) for label in labels]
             ax.bar(x, vals, 0.7, color=[COLORS.get(label, TRUE_COLOR) for label in labels])
             ax.axhline(0.0, color="k", lw=0.6)
@@ -349,7 +349,8 @@ def markdown(report: DemoReport, plots: list[str]) -> str:
     for kind, rows in (report.tracking or {}).items():
         cells = [f"{100 * rows[k].rmse_pos_m:.2f} cm" if k in rows else "-" for k in ("nominal", "learned", "oracle")]
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
-    lines += ["", "## Pose stabilisation (after 30 s)", "", "| start (x, y, yaw deg) | model | final distance | final yaw | t < 5 cm | t < 2 cm |",
+    lines += ["", "## Pose stabilisation (after 30 s)", "",
+              "| start (x, y, yaw deg) | model | final distance | final yaw | t < 5 cm | t < 2 cm |",
               "| --- | --- | --- | --- | --- | --- |"]
     for label, st in (report.stabilization or {}).items():
         for r in st.runs:

@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dlfo.wire import messages as m
-from dlfo.wire import topics
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.physics.params import DiffDriveGeometry
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import install_stop_handlers, setup_logging
+from dlfo.wire import messages as m
+from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.apps.teleop")
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
 from dlfo.config.sections import (
     CollectSection,
@@ -27,13 +27,10 @@ from dlfo.config.sections import (
     RecorderSection,
     RegistrationSection,
     Ros2BridgeSection,
+    Section,
     SimSection,
     ViewSection,
 )
-
-
-class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
 class BusSection(Section):

@@ -13,11 +13,13 @@ from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
 
-class _Section(BaseModel):
+class Section(BaseModel):
+    """A part of the config tree: unknown keys are refused, assignments are validated."""
+
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
-class SimSection(_Section):
+class SimSection(Section):
     """The simulated robot service (true parameters: see ``dlfo.sim.params``)."""
 
     #: ``realtime``: one control period per ``1 / speedup`` wall seconds; ``lockstep``:
@@ -47,7 +49,7 @@ class SimSection(_Section):
         return self.physics.control_period_s
 
 
-class CollectSection(_Section):
+class CollectSection(Section):
     """Excitation and data collection (``dlfo collect``)."""
 
     trajectories: int = Field(default=8, ge=1)
@@ -65,7 +67,7 @@ class CollectSection(_Section):
     ready_timeout_s: float = Field(default=60.0, gt=0)
 
 
-class IngestSection(_Section):
+class IngestSection(Section):
     """LiDAR ingest: sources and filtering."""
 
     source: Literal["bus", "mcap", "folder"] = "bus"
@@ -90,7 +92,7 @@ class IngestSection(_Section):
     extrinsic_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-class RegistrationSection(_Section):
+class RegistrationSection(Section):
     """Scan-to-scan registration, correspondences and LiDAR odometry."""
 
     method: str = "icp"
@@ -104,7 +106,7 @@ class RegistrationSection(_Section):
     pairing: CorrespondenceParams = Field(default_factory=CorrespondenceParams)
 
 
-class LearnerSection(FitSettings, _Section):
+class LearnerSection(FitSettings, Section):
     """The learner (online service and ``dlfo train``). Its fitting fields (``scheme``,
     ``window``, ``stride``, ``initial_state``, ``supervision``, ``residual``, ``penalty``,
     ``penalty_scale_m``, ``g_l1``, ``iterations``, ``lr``, ``device``, ``dtype``) are those of
@@ -150,7 +152,7 @@ class LearnerSection(FitSettings, _Section):
     ros2_command_field: Literal["data", "effort", "velocity"] = "data"
 
 
-class ReferenceSection(_Section):
+class ReferenceSection(Section):
     """The reference the controller follows until a planner publishes one."""
 
     kind: Literal["pose", "circle", "lemniscate"] = "pose"
@@ -161,7 +163,7 @@ class ReferenceSection(_Section):
     center: tuple[float, float] = (0.0, 0.0)
 
 
-class ControllerSection(_Section):
+class ControllerSection(Section):
     """The IDA-PBC controller service."""
 
     rate_hz: float = Field(default=20.0, gt=0)
@@ -192,13 +194,14 @@ class ControllerSection(_Section):
     guard: GuardParams = Field(default_factory=GuardParams)
 
 
-class DemoSection(_Section):
+class DemoSection(Section):
     """The end-to-end demo."""
 
     output_dir: str = "out"
     run_name: str = ""
     #: Models compared in the evaluation (``nominal``, ``learned``, ``oracle``).
-    models: list[Literal["nominal", "learned", "oracle"]] = Field(default_factory=lambda: ["nominal", "learned", "oracle"])
+    models: list[Literal["nominal", "learned", "oracle"]] = Field(
+        default_factory=lambda: ["nominal", "learned", "oracle"])
     #: World of the closed-loop evaluation (the collection uses ``sim.world``).
     evaluation_world: str = "empty"
     #: Longest wait for the learner's model trained on all trajectories [s].
@@ -217,7 +220,7 @@ class DemoSection(_Section):
 Every = Literal["all", "off"] | Annotated[int, Field(ge=1)]
 
 
-class RecordRule(_Section):
+class RecordRule(Section):
     """What the recorder keeps of one stream; a field left unset inherits (the order is
     in :class:`dlfo.recording.mcaplog.RecordPolicy`)."""
 
@@ -227,7 +230,7 @@ class RecordRule(_Section):
     view: Every | None = None
 
 
-class PhaseRules(_Section):
+class PhaseRules(Section):
     """Rules that apply while an experiment is in one phase (``run/phase``)."""
 
     #: Delivery class (``command``, ``sensor``, ``state``, ``event``, ``artifact``,
@@ -251,7 +254,7 @@ DEFAULT_PHASES: dict[str, PhaseRules] = {
 }
 
 
-class RecorderSection(_Section):
+class RecorderSection(Section):
     """The MCAP recorder (file layout: :mod:`dlfo.recording.mcaplog`)."""
 
     output: Path = Path("out/recording.mcap")
@@ -281,7 +284,7 @@ class RecorderSection(_Section):
     phases: dict[str, PhaseRules] = Field(default_factory=dict)
 
 
-class ViewSection(_Section):
+class ViewSection(Section):
     """The live Foxglove view (``dlfo view``): a WebSocket server fed from the bus."""
 
     host: str = "127.0.0.1"
@@ -304,7 +307,7 @@ class ViewSection(_Section):
 Ros2Qos = Literal["sensor_data", "reliable", "transient_local", "system_default"]
 
 
-class Ros2BridgeSection(_Section):
+class Ros2BridgeSection(Section):
     """The ROS 2 bridge (``dlfo run ros2_bridge``): a ROS 2 robot's topics on the dlfo bus.
 
     The defaults are a Clearpath Jackal on ROS 2 Jazzy (robot namespace ``/j100_0000``).

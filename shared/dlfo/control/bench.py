@@ -41,7 +41,7 @@ class TorchMlpModel:
         gen = torch.Generator().manual_seed(seed)
         self.version = version
 
-        def mlp(n_in: int, n_out: int) -> "torch.nn.Module":
+        def mlp(n_in: int, n_out: int) -> torch.nn.Module:
             net = torch.nn.Sequential(
                 torch.nn.Linear(n_in, MLP_HIDDEN), torch.nn.Tanh(),
                 torch.nn.Linear(MLP_HIDDEN, MLP_HIDDEN), torch.nn.Tanh(),
@@ -132,7 +132,7 @@ def run_bench(learned_model: HamiltonianModelLike | None = None, n_steps: int = 
         out[f"step_ms_p50_{name}"] = float(np.percentile(ms, 50))
         out[f"step_ms_p99_{name}"] = float(np.percentile(ms, 99))
     t_terms = []
-    for t, p, R, z in states[: min(n_steps, 500)]:
+    for _t, p, R, z in states[: min(n_steps, 500)]:
         t0 = time.perf_counter()
         learned.terms(p, R, z)
         t_terms.append(time.perf_counter() - t0)

@@ -182,7 +182,7 @@ def simulate(plant_model: ConstantModel, controllers: Sequence[IdaPbcController]
     if n_hold < 1 or abs(n_hold * plant_dt - control_dt) > 1e-9:
         raise ControlInputError("control_dt must be a whole multiple of plant_dt")
     plant = PortHamiltonianPlant(plant_model, dt=plant_dt)
-    plant.reset(*(np.stack(a) for a in zip(*initial_states)))
+    plant.reset(*(np.stack(a) for a in zip(*initial_states, strict=True)))
     for c in controllers:
         c.reset()
     N = int(round(t_final / control_dt)) + 1
@@ -201,7 +201,7 @@ def simulate(plant_model: ConstantModel, controllers: Sequence[IdaPbcController]
             vals = (np.arctan2(plant.R[i, 1, 0], plant.R[i, 0, 0]), ref.yaw,
                     res.position_error_m, res.yaw_error_rad, res.V_d, res.H_d,
                     res.matching_residual_norm, float(res.saturated))
-            for key, val in zip(rec, vals):
+            for key, val in zip(rec, vals, strict=False):
                 rec[key][i, k] = val
         if k < N - 1:
             plant.step(u, n_hold)

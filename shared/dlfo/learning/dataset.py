@@ -11,7 +11,8 @@ applied over each interval, published on the recoverable journal class; in simul
 also carries the true state at the interval's end); otherwise the wheel command the
 registration service attached to the interval's pair, or, for a pair without one, the
 ``cmd/wheels`` command matched by the same rule (:func:`interval_command`: the newest sent
-by the end of the interval's first quarter, if sent for this interval). An interval whose input is unknown (no applied record, or no
+by the end of the interval's first quarter, if sent for this interval).
+An interval whose input is unknown (no applied record, or no
 command for longer than one interval) is flagged in ``u_mask`` and its pairs are masked:
 an input is never guessed, reused past its interval or filled with zeros.
 
@@ -33,9 +34,9 @@ omega (3) [rad/s], as in :mod:`dlfo.model`.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -90,7 +91,7 @@ class Recording:
             lst.sort(key=lambda x: (x.stamp_ns, x.seq))
 
     @classmethod
-    def from_mcap(cls, paths: Iterable[str | Path], robot_id: str | None = None) -> "Recording":
+    def from_mcap(cls, paths: Iterable[str | Path], robot_id: str | None = None) -> Recording:
         from dlfo.recording.mcaplog import iter_samples
 
         rec = cls()
@@ -474,7 +475,8 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
                     u[d, k], u_mask[d, k] = rec.commands[i].as_array(), True
             if p is not None and u_mask[d, k]:
                 c = min(p.count, m_corr)
-                ok = p.quality != "poor" and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt
+                ok = (p.quality != "poor"
+                      and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt)
                 if ok and c:
                     src[d, k, :c], tgt[d, k, :c] = p.src[:c], p.dst[:c]
                     if p.dst_normals.shape[0] >= c:

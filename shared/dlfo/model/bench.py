@@ -36,7 +36,7 @@ def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams
     batch = make_batch(data, params, device, torch.float32)
     integ = IntegratorParams()
     fwd, bwd = [], []
-    for rep in range(ITER_WARMUP + ITER_REPEATS):
+    for _rep in range(ITER_WARMUP + ITER_REPEATS):
         model.zero_grad(set_to_none=True)
         t0 = time.perf_counter()
         loss, _ = batch_loss(model, batch, data.dt, params, integ)

@@ -26,7 +26,7 @@ from torch import nn
 from dlfo.model.data import TrajectorySet
 from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
 from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.loss import Penalty, Residual, gain_l1, observation_loss, state_loss
+from dlfo.model.loss import gain_l1, observation_loss, state_loss
 from dlfo.model.odometry import odometry_states
 from dlfo.model.params import FitParams
 

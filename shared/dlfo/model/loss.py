@@ -12,11 +12,9 @@ is the paper's normalisation, and the L1 weight on g (1e-3) is calibrated agains
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 
-from dlfo.model.params import Penalty, Residual
+from dlfo.model.params import Penalty
 
 #: Default scale of the robust penalties [m] (Geman-McClure sigma, Huber delta).
 DEFAULT_PENALTY_SCALE_M = 0.02

@@ -38,21 +38,22 @@ import json
 import logging
 import struct
 import threading
-import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message as McapMessage, Schema
+from mcap.records import Channel, Schema
+from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from dlfo.config.sections import DEFAULT_PHASES, DEFAULT_RULES, PhaseRules, RecordRule
+from dlfo.recording.views import RunClock, TimeBase, ViewConverter, ViewMessage
 from dlfo.wire import codec
 from dlfo.wire import messages as m
-from dlfo.recording.views import RunClock, TimeBase, ViewConverter, ViewMessage
-from dlfo.config.sections import DEFAULT_PHASES, DEFAULT_RULES, PhaseRules, RecordRule
 from dlfo.wire.topics import UnknownTopicError, split_key, topic_by_name
 
 log = logging.getLogger(__name__)
@@ -153,7 +154,7 @@ class RecordPolicy:
         self._counts: dict[tuple[str, str], int] = {}
 
     @classmethod
-    def from_config(cls, rc: Any) -> "RecordPolicy":
+    def from_config(cls, rc: Any) -> RecordPolicy:
         return cls(rc.classes, rc.rules, rc.phases)
 
     def set_phase(self, phase: str) -> None:
@@ -429,7 +430,7 @@ class McapRecorder:
                 self._fail(exc)
                 raise self.error from None  # type: ignore[misc]
 
-    def __enter__(self) -> "McapRecorder":
+    def __enter__(self) -> McapRecorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -502,7 +503,8 @@ def recover(src: str | Path, dst: str | Path) -> RecordStats:
                     stats.bytes += len(record.data)
                     stats.per_key[ch.topic] = stats.per_key.get(ch.topic, 0) + 1
                 elif type(record).__name__ == "Attachment":
-                    writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
+                    writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
+                                          record.data)
                 elif type(record).__name__ == "Metadata":
                     writer.add_metadata(record.name, record.metadata)
         except (McapError, EOFError, ValueError, OSError, struct.error) as exc:

@@ -18,9 +18,9 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
 from dlfo.recording.mcaplog import iter_samples
+from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import install_stop_handlers, setup_logging
 from dlfo.wire.topics import UnknownTopicError, split_key, topic_by_name
 

@@ -44,9 +44,9 @@ from typing import Any, Literal
 import numpy as np
 import orjson
 
+from dlfo.geometry import matrix_to_quat
 from dlfo.wire import messages as m
 from dlfo.wire.arrays import ArraySpec, array_specs
-from dlfo.geometry import matrix_to_quat
 
 #: Stamps at or above this (2001-09-09 in UNIX time) are UNIX time; below it, simulation
 #: time (a simulation would have to run for 31 years to reach it).

@@ -35,9 +35,10 @@ import argparse
 import json
 import sys
 import textwrap
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from dlfo.runtime import graph
 from dlfo.runtime.graph import Host, Role

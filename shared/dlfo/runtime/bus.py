@@ -31,13 +31,14 @@ import os
 import threading
 import time
 from collections import defaultdict
-from typing import Any, Callable, Generic, TypeVar
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
 
 import zenoh
 import zenoh.ext
 
-from dlfo.wire import codec
 from dlfo.config import BusSection
+from dlfo.wire import codec
 from dlfo.wire.messages import Diagnostic, Message, ServiceStatus
 from dlfo.wire.topics import DIAGNOSTICS, Topic, status_topic
 
@@ -121,7 +122,7 @@ class RateMeter:
 class TypedPublisher(Generic[M]):
     """Publishes one message type on one key, stamping sequence numbers and robot id."""
 
-    def __init__(self, bus: "Bus", topic: Topic, robot_id: str, lossless: bool = False) -> None:
+    def __init__(self, bus: Bus, topic: Topic, robot_id: str, lossless: bool = False) -> None:
         self.topic = topic
         self.key = topic.key(robot_id)
         self._bus = bus
@@ -185,7 +186,7 @@ class TypedSubscriber(Generic[M]):
 
     def __init__(
         self,
-        bus: "Bus",
+        bus: Bus,
         topic: Topic,
         callback: Callable[[M], None],
         robot_id: str,
@@ -420,7 +421,7 @@ class Bus:
                 pass
         self.session.close()
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from dlfo.wire import codec
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig
+from dlfo.runtime.bus import Bus
+from dlfo.wire import codec
 from dlfo.wire.messages import Message, ServiceStatus
 from dlfo.wire.topics import KEY_ROOT, topic_by_name
 

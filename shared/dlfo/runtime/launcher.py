@@ -40,8 +40,8 @@ from typing import IO, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from dlfo.runtime.netutil import wait_endpoint
 from dlfo.config import ConfigError, DlfoConfig, dump_config, load_config
+from dlfo.runtime.netutil import wait_endpoint
 from dlfo.runtime.service import die_with_parent
 
 log = logging.getLogger("dlfo.launch")
@@ -68,7 +68,7 @@ class ServiceSpec(BaseModel):
     env: dict[str, str] = Field(default_factory=dict)
 
     @model_validator(mode="after")
-    def _one_target(self) -> "ServiceSpec":
+    def _one_target(self) -> ServiceSpec:
         if (self.service is None) == (self.command is None):
             raise ValueError(f"service {self.name!r}: give exactly one of 'service' or 'command'")
         return self

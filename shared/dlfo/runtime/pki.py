@@ -29,9 +29,9 @@ import json
 import os
 import secrets
 import sys
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
 
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
@@ -219,7 +219,7 @@ def make_dev_pki(
     out.mkdir(parents=True, exist_ok=True)
     (out / "zenoh").mkdir(exist_ok=True)
     base = out.resolve() if absolute_paths else out
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     ca_cert, ca_key = _load_or_create_ca(out, now)
     issued = []
     for name in names:

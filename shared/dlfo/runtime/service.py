@@ -14,11 +14,11 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
-from dlfo.runtime.bus import Bus
 from dlfo.config import DlfoConfig, dump_config
+from dlfo.runtime.bus import Bus
 
 log = logging.getLogger(__name__)
 

@@ -299,8 +299,8 @@ class SimRobot:
         return sample_start_pose(self.world, rng, clearance=clearance)
 
 
-def rebuild_with_payload(robot: "SimRobot", params: SimParams, mass_kg: float,
-                         offset_m: tuple[float, float, float], seed: int) -> tuple["SimRobot", SimParams, "SimState"]:
+def rebuild_with_payload(robot: SimRobot, params: SimParams, mass_kg: float,
+                         offset_m: tuple[float, float, float], seed: int) -> tuple[SimRobot, SimParams, SimState]:
     """A new robot carrying a payload of ``mass_kg`` [kg] at ``offset_m`` [m, body frame]
     (none for mass 0), at the old robot's planar pose with zero twist (an experiment's
     payload change); the old one is closed. Returns (robot, its parameters, its state)."""

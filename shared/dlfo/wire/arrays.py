@@ -58,7 +58,7 @@ class ArraySpec:
         shape = arr.shape
         if len(shape) != len(self.shape):
             raise ValueError(f"expected {len(self.shape)} dimensions {self.shape_str}, got {shape}")
-        for axis, (expect, got) in enumerate(zip(self.shape, shape)):
+        for axis, (expect, got) in enumerate(zip(self.shape, shape, strict=True)):
             if expect is not None and expect != got:
                 raise ValueError(f"axis {axis} must have length {expect} {self.shape_str}, got {shape}")
         if not self.allow_nonfinite and want.kind == "f" and arr.size and not _all_finite(arr):
@@ -134,8 +134,8 @@ def array_specs(model_cls: type) -> dict[str, ArraySpec]:
 
     Cached per class (the codec asks on every message); do not mutate the result."""
     specs: dict[str, ArraySpec] = {}
-    for name, field in model_cls.model_fields.items():
-        for meta in field.metadata:
+    for name, info in model_cls.model_fields.items():
+        for meta in info.metadata:
             if isinstance(meta, ArraySpec):
                 specs[name] = meta
     return specs

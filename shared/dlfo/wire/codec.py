@@ -108,7 +108,7 @@ def _layout(names: tuple[str, ...], arrays: tuple[tuple[np.dtype, tuple[int, ...
     """Array table rows ``(name, dtype, shape, offset, nbytes)`` and the zero padding after
     each array, for arrays of these dtypes and shapes."""
     rows, pads, offset = [], [], 0
-    for name, (dtype, shape) in zip(names, arrays):
+    for name, (dtype, shape) in zip(names, arrays, strict=True):
         nbytes = math.prod(shape) * dtype.itemsize
         rows.append((name, dtype.str, shape, offset, nbytes))
         pads.append(bytes(_pad(nbytes)))
@@ -137,7 +137,7 @@ def encode(msg: Message) -> bytes:
     hbytes = _dumps(header)
     head = _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(hbytes)) + hbytes
     parts: list[Any] = [head, bytes(_pad(len(head)))]
-    for arr, pad in zip(arrays, pads):
+    for arr, pad in zip(arrays, pads, strict=True):
         parts.append(arr)
         parts.append(pad)
     try:

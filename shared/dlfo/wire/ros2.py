@@ -22,15 +22,16 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
-from dlfo.wire import messages as m
 from dlfo.geometry import make_transform, quat_to_matrix
+from dlfo.wire import messages as m
 
 #: Set in the environment of a process that :func:`ensure_ros2_env` restarted (no loop).
 REEXEC_FLAG = "DLFO_ROS2_ENV"

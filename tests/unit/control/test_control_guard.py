@@ -145,6 +145,7 @@ def test_takeover_waits_for_motion_and_for_enough_rollouts():
 
 def test_planar_scores_put_the_true_model_first_for_every_model_kind():
     import torch
+
     from dlfo.model import HamiltonianAdapter, PortHamiltonianSE3, make_nominal
 
     guard = _guard(dynamics="planar")

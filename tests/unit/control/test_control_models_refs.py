@@ -9,7 +9,10 @@ from pydantic import ValidationError
 from dlfo.control import models
 from dlfo.control.errors import ControlInputError
 from dlfo.control.references import (
-    CircleReference, LemniscateReference, PoseGoal, WaypointTrajectory,
+    CircleReference,
+    LemniscateReference,
+    PoseGoal,
+    WaypointTrajectory,
 )
 from dlfo.control.so3 import log
 from dlfo.physics.terms import HamiltonianModelLike

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from dlfo.control.ida_pbc import IdaPbcParams, resolve_gains
 from dlfo.control.models import nominal_jackal_model
 from dlfo.control.potentials import (

@@ -63,6 +63,7 @@ def test_generic_terms_path_equals_the_constant_path():
 
 def test_learned_model_prediction_matches_its_torch_rollout():
     import torch
+
     from dlfo.model import (
         HamiltonianAdapter,
         IntegratorParams,
@@ -141,6 +142,7 @@ def test_straight_line_and_spin_in_place_match_the_closed_form(fn):
 
 def test_potential_sign_gravity_pulls_down_against_the_vertical_damping():
     import torch
+
     from dlfo.model import HamiltonianAdapter, PortHamiltonianSE3, make_nominal
 
     adapter = HamiltonianAdapter(PortHamiltonianSE3(make_nominal(gravity=True),
@@ -159,6 +161,7 @@ def test_potential_sign_gravity_pulls_down_against_the_vertical_damping():
 
 def test_planar_prediction_with_the_true_model_reproduces_the_simulator():
     import mujoco  # noqa: F401 - the simulator is a core dependency
+
     from dlfo.sim.params import WorldParams, nominal_sim_params
     from dlfo.sim.robot import SimRobot
     from dlfo.sim.truth import TrueDiffDriveModel
@@ -168,7 +171,7 @@ def test_planar_prediction_with_the_true_model_reproduces_the_simulator():
     rng = np.random.default_rng(3)
     K = 10  # 0.5 s
     errs_pos, errs_yaw, errs_v = [], [], []
-    for trial in range(4):
+    for _trial in range(4):
         st = sim.reset(0.0, 0.0, float(rng.uniform(-3, 3)))
         for _ in range(10):  # get moving
             st = sim.step(rng.uniform(0.0, 1.5, 2))
@@ -199,6 +202,7 @@ def test_bad_shapes_are_refused():
 
 def test_planar_prediction_of_a_state_dependent_learned_model_uses_its_terms():
     import torch
+
     from dlfo.model import HamiltonianAdapter, ModelOptions, PortHamiltonianSE3, make_nominal
 
     net = PortHamiltonianSE3(make_nominal(), ModelOptions(damping="state", gain="state"),

@@ -6,17 +6,15 @@ from __future__ import annotations
 import hashlib
 
 import numpy as np
-import pytest
-
 import torch  # noqa: E402
 
-from dlfo.wire import messages as m  # noqa: E402
-from dlfo.wire import topics  # noqa: E402
 from dlfo.config import load_config  # noqa: E402
 from dlfo.control.models import nominal_jackal_model  # noqa: E402
 from dlfo.control.plant import PortHamiltonianPlant  # noqa: E402
 from dlfo.control.references import CircleReference  # noqa: E402
 from dlfo.geometry import matrix_to_quat  # noqa: E402
+from dlfo.wire import messages as m  # noqa: E402
+from dlfo.wire import topics  # noqa: E402
 from dlfo_services.controller.main import ControllerService  # noqa: E402
 
 DT = 0.05

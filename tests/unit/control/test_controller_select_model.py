@@ -9,11 +9,9 @@ from pathlib import Path
 
 import pytest
 
-import torch  # noqa: E402
-
+from dlfo.config import load_config  # noqa: E402
 from dlfo.wire import messages as m  # noqa: E402
 from dlfo.wire import topics  # noqa: E402
-from dlfo.config import load_config  # noqa: E402
 from dlfo_services.controller.main import ControllerService, ModelRejected, selectable_model  # noqa: E402
 
 

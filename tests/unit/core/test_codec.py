@@ -92,7 +92,7 @@ def _format1(msg: m.Message) -> bytes:
             offset += row[4] + (-row[4]) % 8
     hbytes = json.dumps(header, separators=(",", ":")).encode()
     out = bytearray(struct.pack("<4sHHI", b"DLFO", 1, 0, len(hbytes)) + hbytes)
-    for row, a in zip(table, arrays.values()):
+    for row, a in zip(table, arrays.values(), strict=False):
         out += bytes(row[3] - len(out)) + a.tobytes()
     return bytes(out)
 

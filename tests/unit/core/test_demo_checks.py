@@ -120,7 +120,8 @@ def test_heldout_metres_keys() -> None:
     # older learners: heldout_score is metres exactly when heldout_error_nominal_m came with it
     assert heldout_metres({"heldout_score": 0.03, "heldout_error_nominal_m": 0.7}) == (0.03, 0.7)
     assert heldout_metres({"heldout_score": 0.03, "heldout_score_nominal": 0.1}) == (None, None)
-    assert heldout_metres({"heldout_pos_err_m": 0.02, "heldout_score": 5.0, "heldout_error_nominal_m": 0.7}) == (0.02, 0.7)
+    assert heldout_metres({"heldout_pos_err_m": 0.02, "heldout_score": 5.0,
+                           "heldout_error_nominal_m": 0.7}) == (0.02, 0.7)
     assert heldout_metres({}) == (None, None)
 
 

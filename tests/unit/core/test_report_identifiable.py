@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from dlfo.config import load_config
 from dlfo.apps.demo import identifiable
+from dlfo.apps.report import write_report
+from dlfo.config import load_config
+from dlfo.config.factories import build_model, sim_params
 from dlfo.model import ModelOptions, PortHamiltonianSE3, make_nominal, save_weights
 from dlfo.model.identify import QUANTITIES, compare, model_quantities, planar_quantities, relative_errors
-from dlfo.apps.report import write_report
 from dlfo.physics.params import (
     JACKAL_CONSTRAINT_DAMPING_NSPM,
     JACKAL_INERTIA_KGM2,
@@ -23,7 +24,6 @@ from dlfo.physics.params import (
     JACKAL_WHEEL_DAMPING_NMS,
     JACKAL_WHEEL_RADIUS_M,
 )
-from dlfo.config.factories import build_model, sim_params
 from dlfo.sim.params import mass_properties
 from dlfo.sim.truth import TrueDiffDriveModel
 

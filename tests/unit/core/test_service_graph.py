@@ -8,9 +8,8 @@ import json
 import pytest
 
 from dlfo.runtime import acl, graph
-
-from dlfo.wire import topics
 from dlfo.wire import messages as m
+from dlfo.wire import topics
 from tests.conftest import REPO
 
 

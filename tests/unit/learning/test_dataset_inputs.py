@@ -28,7 +28,8 @@ def _state(stamp: int, x: float) -> m.RobotState:
 def _recording(*, applied: bool, drop_inputs: tuple[int, ...] = ()) -> Recording:
     rec = Recording()
     t0 = 10**9
-    rec.events = [m.TrajectoryEvent(stamp_ns=t0, event="start", index=0, steps=N, dt_s=DT, initial_state=_state(t0, 0.0)),
+    rec.events = [m.TrajectoryEvent(stamp_ns=t0, event="start", index=0, steps=N, dt_s=DT,
+                                    initial_state=_state(t0, 0.0)),
                   m.TrajectoryEvent(stamp_ns=t0 + N * STEP, event="end", index=0, steps=N, dt_s=DT)]
     rng = np.random.default_rng(0)
     for k in range(N):

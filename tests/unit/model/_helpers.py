@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+
 from dlfo.geometry.tensor import so3_exp
 
 

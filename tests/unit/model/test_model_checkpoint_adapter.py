@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from dlfo.geometry.tensor import rot_z
 from dlfo.model.adapter import HamiltonianAdapter
 from dlfo.model.blackbox import BlackBoxODE

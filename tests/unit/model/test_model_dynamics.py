@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from dlfo.geometry.tensor import orthogonality_error
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
@@ -106,7 +107,8 @@ def test_rotation_drifts_without_reprojection_and_is_fixed_with_it() -> None:
     with torch.no_grad():
         raw = rollout(model, x0, u, 0.05, IntegratorParams(reproject="none"))
         fixed = rollout(model, x0, u, 0.05, IntegratorParams(reproject="newton"))
-    err = lambda X: orthogonality_error(X[..., 3:12].reshape(*X.shape[:-1], 3, 3)).max()
+    def err(X):
+        return orthogonality_error(X[..., 3:12].reshape(*X.shape[:-1], 3, 3)).max()
     assert err(raw) > 10 * err(fixed)
     assert err(fixed) < 1e-5
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+
 from dlfo.geometry.tensor import so3_exp
 from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
 

@@ -86,6 +86,6 @@ def test_legacy_checkpoint_saves_back_to_the_same_bytes(case: str) -> None:
     assert all(torch.equal(new[k], old[k]) for k in old)
     again = load_weights(save_weights(model))
     assert fingerprint(again) == fingerprint(model)
-    for (k, a), (k2, b) in zip(model.state_dict().items(), again.state_dict().items()):
+    for (k, a), (k2, b) in zip(model.state_dict().items(), again.state_dict().items(), strict=False):
         assert k == k2
         assert torch.equal(a, b), k

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+
 from dlfo.geometry.tensor import (
     hat,
     orthogonality_error,

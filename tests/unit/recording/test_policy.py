@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from dlfo.config import load_config
-from dlfo.recording.mcaplog import RecordPolicy
 from dlfo.config.sections import PhaseRules, RecordRule
+from dlfo.recording.mcaplog import RecordPolicy
 
 POINTS, SCAN, CMD = "dlfo/r/lidar/points", "dlfo/r/lidar/scan", "dlfo/r/cmd/wheels"
 

@@ -11,7 +11,6 @@ import orjson
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from dlfo.wire import messages as m
 from dlfo.recording.views import (
     WALL_MIN_NS,
     RunClock,
@@ -20,6 +19,7 @@ from dlfo.recording.views import (
     json_schema,
     resolve_time_base,
 )
+from dlfo.wire import messages as m
 
 STATE = m.RobotState(stamp_ns=2_000_000_000, position=[1.0, 2.0, 0.0], orientation=[1.0, 0, 0, 0],
                      linear_velocity=[0.5, 0, 0])
@@ -120,7 +120,8 @@ def test_scene_views_decode_with_their_own_schemas():
     assert np.isfinite(np.frombuffer(pc.data, "<f4")).all()  # no-return rows are dropped
     t = _decode(tf[0])
     assert (t.parent_frame_id, t.child_frame_id, t.translation.z) == ("r/base_link", "r/lidar", 0.3)
-    views = {v.topic: v for v in conv.frames("dlfo/r/state/truth", STATE, 11) + conv.views("dlfo/r/state/truth", STATE, 11)}
+    views = {v.topic: v for v in
+             conv.frames("dlfo/r/state/truth", STATE, 11) + conv.views("dlfo/r/state/truth", STATE, 11)}
     assert {"/tf", "/r/state/truth", "/r/state/truth/pose", "/r/path/actual"} <= set(views)
     assert _decode(views["/tf"]).child_frame_id == "r/base_link"
     log = _decode(conv.views("dlfo/r/diagnostics", m.Diagnostic(level="error", source="sim", code="refused",

@@ -22,7 +22,7 @@ def _drive(steps: int, seed: int = 3):
     fp = FilterParams(min_range_m=0.3, max_range_m=30.0, body_box_min=(-0.3, -0.25, -0.2),
                       body_box_max=(0.3, 0.25, 0.5), voxel_size_m=0.1, min_points=200)
     c, d = 0.0, 0.0
-    for k in range(steps):
+    for _k in range(steps):
         c = 0.9 * c + 0.1 * rng.normal(4.0, 1.0)
         d = 0.9 * d + 0.1 * rng.normal(0.0, 1.5)
         st = robot.step(np.array([c - d, c + d]))

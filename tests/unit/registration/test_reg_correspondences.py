@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from dlfo.geometry import invert_transform, se3_exp
 from dlfo.registration.correspondences import (
     CorrespondenceParams,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from dlfo.geometry import invert_transform, se3_exp, se3_log, so3_exp, so3_log
 from dlfo.registration import synthetic as syn
 from dlfo.registration.errors import InvalidTransformError, RegistrationError

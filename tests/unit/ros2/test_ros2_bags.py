@@ -21,7 +21,8 @@ JOINT_STATE = ("std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat
                "================================================================================\n"
                f"MSG: builtin_interfaces/Time\n{TIME}")
 VECTOR3 = "float64 x\nfloat64 y\nfloat64 z\n"
-TWIST = ("Vector3 linear\nVector3 angular\n================================================================================\n"
+TWIST = ("Vector3 linear\nVector3 angular\n"
+         "================================================================================\n"
          f"MSG: geometry_msgs/Vector3\n{VECTOR3}")
 TWIST_STAMPED = ("std_msgs/Header header\nTwist twist\n"
                  "================================================================================\n"
@@ -60,7 +61,8 @@ def _bag(path, *, period_ns=100_000_000, n=12, twist="TwistStamped", cmd_topic="
                 "header": {"stamp": _stamp(t), "frame_id": ""}, "name": NAMES, "position": [0.0] * 4,
                 "velocity": [4.0, 1.0, 4.0, 1.0], "effort": [0.0] * 4}, log_time=t, publish_time=t)
             tw = {"linear": {"x": 0.5, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.2}}
-            msg = {"header": {"stamp": _stamp(t + 1000), "frame_id": "base_link"}, "twist": tw} if twist == "TwistStamped" else tw
+            msg = ({"header": {"stamp": _stamp(t + 1000), "frame_id": "base_link"}, "twist": tw}
+                   if twist == "TwistStamped" else tw)
             w.write_message(cmd_topic, st, msg, log_time=t + 1000, publish_time=t + 1000)
         w.finish()
     return path
@@ -103,7 +105,8 @@ def test_what_does_not_fit_fails_naming_the_topic_field_or_setting(tmp_path):
 
 
 def test_train_on_a_missing_file_says_so_in_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "dlfo.apps.cli", "train", "--mcap", str(tmp_path / "nonexistent.mcap")],
+    proc = subprocess.run([sys.executable, "-m", "dlfo.apps.cli", "train", "--mcap",
+                           str(tmp_path / "nonexistent.mcap")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert proc.stderr.strip() == f"dlfo train: {tmp_path / 'nonexistent.mcap'}: no such file"
@@ -125,8 +128,8 @@ def test_a_bag_with_no_usable_pairs_writes_no_model(tmp_path):
 
 def test_a_10hz_lidar_lowers_the_damping_bound_to_what_rk4_integrates():
     from dlfo.config import load_config
-    from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
     from dlfo.learning.train import _rk4_safe_damping
+    from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
 
     cfg = _rk4_safe_damping(load_config(None, ["collect.dt_s=0.1"]))
     bound = cfg.learner.model_options.max_damping_rate
@@ -136,8 +139,8 @@ def test_a_10hz_lidar_lowers_the_damping_bound_to_what_rk4_integrates():
 
 
 def test_a_continuous_bag_is_cut_into_trajectories_and_one_with_pauses_is_not():
-    from dlfo.wire import messages as m
     from dlfo.learning.dataset import Recording, split_continuous
+    from dlfo.wire import messages as m
 
     def rec_of(stamps):
         r = Recording()

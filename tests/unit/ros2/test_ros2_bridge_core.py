@@ -11,10 +11,10 @@ import sys
 import numpy as np
 import pytest
 
-from dlfo.wire import messages as m
-from dlfo.wire import ros2
 from dlfo.config import load_config
 from dlfo.geometry import matrix_to_quat, rpy_to_matrix
+from dlfo.wire import messages as m
+from dlfo.wire import ros2
 from dlfo_services.ros2_bridge.bridge import make_core
 
 R, B = 0.098, 0.31
