@@ -7,13 +7,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
 
 import pytest
 
-from dlfo.runtime.netutil import free_port, wait_endpoint  # noqa: F401 - re-exported for tests
+from dlfo.runtime.netutil import free_port, wait_endpoint, wait_until  # noqa: F401 - re-exported for tests
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -80,10 +79,4 @@ def set_args(sets: list[str]) -> list[str]:
 
 
 def wait_for(predicate, timeout_s: float = 10.0, period_s: float = 0.05, what: str = "condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    raise TimeoutError(f"timed out waiting for {what}")
+    return wait_until(predicate, timeout_s, what, period_s)

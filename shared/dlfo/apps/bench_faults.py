@@ -62,7 +62,7 @@ from dlfo.config import BusSection, load_config
 from dlfo.runtime import acl
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.graph import Host
-from dlfo.runtime.netutil import free_port, wait_endpoint
+from dlfo.runtime.netutil import free_port, wait_endpoint, wait_until
 from dlfo.wire import messages as m
 from dlfo.wire import topics
 
@@ -79,13 +79,7 @@ class FaultError(RuntimeError):
 
 
 def _wait(predicate: Callable[[], Any], timeout_s: float, what: str, period_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    raise FaultError(f"timed out after {timeout_s:g} s waiting for {what}")
+    return wait_until(predicate, timeout_s, what, period_s, error=FaultError)
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:

@@ -18,6 +18,8 @@ can be imported without loading torch.
 
 from typing import TYPE_CHECKING
 
+from dlfo.lazy import lazy_getattr
+
 #: Public name -> the module that defines it.
 _LAZY = {
     "HamiltonianAdapter": "dlfo.model.adapter",
@@ -73,15 +75,7 @@ if TYPE_CHECKING:
     from dlfo.model.synthetic import make_dataset, perturbed_truth
 
 
-def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dlfo.model' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [

@@ -31,6 +31,7 @@ Example::
 
 from typing import TYPE_CHECKING
 
+from dlfo.lazy import lazy_getattr
 from dlfo.registration.errors import (
     EmptyCloudError,
     InvalidCloudError,
@@ -88,15 +89,7 @@ if TYPE_CHECKING:
     from dlfo.registration.registrar import Registrar
 
 
-def __getattr__(name: str):  # PEP 562 module attribute hook
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dlfo.registration' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [

@@ -1,9 +1,14 @@
-"""Small socket helpers: a free loopback port, and waiting for an endpoint to listen."""
+"""Small helpers: a free loopback port, waiting for an endpoint to listen, and waiting for
+a condition."""
 
 from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -31,3 +36,16 @@ def wait_endpoint(endpoint: str, timeout_s: float = 10.0, period_s: float = 0.05
             if time.monotonic() >= deadline:
                 return False
             time.sleep(period_s)
+
+
+def wait_until(predicate: Callable[[], T], timeout_s: float, what: str, period_s: float = 0.05,
+               error: type[Exception] = TimeoutError) -> T:
+    """Poll ``predicate`` every ``period_s`` until it returns something true, and return
+    that; ``error`` naming ``what`` after ``timeout_s`` seconds."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period_s)
+    raise error(f"timed out after {timeout_s:g} s waiting for {what}")

@@ -20,6 +20,7 @@ Modules: :mod:`~dlfo.sim.params` (pydantic parameter models, nominal preset),
 
 from typing import TYPE_CHECKING
 
+from dlfo.lazy import lazy_getattr
 from dlfo.sim.errors import (
     InvalidCommandError,
     InvalidPoseError,
@@ -48,15 +49,7 @@ if TYPE_CHECKING:
     from dlfo.sim.world import WORLDS, WorldSpec, make_world
 
 
-def __getattr__(name: str):  # noqa: ANN202 - PEP 562 module attribute hook
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dlfo.sim' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [
