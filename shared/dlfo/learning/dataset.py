@@ -435,6 +435,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
     src = np.zeros((D, n, m_corr, 3), np.float32)
     tgt = np.zeros_like(src)
     normals = np.zeros_like(src)
+    motion = np.full((D, n, 4, 4), np.nan)  # the registration's Delta T_n of each used pair
     mask = np.zeros((D, n, m_corr), bool)
     x0 = np.stack([s[2] for s in segs])
     stamps = np.zeros((D, n + 1), np.int64)
@@ -479,6 +480,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
                       and abs((p.scan_stamps_ns[1] - p.scan_stamps_ns[0]) / 1e9 - dt) < STAMP_TOLERANCE * dt)
                 if ok and c:
                     src[d, k, :c], tgt[d, k, :c] = p.src[:c], p.dst[:c]
+                    motion[d, k] = p.transform
                     if p.dst_normals.shape[0] >= c:
                         normals[d, k, :c] = p.dst_normals[:c]
                     mask[d, k, :c] = True
@@ -496,7 +498,8 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
         log.warning("%d of %d intervals have no known input (%s): masked", info["intervals_missing_input"],
                     D * n, info["input_source"])
     return TrajectorySet(u=u, src=src, tgt=tgt, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
-                         states=states, info=info, u_mask=u_mask, input_mode=recording_input_mode(rec))
+                         states=states, info=info, u_mask=u_mask, input_mode=recording_input_mode(rec),
+                         motion=motion)
 
 
 def _nearest(sorted_stamps: np.ndarray, t: int, tol: int) -> int | None:

@@ -43,6 +43,10 @@ class TrajectorySet:
         input_mode: what u holds, as the inputs carried it (``AppliedInput.mode`` /
             ``WheelCommand.mode``): "torque" [N m] or "velocity" (wheel-speed increments
             [rad/s]); None: not known.
+        motion: (D, N, 4, 4) float64 relative poses Delta T_n = T_n^-1 T_{n+1} (body n+1 ->
+            body n, translation [m]) that the scan registration estimated for each interval,
+            NaN where it gave none; None: not recorded. Window starts then take the motion
+            from here instead of fitting it again from the M correspondences.
         info: counts and provenance of the data set (JSON-able).
     """
 
@@ -57,10 +61,11 @@ class TrajectorySet:
     states: np.ndarray | None = None
     u_mask: np.ndarray | None = None
     input_mode: str | None = None
+    motion: np.ndarray | None = None
     info: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "states", "u_mask"):
+        for name in ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "states", "u_mask", "motion"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, np.ndarray):
                 raise TypeError(f"TrajectorySet.{name} must be a numpy array, got {type(value).__name__}")
@@ -71,7 +76,7 @@ class TrajectorySet:
             raise ValueError(f"TrajectorySet.src must be (D={D}, N={N}, P, 3), got {self.src.shape}")
         P = self.src.shape[2]
         expected = {"tgt": self.src.shape, "normals": self.src.shape, "mask": (D, N, P), "x0": (D, 18),
-                    "stamps": (D, N + 1), "states": (D, N + 1, 18), "u_mask": (D, N)}
+                    "stamps": (D, N + 1), "states": (D, N + 1, 18), "u_mask": (D, N), "motion": (D, N, 4, 4)}
         for name, shape in expected.items():
             value = getattr(self, name)
             if value is not None and value.shape != shape:
@@ -114,7 +119,7 @@ class TrajectorySet:
         return TrajectorySet(
             u=self.u[index], src=self.src[index], tgt=self.tgt[index], dt=self.dt, normals=pick(self.normals),
             mask=mask, x0=pick(self.x0), stamps=pick(self.stamps), states=pick(self.states), u_mask=u_mask,
-            input_mode=self.input_mode, info=info,
+            input_mode=self.input_mode, motion=pick(self.motion), info=info,
         )
 
     def split(self, held_out: int) -> tuple[TrajectorySet, TrajectorySet]:
@@ -127,7 +132,7 @@ class TrajectorySet:
     def arrays(self) -> dict[str, np.ndarray]:
         """Every array by name (those that are None left out): for saving, comparing and
         passing between processes (``TrajectorySet(dt=..., **arrays)`` rebuilds it)."""
-        names = ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "states", "u_mask")
+        names = ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "states", "u_mask", "motion")
         return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
     def known_states(self) -> np.ndarray | None:
@@ -167,6 +172,7 @@ class TrajectorySet:
             mask=torch.as_tensor(self.mask).to(device), normals=floats(self.normals), x0=floats(self.x0),
             states=floats(states),
             u_mask=None if self.u_mask.all() else torch.as_tensor(self.u_mask).to(device),
+            motion=floats(self.motion),
         )
 
 
@@ -184,6 +190,7 @@ class _Tensors:
     x0: torch.Tensor | None
     states: torch.Tensor | None
     u_mask: torch.Tensor | None
+    motion: torch.Tensor | None = None
 
     @property
     def n_trajectories(self) -> int:

@@ -102,7 +102,8 @@ def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | st
     if params.initial_state == "true" and d.states is not None:
         init = d.states
     else:
-        init = odometry_states(d.src, d.tgt, d.mask, d.dt, d.x0)
+        init = odometry_states(d.src, d.tgt, d.mask, d.dt, d.x0,
+                               d.motion if params.odometry == "registration" else None)
     idx = torch.tensor(starts)[:, None] + torch.arange(K)  # (S, K)
     cut = lambda t: None if t is None else t[:, idx].flatten(0, 1)  # noqa: E731  (D*S, K, ...)
     idx1 = torch.tensor(starts)[:, None] + torch.arange(K + 1)

@@ -71,13 +71,19 @@ def chain_poses(R0: torch.Tensor, p0: torch.Tensor, R: torch.Tensor, p: torch.Te
 
 
 def odometry_states(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None, dt: float,
-                    x0: torch.Tensor | None = None) -> torch.Tensor:
+                    x0: torch.Tensor | None = None, motion: torch.Tensor | None = None) -> torch.Tensor:
     """Odometry estimate of the states at t_0..t_N, (D, N + 1, 18), from pairs (D, N, P, 3).
 
-    Poses are chained from x0's pose (identity if None); twists from
-    :func:`twists_from_relative_poses`.
+    ``motion`` (D, N, 4, 4): the relative poses Delta T_n the scan registration estimated
+    (NaN where none); where given they are used as they are, elsewhere Delta T_n is fitted
+    from the pairs (:func:`relative_poses`). Poses are chained from x0's pose (identity if
+    None); twists from :func:`twists_from_relative_poses`.
     """
     R, p = relative_poses(src, tgt, mask)
+    if motion is not None:
+        known = torch.isfinite(motion).flatten(-2).all(-1)  # (D, N)
+        R = torch.where(known[..., None, None], motion[..., :3, :3].to(R.dtype), R)
+        p = torch.where(known[..., None], motion[..., :3, 3].to(p.dtype), p)
     batch = src.shape[:-3]
     if x0 is None:
         R0 = torch.eye(3, dtype=src.dtype, device=src.device).expand(*batch, 3, 3)

@@ -79,6 +79,9 @@ class FitSettings(BaseModel):
         scheme: ``multiple_shooting`` or ``rollout`` (paper).
         window, stride: multiple-shooting window length K and start spacing [steps].
         initial_state: window starts from ``odometry`` (registration) or ``true`` states.
+        odometry: the odometry's relative poses: ``registration`` takes the scan
+            registration's estimate where the data carry it (a fit to whole scans) and fits
+            the M correspondences elsewhere; ``pairs`` always fits the correspondences.
         supervision: ``observation`` loss or ``state`` loss (baseline).
         penalty, penalty_scale_m: robust penalty and its scale [m].
         residual: ``point`` (paper) or ``plane`` (needs normals).
@@ -92,6 +95,7 @@ class FitSettings(BaseModel):
     window: int = Field(default=10, ge=2)
     stride: int = Field(default=2, ge=1)
     initial_state: Literal["odometry", "true"] = "odometry"
+    odometry: Literal["registration", "pairs"] = "registration"
     supervision: Literal["observation", "state"] = "observation"
     residual: Residual = "point"
     penalty: Penalty = "geman_mcclure"

@@ -98,6 +98,40 @@ def test_odometry_recovers_true_states_from_exact_pairs() -> None:
     assert err.abs().max() < 0.15 and err.square().mean().sqrt() < 0.03
 
 
+def _true_motion(states: np.ndarray) -> np.ndarray:
+    """Delta T_n = T_n^-1 T_{n+1} (D, N, 4, 4) of true states (D, N + 1, 18)."""
+    D, N1 = states.shape[:2]
+    T = np.tile(np.eye(4), (D, N1, 1, 1))
+    T[..., :3, :3], T[..., :3, 3] = states[..., 3:12].reshape(D, N1, 3, 3), states[..., :3]
+    return np.linalg.inv(T[:, :-1]) @ T[:, 1:]
+
+
+def test_odometry_takes_the_registration_motion_where_the_data_carry_it() -> None:
+    """Window starts chain the registration's relative poses where given (exact here),
+    fall back to the fit of the correspondences where a motion is NaN, and ignore the
+    motion with odometry="pairs"."""
+    noisy = make_dataset(n_traj=2, n_steps=30, n_points=15, seed=3, noise_std_m=0.05, outlier_fraction=0.3)
+    motion = _true_motion(noisy.states)
+    t = noisy.to_torch()
+    fitted = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0)
+    given = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0, torch.as_tensor(motion))
+    torch.testing.assert_close(given[..., :12], t.states[..., :12], rtol=0, atol=1e-9)
+    assert (fitted[..., :3] - t.states[..., :3]).abs().max() > 1e-3  # the noisy fit is worse
+    none = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0, torch.full_like(torch.as_tensor(motion), np.nan))
+    torch.testing.assert_close(none, fitted, rtol=0, atol=0)
+    # through the data set and the fitting parameters
+    noisy.motion = motion
+    data = TrajectorySet(**noisy.arrays(), dt=noisy.dt)
+    assert data.motion is not None and data.select(slice(0, 1)).motion.shape == (1, 30, 4, 4)
+    x0_reg = make_batch(data, FitParams(window=10, stride=10)).x0
+    x0_pairs = make_batch(data, FitParams(window=10, stride=10, odometry="pairs")).x0
+    truth_x0 = t.states[:, [0, 10, 20], :12].flatten(0, 1)
+    torch.testing.assert_close(x0_reg[:, :12], truth_x0, rtol=0, atol=1e-9)
+    assert x0_pairs.shape != x0_reg.shape or (x0_pairs[:, :3] - x0_reg[:, :3]).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="TrajectorySet.motion must be"):
+        TrajectorySet(**noisy.arrays() | {"motion": motion[:, :5]}, dt=noisy.dt)
+
+
 def test_windows_weight_each_pair_once_and_bad_settings_raise() -> None:
     data = make_dataset(n_traj=2, n_steps=20, n_points=5, seed=4)
     batch = make_batch(data, FitParams(window=10, stride=5))
