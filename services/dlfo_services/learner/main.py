@@ -378,6 +378,7 @@ class Learner:
                 except Exception as exc:  # noqa: BLE001 - the learner keeps serving its last model
                     log.exception("training round failed")
                     self.bus.diagnostic("training_error", repr(exc), level="error")
+                worker.release_memory()  # the round's data set copy and request, here too
                 self.round_state = end_round(self.round_state)
                 # reported once the round (and any push from it) is complete
                 self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds, training=False)

@@ -79,7 +79,29 @@ def gate(*, candidate: float, nominal: float, published: float | None, held_out:
     return GateResult(accept=not reasons, reasons=reasons)
 
 
+def release_memory() -> None:
+    """Give the memory a finished round freed back to the system. A round's batches and
+    autograd buffers grow with the data window; glibc keeps freed heap pages mapped, so
+    without this the worker's resident size ratchets up to the largest round it has run."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
 def train_round(req: dict[str, Any]) -> dict[str, Any]:
+    """One training round (:func:`_train_round`), then :func:`release_memory`."""
+    try:
+        return _train_round(req)
+    finally:
+        release_memory()
+
+
+def _train_round(req: dict[str, Any]) -> dict[str, Any]:
     """One training round (see module docstring). ``req`` keys: ``config`` (the config tree),
     ``arrays`` (:meth:`TrajectorySet.arrays`), ``dt``, ``info``, ``input_mode``, ``start_blob`` (weights to
     warm-start from, or None), ``published_blob`` (or None), ``iterations``, ``held_out``,

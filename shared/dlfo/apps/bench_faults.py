@@ -552,10 +552,11 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _rss_mb(pid: int) -> float:
-    """Resident memory of a process and its descendants [MiB] (0 once it is gone)."""
+def _rss_mb(pid: int, descendants: bool = True) -> float:
+    """Resident memory of a process and (by default) its descendants [MiB] (0 once it is
+    gone)."""
     total = 0.0
-    for p in _children(pid):
+    for p in _children(pid) if descendants else [pid]:
         try:
             with open(f"/proc/{p}/status") as f:
                 for line in f:
@@ -610,6 +611,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     runner = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     runner.start()
     rss: dict[str, list[tuple[float, float]]] = {}
+    own_series: dict[str, list[tuple[float, float]]] = {}  # without descendants, where it has some
     windows: list[tuple[float, float]] = []
     sampling = threading.Event()
     t_warm = float("inf")  # when the warm-up ended: memory growth counts from there
@@ -626,7 +628,11 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                 first_round[0] = now
             for child in launcher.children:
                 if child.proc is not None and child.alive():
-                    rss.setdefault(child.name, []).append((now, _rss_mb(child.proc.pid)))
+                    total = _rss_mb(child.proc.pid)
+                    rss.setdefault(child.name, []).append((now, total))
+                    own = _rss_mb(child.proc.pid, descendants=False)
+                    if total - own > 1.0:  # its worker processes, apart (for the details only)
+                        own_series.setdefault(child.name, []).append((now, own))
 
     try:
         if not wait_endpoint(endpoint, 15.0):
@@ -708,8 +714,9 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     t_base = max(t_warm, first_round[0]) if first_round[0] < float("inf") else t_warm
     growth: dict[str, float] = {}
     growth_warm: dict[str, float] = {}
-    for name, series in rss.items():
-        for since, into in ((t_base, growth), (t_warm, growth_warm)):
+    growth_own: dict[str, float] = {}
+    for name, series in list(rss.items()) + [(f"{n}:own", s) for n, s in own_series.items()]:
+        for since, into in ((t_base, growth if ":" not in name else growth_own), (t_warm, growth_warm)):
             after = [mb for t, mb in series if t >= since] or [mb for _, mb in series]
             if len(after) >= 2:
                 into[name] = round(float(np.median(after[-3:]) - after[0]), 1)
@@ -730,8 +737,11 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "journal_gaps_seen_by_operator": probe_gaps,
         "rss_growth_mb": json.dumps(growth),
         "rss_growth_since_warmup_mb": json.dumps(growth_warm),
+        # a service with worker processes, itself alone (the rest is its workers')
+        "rss_growth_own_mb": json.dumps(growth_own),
         "steady_state_from_s": round(t_base - t0, 1) if t_base < float("inf") else None,
         "rss_final_mb": json.dumps({n: round(s[-1][1], 1) for n, s in rss.items() if s}),
+        "rss_final_own_mb": json.dumps({n: round(s[-1][1], 1) for n, s in own_series.items() if s}),
     }
     if keep:
         out["folder"] = str(root)
