@@ -8,6 +8,9 @@ The closed forms (hat, vee, Rodrigues exp, log robust near 0 and pi) live in
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import numpy as np
 
 from dlfo import geometry
@@ -18,33 +21,24 @@ from dlfo.geometry import yaw_of_matrix as yaw_of
 __all__ = ["cross", "exp", "hat", "log", "project_to_so3", "rot_z", "vee", "wrap_angle", "yaw_of"]
 
 
-def hat(w: np.ndarray) -> np.ndarray:
-    """(..., 3) vector -> (..., 3, 3) skew-symmetric matrix (:func:`dlfo.geometry.hat`)."""
-    try:
-        return geometry.hat(w)
-    except ValueError as e:
-        raise ControlInputError(str(e)) from None
+def _control_errors(fn: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+    """``fn`` with its shape errors (``ValueError``) raised as ``ControlInputError``."""
+
+    @functools.wraps(fn)
+    def checked(a: np.ndarray) -> np.ndarray:
+        try:
+            return fn(a)
+        except ValueError as e:
+            raise ControlInputError(str(e)) from None
+
+    return checked
 
 
-def vee(W: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) matrix -> (..., 3) vector of its skew part (:func:`dlfo.geometry.vee`)."""
-    try:
-        return geometry.vee(W)
-    except ValueError as e:
-        raise ControlInputError(str(e)) from None
-
-
-def exp(w: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) [rad] -> rotation matrix (3, 3) (:func:`dlfo.geometry.so3_exp`)."""
-    try:
-        return geometry.so3_exp(w)
-    except ValueError as e:
-        raise ControlInputError(str(e)) from None
-
-
-def log(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) -> rotation vector (3,), angle in [0, pi] (:func:`dlfo.geometry.so3_log`)."""
-    try:
-        return geometry.so3_log(R)
-    except ValueError as e:
-        raise ControlInputError(str(e)) from None
+#: (..., 3) vector -> (..., 3, 3) skew-symmetric matrix.
+hat = _control_errors(geometry.hat)
+#: (..., 3, 3) matrix -> (..., 3) vector of its skew part.
+vee = _control_errors(geometry.vee)
+#: Rotation vector (3,) [rad] -> rotation matrix (3, 3).
+exp = _control_errors(geometry.so3_exp)
+#: Rotation matrix (3, 3) -> rotation vector (3,), angle in [0, pi].
+log = _control_errors(geometry.so3_log)
