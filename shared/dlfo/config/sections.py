@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.params import GuardParams, IdaPbcParams
 from dlfo.model.params import FitSettings, ModelOptions
+from dlfo.physics.params import JACKAL_TRACK_M, JACKAL_WHEEL_RADIUS_M
 from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
@@ -345,8 +346,8 @@ class Ros2BridgeSection(Section):
     cmd_vel_qos: Ros2Qos = "reliable"
     qos_depth: int = Field(default=10, ge=1)
     # -- the robot's geometry and the twist limits
-    wheel_radius_m: float = Field(default=0.098, gt=0)
-    track_m: float = Field(default=0.31, gt=0)
+    wheel_radius_m: float = Field(default=JACKAL_WHEEL_RADIUS_M, gt=0)
+    track_m: float = Field(default=JACKAL_TRACK_M, gt=0)
     max_linear_mps: float = Field(default=2.0, gt=0)
     max_angular_radps: float = Field(default=4.0, gt=0)
     max_linear_accel_mps2: float = Field(default=20.0, gt=0)

@@ -45,6 +45,7 @@ with constant terms.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,16 @@ def constant_terms(model: HamiltonianModelLike) -> bool:
     if isinstance(flag, bool):
         return flag
     return isinstance(model, ConstantModel)
+
+
+def _rk4_step(f: Callable[[np.ndarray, np.ndarray], np.ndarray], y: np.ndarray, u: np.ndarray,
+              step: np.ndarray) -> np.ndarray:
+    """One classical RK4 step of y' = f(y, u) with u held; ``step`` broadcasts against y."""
+    k1 = f(y, u)
+    k2 = f(y + 0.5 * step * k1, u)
+    k3 = f(y + 0.5 * step * k2, u)
+    k4 = f(y + step * k3, u)
+    return y + (step / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
 def _check(p0: np.ndarray, R0: np.ndarray, zeta0: np.ndarray, u: np.ndarray,
@@ -144,11 +155,7 @@ def predict(model: HamiltonianModelLike, p0: np.ndarray, R0: np.ndarray, zeta0: 
         step = (h[:, k] / substeps)[:, None]                                 # (B, 1)
         uk = u[:, k]
         for _ in range(substeps):
-            k1 = field(y, uk)
-            k2 = field(y + 0.5 * step * k1, uk)
-            k3 = field(y + 0.5 * step * k2, uk)
-            k4 = field(y + step * k3, uk)
-            y = y + (step / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+            y = _rk4_step(field, y, uk, step)
         y[:, 3:12] = project_to_so3(y[:, 3:12].reshape(B, 3, 3)).reshape(B, 9)
         P[:, k + 1], Rs[:, k + 1] = y[:, :3], y[:, 3:12].reshape(B, 3, 3)
         Z[:, k + 1] = field.twist(y)
@@ -360,11 +367,7 @@ def predict_planar(model: HamiltonianModelLike, p0: np.ndarray, R0: np.ndarray,
         step = h[:, k] / substeps                                            # (B,)
         uk = np.ascontiguousarray(u[:, k].T)                                 # (m, B)
         for _ in range(substeps):
-            k1 = f(y, uk)
-            k2 = f(y + 0.5 * step * k1, uk)
-            k3 = f(y + 0.5 * step * k2, uk)
-            k4 = f(y + step * k3, uk)
-            y = y + (step / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+            y = _rk4_step(f, y, uk, step)
         Y[k + 1] = y
     Y = Y.transpose(2, 0, 1)                                                 # (B, K + 1, 5)
     P = np.empty((B, K + 1, 3))
