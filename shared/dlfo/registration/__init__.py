@@ -3,7 +3,7 @@
 Pipeline (DLFO paper Sec. 3.2 and 5.1): a sensor-frame sweep is filtered into the body frame
 (:mod:`~dlfo.registration.filtering`, or decoded first from ROS 2 ``PointCloud2`` by
 :mod:`~dlfo.registration.pointcloud2`), registered against the previous scan
-(:mod:`~dlfo.registration.register`: ``T_n_next`` maps body(n+1) into body(n); prepared by
+(``T_n_next`` maps body(n+1) into body(n), see below; prepared by
 :mod:`~dlfo.registration.prepare`, aligned by :mod:`~dlfo.registration.methods`, scored by
 :mod:`~dlfo.registration.quality`, streamed by :mod:`~dlfo.registration.registrar`), turned into
 M random point correspondences for the observation-space loss
@@ -27,6 +27,14 @@ Example::
         if result is not None:
             pairs = sample_correspondences(scan_n, reg.previous, result, 64, rng)
             step = odo.update(result.T_n_next, dt=0.05, measured=result.ok)
+
+**Convention.** Registration of scan ``n+1`` against scan ``n`` returns ``T_n_next`` (4, 4):
+it maps points expressed in the body frame of scan n+1 into the body frame of scan n,
+
+    p_n = T_n_next[:3, :3] @ p_next + T_n_next[:3, 3],
+
+so ``T_world_body(n+1) = T_world_body(n) @ T_n_next``. For a robot driving forward at speed
+``v`` for ``dt`` seconds, ``T_n_next[0, 3] ~ +v dt`` [m].
 """
 
 from typing import TYPE_CHECKING

@@ -2,7 +2,7 @@
 
 Frames: ``odom`` is fixed (by default the body frame of the first scan); the pose
 ``T_odom_body`` maps body coordinates into odom. With ``T_n_next`` from
-:mod:`dlfo.registration.register` (body(n+1) -> body(n)),
+:mod:`dlfo.registration` (body(n+1) -> body(n)),
 
     T_odom_body(n+1) = T_odom_body(n) @ T_n_next.
 

@@ -1,6 +1,6 @@
 """Parameter models of registration and correspondence sampling (pydantic only).
 
-Kept apart from :mod:`~dlfo.registration.register` and
+Kept apart from :mod:`~dlfo.registration.methods` and
 :mod:`~dlfo.registration.correspondences` so that the configuration tree can embed them
 without loading SciPy or Open3D; both modules re-export them.
 """

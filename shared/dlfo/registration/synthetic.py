@@ -13,7 +13,7 @@ Frames and conventions:
 - A pose ``T_world_body`` is a 4x4 matrix mapping body coordinates into world coordinates.
 - The relative transform of a scan pair is ``T_n_next = inv(T_world_body_n) @
   T_world_body_next``: it maps body(n+1) points into body(n), the convention of
-  :mod:`dlfo.registration.register`.
+  :mod:`dlfo.registration` (convention).
 
 Scans are returned organised, row-major ``(rings * columns, 3)`` in the sensor frame, with
 NaN rows for beams that hit nothing within ``max_range_m``. Range noise is Gaussian along

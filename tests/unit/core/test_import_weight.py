@@ -39,10 +39,10 @@ def test_config_and_bus_load_no_numerical_stack():
 
 def test_the_registration_names_still_resolve_on_first_use():
     import dlfo.registration
-    from dlfo.registration import params, register
+    from dlfo.registration import methods, params, registrar
 
-    assert dlfo.registration.Registrar is register.Registrar
-    assert dlfo.registration.RegistrationParams is register.RegistrationParams is params.RegistrationParams
+    assert dlfo.registration.Registrar is registrar.Registrar
+    assert dlfo.registration.RegistrationParams is methods.RegistrationParams is params.RegistrationParams
     assert dlfo.registration.sample_correspondences.__name__ == "sample_correspondences"
     with pytest.raises(AttributeError, match="no attribute"):
         dlfo.registration.NoSuchThing  # noqa: B018

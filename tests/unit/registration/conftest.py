@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from dlfo.registration import PreparedScan, RegistrationParams, prepare_scan
 from dlfo.registration import synthetic as syn
 from dlfo.registration.filtering import FilterParams, preprocess_scan
-from dlfo.registration.register import PreparedScan, RegistrationParams, prepare_scan
 
 #: Pairs per accuracy fixture (4 rooms x 5 random free poses).
 N_ROOMS, PAIRS_PER_ROOM = 4, 5

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from dlfo.geometry import invert_transform
+from dlfo.registration import Registrar, RegistrationParams
 from dlfo.registration.correspondences import implied_transform, sample_correspondences
 from dlfo.registration.filtering import FilterParams, preprocess_scan
-from dlfo.registration.register import Registrar, RegistrationParams
 from dlfo.sim import SimParams, SimRobot
 
 pytestmark = pytest.mark.timeout(180)

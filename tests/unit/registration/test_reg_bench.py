@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
+from dlfo.registration import DEFAULT_METHOD
 from dlfo.registration.bench import run_bench
-from dlfo.registration.register import DEFAULT_METHOD
 
 HEADLINE = (
     "pair_ms_p50",

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from dlfo.geometry import invert_transform, se3_exp
+from dlfo.registration import DEFAULT_METHOD, RegistrationQuality, register_scans
 from dlfo.registration.correspondences import (
     CorrespondenceParams,
     CorrespondenceQuality,
@@ -14,7 +15,6 @@ from dlfo.registration.correspondences import (
     sample_correspondences,
 )
 from dlfo.registration.errors import RegistrationError
-from dlfo.registration.register import DEFAULT_METHOD, RegistrationQuality, register_scans
 
 M = 256
 TRUE_MATCH_M = 0.05  # a pair is right if y_next is this close to the true match

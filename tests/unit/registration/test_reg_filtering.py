@@ -6,6 +6,7 @@ import numpy as np
 import pydantic
 import pytest
 
+from dlfo.registration import prepare_scan
 from dlfo.registration import synthetic as syn
 from dlfo.registration.errors import (
     EmptyCloudError,
@@ -23,7 +24,6 @@ from dlfo.registration.filtering import (
     transform_points,
     voxel_downsample,
 )
-from dlfo.registration.register import prepare_scan
 
 
 def test_drop_nonfinite_keeps_order_and_float32():

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from dlfo.geometry import invert_transform, se3_exp, se3_log, so3_exp, so3_log
+from dlfo.registration import DEFAULT_METHOD, Registrar
 from dlfo.registration import synthetic as syn
 from dlfo.registration.errors import InvalidTransformError, RegistrationError
 from dlfo.registration.filtering import preprocess_scan
 from dlfo.registration.odometry import LidarOdometry, body_twist
-from dlfo.registration.register import DEFAULT_METHOD, Registrar
 
 DT = 0.05
 MAX_DRIFT_FRACTION = 0.02  # of distance travelled

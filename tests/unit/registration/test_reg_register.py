@@ -5,15 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dlfo.registration import synthetic as syn
-from dlfo.registration.errors import (
-    InvalidTransformError,
-    MissingDependencyError,
-    UnknownMethodError,
-)
-from dlfo.registration.filtering import preprocess_scan
-from dlfo.registration.methods import METHOD_REQUIREMENTS
-from dlfo.registration.register import (
+from dlfo.registration import (
     DEFAULT_METHOD,
     REGISTRATION_METHODS,
     Registrar,
@@ -23,6 +15,14 @@ from dlfo.registration.register import (
     prepare_scan,
     register_scans,
 )
+from dlfo.registration import synthetic as syn
+from dlfo.registration.errors import (
+    InvalidTransformError,
+    MissingDependencyError,
+    UnknownMethodError,
+)
+from dlfo.registration.filtering import preprocess_scan
+from dlfo.registration.methods import METHOD_REQUIREMENTS
 from dlfo.registration.transforms import transform_error
 
 # Accuracy targets at 0.05 s of motion (~1 m/s), 1 cm range noise, on 95 % of pairs.
