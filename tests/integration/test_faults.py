@@ -2,8 +2,8 @@
 access-control lists, every service in client mode with its own identity).
 
 The scenarios are those of ``dlfo bench faults`` (:mod:`dlfo.apps.bench_faults`), with a
-shorter link cut: 15 s, still half as long again as the 10 s link lease, so both routers drop the
-link and the workstation's has to open a new one.
+shorter link cut: 15 s at least, half as long again as the 10 s link lease, and on until the
+robot's router has dropped the link, so the workstation's has to open a new one.
 """
 
 from __future__ import annotations
@@ -38,7 +38,8 @@ def test_workstation_link_cut(tmp_path):
     r = link_cut(tmp_path, cut_s=15.0)
     assert r["services_survived"]
     # the cut outlasted the link lease: the robot's side saw the learner go, and come back
-    assert r["link_dropped"] and r["link_reopened"], r
+    assert r["link_dropped"], f"no drop seen in {r['cut_s']} s of cut"
+    assert r["link_reopened"], f"dropped after {r['drop_seen_after_s']} s, never reopened"
     # the robot kept driving on its model while the workstation was unreachable
     assert r["model_kept"] and r["cmd_rate_during_cut_hz"] >= 15.0, r
     # the learner caught up afterwards: every trajectory event once

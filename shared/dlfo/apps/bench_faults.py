@@ -36,6 +36,7 @@ The scenario functions are what the fault tests run, with shorter outages.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -438,8 +439,15 @@ def router_restart(root: Path, outage_s: float = 3.0, recover_timeout_s: float =
 # -- scenario: the workstation's link cut ------------------------------------------------------
 
 
-def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -> dict[str, Any]:
-    """Drop the link between the workstation's and the robot's router for ``cut_s``."""
+def _dropped_since(presence: list[tuple[float, str]], t0: float) -> float | None:
+    """When the learner's liveliness token was first withdrawn after ``t0``, if it was."""
+    return next((t for t, k in list(presence) if t >= t0 and "DELETE" in k), None)
+
+
+def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0,
+             max_extra_cut_s: float = 30.0) -> dict[str, Any]:
+    """Drop the link between the workstation's and the robot's router for ``cut_s``, and
+    on until the robot's side has seen it go (at most ``max_extra_cut_s`` more)."""
     with Site(root) as site, ExitStack() as stack:
         robot_port, ws_port, relay_port = free_port(), free_port(), free_port()
         robot_ep, ws_ep = f"tls/127.0.0.1:{robot_port}", f"tls/127.0.0.1:{ws_port}"
@@ -455,7 +463,7 @@ def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -
         presence: list[tuple[float, str]] = []  # the learner's token as the robot side sees it
         stack.callback(operator.session.liveliness().declare_subscriber(
             f"dlfo/{site.robot_id}/alive/learner",
-            lambda s: presence.append((time.monotonic(), str(s.kind)))).undeclare)
+            lambda s: presence.append((time.monotonic(), str(s.kind))), history=True).undeclare)
         events = EventSender(operator, period_s=0.5).start()
         stack.callback(events.stop)
         learner_events = "sub:" + topics.COLLECT_EVENTS.name
@@ -467,6 +475,13 @@ def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -
         relay.cut()
         t_cut = time.monotonic()
         time.sleep(cut_s)
+        # a link lease runs from the last byte through, and its expiry is checked on the
+        # lease's own period, so on a loaded machine the drop can come some seconds after
+        # the lease: the link stays cut until the robot's side has seen the learner go
+        # (bounded), so the reopening is always exercised
+        with contextlib.suppress(FaultError):
+            _wait(lambda: _dropped_since(presence, t_cut) is not None, max_extra_cut_s,
+                  "the robot's router dropping the link")
         relay.restore()
         t_restore = time.monotonic()
         events.stop()
@@ -480,12 +495,11 @@ def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -
         alive = all(p.poll() is None for n, p in site.procs.items())
     with watch.lock:
         during = [(t, v) for t, v, _ in watch.cmds if t_cut + 1.0 <= t <= t_restore]
-    # the lease expiry may be seen just after the restore on a loaded machine (the check
-    # runs on the lease's own period): any drop after the cut counts, if a reopening follows
-    dropped = next((t for t, k in presence if t >= t_cut and "DELETE" in k), None)
+    dropped = _dropped_since(presence, t_cut)
     return {
         "recovery_s": round(recovery, 3),
-        "cut_s": cut_s,
+        "cut_s": round(t_restore - t_cut, 3),
+        "drop_seen_after_s": None if dropped is None else round(dropped - t_cut, 3),
         "events_sent": total,
         "events_received_by_learner": received,
         "events_lost": max(total - received, 0),
@@ -496,6 +510,7 @@ def link_cut(root: Path, cut_s: float = 30.0, recover_timeout_s: float = 60.0) -
         # the link was really lost (lease expired: the robot side saw the learner go) and
         # opened again (and saw it come back)
         "link_dropped": dropped is not None,
+        "presence_after_cut": [f"{t - t_cut:.2f}:{k.rsplit('.', 1)[-1]}" for t, k in presence if t >= t_cut],
         "link_reopened": dropped is not None and any(t > dropped and "PUT" in k for t, k in presence),
         "services_survived": alive,
     }
