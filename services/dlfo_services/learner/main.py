@@ -11,7 +11,10 @@ Data. The learner's data set is built by the same function, from the same messag
 applied (``robot/applied``, with the true state after each interval in simulation) all
 travel on the recoverable journal class, so a sample lost on the way is fetched again;
 ``cmd/wheels`` and ``state/truth`` are used only for robots that publish no applied
-inputs. An interval whose input never arrived is masked, never zero-filled. The service
+inputs. An interval whose input never arrived is masked, never zero-filled. The data
+window is held as the messages' wire encoding (about a third of their decoded size) and
+decoded into each round's snapshot; training memory is bounded by
+``learner.chunk_windows`` (the gradient is accumulated over chunks). The service
 announces readiness only once all of these subscriptions are declared, and drivers wait
 for it.
 
@@ -55,8 +58,8 @@ from dlfo.config import DlfoConfig
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_service
+from dlfo.wire import codec, topics
 from dlfo.wire import messages as m
-from dlfo.wire import topics
 from dlfo_services.learner import worker
 from dlfo_services.learner.rounds import (
     DataCounts,
@@ -73,13 +76,54 @@ log = logging.getLogger("dlfo.learner")
 
 #: Messages of each kind kept before old ones (outside the data window) are trimmed.
 TRIM_AT = 20000
+#: The streams of messages the learner keeps, by their :class:`Recording` field.
+STREAMS = ("pairs", "commands", "truth", "applied")
+
+
+class EncodedStream:
+    """Messages of one kind, kept as their wire encoding (:func:`dlfo.wire.codec.encode`)
+    with their stamps, in arrival order.
+
+    A decoded message costs about three times its encoding (the pydantic object, its
+    arrays' headers, and the payload they view), and a steady stream of short-lived ones
+    beside long-lived ones fragments the heap: the data window is held encoded and decoded
+    only into a round's snapshot.
+    """
+
+    __slots__ = ("payloads", "stamps")
+
+    def __init__(self) -> None:
+        self.stamps: list[int] = []  # [ns]
+        self.payloads: list[bytes] = []
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def append(self, msg: m.Message) -> None:
+        self.stamps.append(msg.stamp_ns)
+        self.payloads.append(codec.encode(msg))
+
+    def newest(self) -> int | None:
+        """The stamp of the message that arrived last [ns]."""
+        return self.stamps[-1] if self.stamps else None
+
+    def keep(self, mask: np.ndarray) -> int:
+        """Keep the messages where ``mask`` (len(self),) is True; returns how many went."""
+        self.stamps = [t for t, k in zip(self.stamps, mask, strict=True) if k]
+        self.payloads = [b for b, k in zip(self.payloads, mask, strict=True) if k]
+        return int((~mask).sum())
+
+    def stamps_array(self) -> np.ndarray:
+        return np.fromiter(self.stamps, np.int64, len(self.stamps))
 
 
 class OnlineDataset:
-    """Thread-safe buffers of the messages the learner trains on."""
+    """Thread-safe buffers of the messages the learner trains on: trajectory events as
+    messages, everything else encoded (:class:`EncodedStream`)."""
 
     def __init__(self, max_trajectories: int) -> None:
-        self.rec = Recording()
+        self.events: list[m.TrajectoryEvent] = []
+        self.streams = {name: EncodedStream() for name in STREAMS}
         self.max_trajectories = max_trajectories
         self.new_intervals = 0
         self.last_pair_t = 0.0
@@ -88,8 +132,8 @@ class OnlineDataset:
 
     def add_pair(self, p: m.Correspondences) -> None:
         with self.lock:
-            self.rec.pairs.append(p)
-            last = self.rec.events[-1] if self.rec.events else None
+            self.streams["pairs"].append(p)
+            last = self.events[-1] if self.events else None
             if last is None or last.event == "start" or p.scan_stamps_ns[0] <= last.stamp_ns:
                 # inside a trajectory (or no trajectory marks at all, as on a real robot)
                 self.new_intervals += 1
@@ -97,33 +141,39 @@ class OnlineDataset:
 
     def add_command(self, c: m.WheelCommand) -> None:
         with self.lock:
-            self.rec.commands.append(c)
+            self.streams["commands"].append(c)
 
     def add_applied(self, a: m.AppliedInput) -> None:
         with self.lock:
-            self.rec.applied.append(a)
+            self.streams["applied"].append(a)
 
     def add_event(self, e: m.TrajectoryEvent) -> None:
         with self.lock:
             ident = (e.event, e.index, e.stamp_ns)
             if ident not in self._event_ids:  # recovered or replayed twice
                 self._event_ids.add(ident)
-                self.rec.events.append(e)
+                self.events.append(e)
 
     def add_truth(self, s: m.RobotState) -> None:
         with self.lock:
-            self.rec.truth.append(s)
+            self.streams["truth"].append(s)
 
     def ends(self) -> int:
         with self.lock:
-            return sum(1 for e in self.rec.events if e.event == "end")
+            return sum(1 for e in self.events if e.event == "end")
+
+    def stamps(self, name: str) -> list[int]:
+        """Stamps [ns] of the kept messages of one stream (``pairs``, ``commands``,
+        ``truth``, ``applied``), in arrival order."""
+        with self.lock:
+            return list(self.streams[name].stamps)
 
     def snapshot(self) -> Recording:
         """Complete trajectories only (those with an end event), the newest
         ``max_trajectories``, with every message from 1 s before the first of them."""
         with self.lock:
-            ends = {e.index for e in self.rec.events if e.event == "end"}
-            starts = [e for e in self.rec.events if e.event == "start" and e.index in ends]
+            ends = {e.index for e in self.events if e.event == "end"}
+            starts = [e for e in self.events if e.event == "start" and e.index in ends]
             starts = starts[-self.max_trajectories:]
             snap = Recording()
             snap.events = list(starts)
@@ -131,10 +181,12 @@ class OnlineDataset:
             t0 = first.initial_state.stamp_ns if first is not None and first.initial_state is not None else (
                 first.stamp_ns if first is not None else 0)
             t_min = max(t0 - 10**9, 0)
-            for name in ("pairs", "commands", "truth", "applied"):
-                setattr(snap, name, [x for x in getattr(self.rec, name) if x.stamp_ns >= t_min])
+            payloads = {name: [(t, b) for t, b in zip(st.stamps, st.payloads, strict=True) if t >= t_min]
+                        for name, st in self.streams.items()}
             self.new_intervals = 0
             self._trim(t_min)
+        for name, items in payloads.items():  # decoded outside the lock: subscribers go on
+            setattr(snap, name, [codec.decode(b) for _, b in items])
         snap.sort()
         return snap
 
@@ -146,35 +198,31 @@ class OnlineDataset:
         while the robot drives without collecting (tracking, teleop)."""
         margin = 10**9
         with self.lock:
-            names = ("pairs", "commands", "truth", "applied")
-            newest = max((getattr(self.rec, n)[-1].stamp_ns for n in names if getattr(self.rec, n)), default=0)
+            newest = max((t for st in self.streams.values() if (t := st.newest()) is not None), default=0)
             horizon = newest - grace_ns
-            starts = [e for e in self.rec.events if e.event == "start"][-self.max_trajectories:]
-            ends = {e.index: e.stamp_ns for e in self.rec.events if e.event == "end"}
+            starts = [e for e in self.events if e.event == "start"][-self.max_trajectories:]
+            ends = {e.index: e.stamp_ns for e in self.events if e.event == "end"}
             lo = np.array([(e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns) - margin
                            for e in starts], np.int64)
             hi = np.array([ends.get(e.index, 2**62) + margin for e in starts], np.int64)
             order = np.argsort(lo)
             lo, hi = lo[order], np.maximum.accumulate(hi[order]) if hi.size else hi
             dropped = 0
-            for name in names:
-                lst = getattr(self.rec, name)
-                if not lst:
+            for st in self.streams.values():
+                if not len(st):
                     continue
-                t = np.fromiter((x.stamp_ns for x in lst), np.int64, len(lst))
+                t = st.stamps_array()
                 i = np.searchsorted(lo, t, side="right") - 1  # the last window starting before t
                 inside = (i >= 0) & (t <= hi[np.maximum(i, 0)]) if lo.size else np.zeros(t.size, bool)
                 keep = inside | (t >= horizon)
                 if not keep.all():
-                    setattr(self.rec, name, [x for x, k in zip(lst, keep, strict=False) if k])
-                    dropped += int((~keep).sum())
+                    dropped += st.keep(keep)
             return dropped
 
     def _trim(self, t_min: int) -> None:
-        for name in ("pairs", "commands", "truth", "applied"):
-            lst = getattr(self.rec, name)
-            if len(lst) > TRIM_AT:
-                setattr(self.rec, name, [x for x in lst if x.stamp_ns >= t_min])
+        for st in self.streams.values():
+            if len(st) > TRIM_AT:
+                st.keep(st.stamps_array() >= t_min)
 
 
 def usable_trajectories(ts: TrajectorySet, min_pair_fraction: float) -> np.ndarray:

@@ -44,6 +44,19 @@ class Batch:
     states: torch.Tensor | None
     weight: float  # distinct pairs / pairs in the batch (overlap correction)
 
+    @property
+    def size(self) -> int:
+        return int(self.x0.shape[0])
+
+    def chunks(self, n: int) -> list[Batch]:
+        """Consecutive pieces of at most ``n`` segments (views, no copies), each keeping the
+        whole batch's ``weight``: their data losses sum to the batch's."""
+        if self.size <= n:
+            return [self]
+        cut = lambda t, a: None if t is None else t[a:a + n]  # noqa: E731
+        return [Batch(self.x0[a:a + n], self.u[a:a + n], self.src[a:a + n], self.tgt[a:a + n], cut(self.mask, a),
+                      cut(self.normals, a), cut(self.states, a), self.weight) for a in range(0, self.size, n)]
+
 
 @dataclass
 class FitResult:
@@ -122,8 +135,11 @@ def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | st
 
 
 def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
-               integrator: IntegratorParams) -> tuple[torch.Tensor, torch.Tensor]:
-    """(total loss, predicted states (B, K + 1, 18)) for one pass over the batch."""
+               integrator: IntegratorParams, gain_share: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(total loss, predicted states (B, K + 1, 18)) for one pass over the batch.
+
+    For a chunk of a larger batch, ``gain_share`` is its share of the segments: the ||g||_1
+    term is counted with that factor, so the chunks' losses sum to the whole batch's."""
     X = rollout(model, batch.x0, batch.u, dt, integrator)
     if params.supervision == "state":
         data = state_loss(X, batch.states)
@@ -132,7 +148,7 @@ def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
                                 params.penalty, params.penalty_scale_m)
     loss = batch.weight * data
     if params.g_l1 > 0.0 and hasattr(model, "gain"):
-        loss = loss + params.g_l1 * gain_l1(model, batch.x0[..., :12])
+        loss = loss + (gain_share * params.g_l1) * gain_l1(model, batch.x0[..., :12])
     return loss, X
 
 
@@ -149,6 +165,9 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
           integrator: IntegratorParams | None = None) -> FitResult:
     """Fit ``model`` to ``data`` in place (full batch, Adam, cosine decay); see the module doc.
 
+    Each iteration's gradient is the full batch's, accumulated over chunks of
+    ``params.chunk_windows`` segments: memory stays that of one chunk as the data grow.
+
     The model is moved to ``params.device`` and cast to ``params.dtype``. On a non-finite
     loss or gradient the last finite parameters are restored and training stops with
     ``diverged=True``. ``FitResult.identifiable`` holds M^-1 g and M^-1 D for models with
@@ -161,6 +180,7 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
     _check_step_stability(model, data.dt, integrator)
     model.to(device=device, dtype=dtype)
     batch = make_batch(data, params, device, dtype)
+    chunks = batch.chunks(params.chunk_windows)
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=params.iterations, eta_min=params.lr * params.lr_final_fraction)
@@ -169,9 +189,14 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
     t0 = time.perf_counter()
     for it in range(params.iterations):
         opt.zero_grad(set_to_none=True)
-        loss, _ = batch_loss(model, batch, data.dt, params, integrator)
-        if torch.isfinite(loss):
-            loss.backward()
+        loss = torch.zeros((), dtype=dtype, device=device)
+        for chunk in chunks:
+            part, _ = batch_loss(model, chunk, data.dt, params, integrator, chunk.size / batch.size)
+            if not torch.isfinite(part):
+                loss = part.detach()
+                break
+            part.backward()  # frees this chunk's graph before the next one is built
+            loss = loss + part.detach()
         grads = [p.grad for p in model.parameters() if p.grad is not None]
         finite = torch.isfinite(loss) and all(torch.isfinite(g).all() for g in grads)
         if not finite:

@@ -87,6 +87,9 @@ class FitSettings(BaseModel):
         residual: ``point`` (paper) or ``plane`` (needs normals).
         g_l1: weight of ||g||_1 against the summed data loss.
         iterations, lr: Adam iterations and initial learning rate (cosine decay).
+        chunk_windows: windows (trajectories for ``rollout``) integrated per backward pass.
+            The gradient is still the whole batch's, accumulated over the chunks; only
+            the autograd memory is bounded, to that of one chunk, however much data there is.
         device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         dtype: ``float32`` or ``float64``.
     """
@@ -103,6 +106,7 @@ class FitSettings(BaseModel):
     g_l1: float = Field(default=1e-3, ge=0)
     iterations: int = Field(default=200, ge=1)
     lr: float = Field(default=0.03, gt=0)
+    chunk_windows: int = Field(default=256, ge=1)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     dtype: Literal["float32", "float64"] = "float32"
 

@@ -55,7 +55,37 @@ def test_the_learner_keeps_only_what_a_trajectory_can_use():
     for t in range(0, 80):  # one applied input per second, inside and outside trajectories
         data.add_applied(m.AppliedInput(stamp_ns=t * s, left=0.0, right=0.0))
     dropped = data.prune(grace_ns=10 * s)
-    kept = [a.stamp_ns // s for a in data.rec.applied]
+    kept = [t // s for t in data.stamps("applied")]
     # trajectory 0 is beyond max_trajectories; 29-36 and 49-56 are windows; 69-79 the grace
     assert kept == [*range(29, 37), *range(49, 57), *range(69, 80)]
     assert dropped == 80 - len(kept)
+
+
+def test_the_learners_snapshot_gives_back_the_messages_it_received():
+    """The data window is kept encoded; a round's snapshot decodes exactly what arrived."""
+    from dlfo.wire import codec
+    from dlfo.wire import messages as m
+    from dlfo_services.learner.main import OnlineDataset
+
+    s, rng = 10**9, np.random.default_rng(0)
+    data = OnlineDataset(max_trajectories=4)
+    data.add_event(m.TrajectoryEvent(stamp_ns=10 * s, event="start", index=0, steps=3))
+    sent = []
+    for k in range(3):
+        t = (10 + k) * s
+        pair = m.Correspondences(stamp_ns=t + s, src=rng.random((5, 3), np.float32), dst=rng.random((5, 3), np.float32),
+                                 scan_stamps_ns=(t, t + s))
+        applied = m.AppliedInput(stamp_ns=t, left=0.1 * k, right=-0.2, state_after=m.RobotState(
+            stamp_ns=t + s, position=rng.random(3), orientation=np.array([1.0, 0.0, 0.0, 0.0])))
+        data.add_pair(pair)
+        data.add_applied(applied)
+        sent.append((pair, applied))
+    data.add_event(m.TrajectoryEvent(stamp_ns=13 * s, event="end", index=0, steps=3))
+    assert data.new_intervals == 3
+    snap = data.snapshot()
+    assert data.new_intervals == 0 and [e.event for e in snap.events] == ["start"]
+    assert len(snap.pairs) == len(snap.applied) == 3
+    for (pair, applied), got_pair, got_applied in zip(sent, snap.pairs, snap.applied, strict=True):
+        assert codec.roundtrip_equal(pair, got_pair) and codec.roundtrip_equal(applied, got_applied)
+    # held as the wire bytes, not as decoded objects
+    assert all(isinstance(b, bytes) for b in data.streams["pairs"].payloads)

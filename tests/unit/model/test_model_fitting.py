@@ -174,3 +174,26 @@ def test_training_runs_for_structured_and_state_dependent_models(options, integr
     result = fit(model, data, FitParams(iterations=6), integrator)
     assert not result.diverged and result.losses[-1] < result.losses[0]
     assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+@pytest.mark.parametrize(("scheme", "gain"), [("multiple_shooting", "constant"), ("multiple_shooting", "state"),
+                                              ("rollout", "state")])
+def test_chunked_gradient_is_the_full_batch_gradient(scheme: str, gain: str) -> None:
+    """Accumulating the gradient over chunks of the batch (bounded memory) takes the very
+    steps of one full-batch pass: same losses, same parameters (float64)."""
+    data = make_dataset(n_traj=4, n_steps=30, n_points=10, seed=7)
+    settings = dict(scheme=scheme, window=6, stride=3, iterations=4, dtype="float64", device="cpu", g_l1=0.1)
+    full_batch = make_batch(data, FitParams(**settings))
+    chunk = 5 if scheme == "multiple_shooting" else 3
+    assert len(full_batch.chunks(chunk)) >= 2 and full_batch.size % chunk != 0  # uneven pieces
+    results = []
+    for chunk_windows in (10**6, chunk):
+        torch.manual_seed(3)
+        model = PortHamiltonianSE3(make_nominal(), ModelOptions(gain=gain), dtype=torch.float64)
+        res = fit(model, data, FitParams(**settings, chunk_windows=chunk_windows))
+        results.append((res.losses, [p.detach().clone() for p in model.parameters()]))
+    (loss_a, params_a), (loss_b, params_b) = results
+    assert len(loss_a) == 4 and np.allclose(loss_a, loss_b, rtol=1e-10, atol=0.0)
+    assert loss_a[-1] != loss_a[0]  # the parameters moved
+    for a, b in zip(params_a, params_b, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
