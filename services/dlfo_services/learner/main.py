@@ -339,6 +339,7 @@ class Learner:
 
     def dataset(self) -> TrajectorySet | None:
         """This round's data set: the snapshot's trajectories with enough pairs."""
+        self.bus.count("messages_pruned", self.data.prune())  # nothing to decode that no trajectory uses
         rec = self.data.snapshot()
         try:
             ts = build_trajectories(rec, dt=self._dt(rec), m_corr=self.lc.correspondences)
@@ -381,14 +382,22 @@ class Learner:
         if ts is None:
             return False
         self.bus.info.update(training=True)
-        req = {"config": self.cfg.model_dump(mode="json"), "arrays": ts.arrays(), "dt": ts.dt, "info": ts.info,
+        arrays = ts.arrays()
+        if self.lc.residual != "plane":  # only the point-to-plane residual reads the normals
+            arrays.pop("normals", None)
+        req = {"config": self.cfg.model_dump(mode="json"), "arrays": arrays, "dt": ts.dt, "info": ts.info,
                "input_mode": ts.input_mode,
                "start_blob": self.start_blob, "published_blob": self.published_blob,
                "iterations": decision.iterations,
                "held_out": self.lc.held_out, "plot_dir": str(self.ckpt)}
+        del arrays
         res = self._call(stop, worker.train_round, req)
+        del req
         if res is None:
             return False
+        # The pool's queue feeder thread keeps the last object it pickled until it sends
+        # the next: a small call lets go of this round's data set copy now.
+        self._call(stop, worker.release_memory)
         self.bus.info.update(last_round_trajectories=int(ts.u.shape[0]), last_round_pairs=int(ts.info["pairs_used"]),
                              last_round_full=full, last_round_unit=res["unit"])
         if res["usable_for_warm_start"] and res["accept"]:
@@ -405,15 +414,18 @@ class Learner:
         self._publish(res["blob"], res["sha256"], res["metrics"], window)
         return True
 
+    def _prune_loop(self, stop: threading.Event, period_s: float = 5.0) -> None:
+        while not stop.wait(period_s):
+            self.bus.count("messages_pruned", self.data.prune())
+
     def run(self, stop: threading.Event) -> None:
         try:
             self.start_worker(stop)
             self.bus.set_ready()
-            last_prune = time.monotonic()
+            # pruned on its own thread: a round can take minutes, and what the robot sends
+            # meanwhile (tracking, teleop) must not pile up until it ends
+            threading.Thread(target=self._prune_loop, args=(stop,), name="learner-prune", daemon=True).start()
             while not stop.wait(0.2):
-                if time.monotonic() - last_prune > 5.0:
-                    last_prune = time.monotonic()
-                    self.bus.count("messages_pruned", self.data.prune())
                 decision = self.due()
                 if not decision.due:
                     continue

@@ -3,7 +3,9 @@
 ``run_bench()`` builds a synthetic dataset of the paper's shape ((D, N, M, dt) =
 (32, 250, 40, 0.05), 1.38x mass, 2.5x forward damping, 1 cm noise, 7.5 % outliers), then
 measures with the default training settings. A trajectory-step is one RK4 step of one
-window (or trajectory).
+window (or trajectory). ``iter_s`` is one pass over the whole batch; ``iter_chunked_s`` the
+same gradient accumulated over chunks of ``chunk_windows`` windows, as :func:`fit` runs it
+(memory bounded by one chunk; each chunk adds a rollout's fixed per-operation cost).
 """
 
 from __future__ import annotations
@@ -29,29 +31,34 @@ F_BATCH = 1024
 HELD_OUT_TRAJECTORIES = 8
 
 
-def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams
-                    ) -> tuple[float, float, float, int]:
+def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams, chunk_windows: int | None = None
+                    ) -> tuple[float, float, float, int, int]:
+    """(forward s, backward s, cold iteration s, trajectory-steps, chunks) of one training
+    iteration, its gradient accumulated over chunks of ``chunk_windows`` (None: one pass)."""
     device = resolve_device(params.device)
     model.to(device=device, dtype=torch.float32)
     batch = make_batch(data, params, device, torch.float32)
+    chunks = batch.chunks(chunk_windows) if chunk_windows is not None else [batch]
     integ = IntegratorParams()
     fwd, bwd = [], []
     for _rep in range(ITER_WARMUP + ITER_REPEATS):
         model.zero_grad(set_to_none=True)
-        t0 = time.perf_counter()
-        loss, _ = batch_loss(model, batch, data.dt, params, integ)
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        t1 = time.perf_counter()
-        loss.backward()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        t2 = time.perf_counter()
-        fwd.append(t1 - t0)
-        bwd.append(t2 - t1)
+        t_f = t_b = 0.0
+        for chunk in chunks:
+            t0 = time.perf_counter()
+            loss, _ = batch_loss(model, chunk, data.dt, params, integ, chunk.size / batch.size)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t1 = time.perf_counter()
+            loss.backward()
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t_f, t_b = t_f + t1 - t0, t_b + time.perf_counter() - t1
+        fwd.append(t_f)
+        bwd.append(t_b)
     cold = fwd[0] + bwd[0]
     steps = int(batch.u.shape[0] * batch.u.shape[1])
-    return min(fwd[ITER_WARMUP:]), min(bwd[ITER_WARMUP:]), cold, steps
+    return min(fwd[ITER_WARMUP:]), min(bwd[ITER_WARMUP:]), cold, steps, len(chunks)
 
 
 def _time_f(model: PortHamiltonianSE3, seed: int) -> float:
@@ -92,13 +99,17 @@ def run_bench(n_traj: int = 32, n_steps: int = 250, n_points: int = 40, dt: floa
         data = make_dataset(truth, n_traj, n_steps, n_points, dt, seed=seed)
         params = FitParams(device=device)
         model = PortHamiltonianSE3(make_nominal())
-        fwd, bwd, cold, steps = _time_iteration(model, data, params)
+        fwd, bwd, cold, steps, _ = _time_iteration(model, data, params)
         iter_s = fwd + bwd
+        c_fwd, c_bwd, _, _, n_chunks = _time_iteration(model, data, params, params.chunk_windows)
         out: dict[str, float | int | str] = {
             "device": str(resolve_device(device)), "threads": threads,
             "scheme": params.scheme, "window": params.window, "stride": params.stride,
             "traj_steps_per_iter": steps, "iter_s": iter_s, "forward_s": fwd,
             "backward_s": bwd, "cold_iter_s": cold, "traj_steps_per_s": steps / iter_s,
+            # what fit() runs: the same gradient, accumulated over chunks (bounded memory)
+            "chunk_windows": params.chunk_windows, "chunks": n_chunks, "iter_chunked_s": c_fwd + c_bwd,
+            "chunked_over_one_pass": (c_fwd + c_bwd) / iter_s,
             "f_eval_1024_ms": _time_f(model, seed),
             "adapter_terms_ms": _time_adapter(PortHamiltonianSE3(make_nominal())),
         }

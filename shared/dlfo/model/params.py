@@ -90,6 +90,10 @@ class FitSettings(BaseModel):
         chunk_windows: windows (trajectories for ``rollout``) integrated per backward pass.
             The gradient is still the whole batch's, accumulated over the chunks; only
             the autograd memory is bounded, to that of one chunk, however much data there is.
+            Each further chunk adds a rollout's fixed per-operation cost: on 2 CPU cores, 64
+            trajectories of 100 steps (2,944 windows) train 1.55x slower per iteration in
+            chunks of 512 and 2x slower in chunks of 256, with 105 and 94 MB of training
+            memory instead of 260 MB; up to 512 windows (the demo's data) nothing changes.
         device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         dtype: ``float32`` or ``float64``.
     """
@@ -106,7 +110,7 @@ class FitSettings(BaseModel):
     g_l1: float = Field(default=1e-3, ge=0)
     iterations: int = Field(default=200, ge=1)
     lr: float = Field(default=0.03, gt=0)
-    chunk_windows: int = Field(default=256, ge=1)
+    chunk_windows: int = Field(default=512, ge=1)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     dtype: Literal["float32", "float64"] = "float32"
 
