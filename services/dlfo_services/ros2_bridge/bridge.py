@@ -80,7 +80,10 @@ class Ros2Bridge:
         self.pub_truth = bus.publisher(topics.STATE_TRUTH, lossless=rc.lossless)
         self.pub_applied = bus.publisher(topics.ROBOT_APPLIED)
         sub = self.node.create_subscription
-        sub(ros.PointCloud2, self.names["cloud_topic"], self._on_cloud, qos(rc.cloud_qos))
+        # cloud_raw: the serialized cloud, read by ros2.pointcloud2_from_cdr (rclpy's conversion of
+        # its data to an array.array, which would only be copied again, is skipped)
+        sub(ros.PointCloud2, self.names["cloud_topic"], self._on_cloud_raw if rc.cloud_raw else self._on_cloud,
+            qos(rc.cloud_qos), raw=rc.cloud_raw)
         sub(ros.JointState, self.names["joint_states_topic"], self._on_joints, qos(rc.joint_states_qos))
         sub(ros.Odometry, self.names["odom_topic"], self._on_odom, qos(rc.odom_qos))
         sub(ros.Bool, self.names["estop_topic"], self._on_estop, qos(rc.estop_qos))
@@ -113,6 +116,22 @@ class Ros2Bridge:
 
     def _bad(self, topic_key: str, exc: Exception) -> None:
         self.bus.diagnostic("ros2_message_refused", str(exc), key=self.names.get(topic_key, topic_key))
+
+    def _on_cloud_raw(self, raw: bytes) -> None:
+        topic = self.names["cloud_topic"]
+        try:
+            msg = ros2.pointcloud2_from_cdr(raw, topic=topic)
+            if msg is None:  # not little-endian CDR: rclpy reads it
+                from rclpy.serialization import deserialize_message
+
+                try:
+                    msg = deserialize_message(raw, self.ros.PointCloud2)
+                except Exception as exc:  # noqa: BLE001 - rclpy raises several types for bad bytes
+                    raise ros2.Ros2MessageError(f"{topic}: not a serialized PointCloud2 ({exc})") from None
+        except ros2.Ros2MessageError as exc:
+            self._bad("cloud_topic", exc)
+            return
+        self._on_cloud(msg)
 
     def _on_cloud(self, msg: Any) -> None:
         try:

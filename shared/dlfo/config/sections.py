@@ -340,6 +340,9 @@ class Ros2BridgeSection(Section):
     cmd_vel_frame_id: str = "base_link"
     # -- QoS of each stream and the history depth of all
     cloud_qos: Ros2Qos = "sensor_data"
+    #: Take clouds serialized (an rclpy ``raw`` subscription) and read the CDR directly, the
+    #: points without a copy through rclpy's ``array.array``; false: rclpy's message objects.
+    cloud_raw: bool = True
     joint_states_qos: Ros2Qos = "sensor_data"
     odom_qos: Ros2Qos = "sensor_data"
     estop_qos: Ros2Qos = "sensor_data"

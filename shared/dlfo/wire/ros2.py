@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -269,7 +270,27 @@ def fill_pointcloud2(msg: Any, enc: EncodedCloud, point_field: type, *, stamp_ns
 def cloud_from_pointcloud2(msg: Any, extrinsic: np.ndarray, *, topic: str = "PointCloud2") -> m.PointCloud:
     """A ``sensor_msgs/PointCloud2`` (any field layout, either byte order, NaN points kept) as a
     dlfo :class:`~dlfo.wire.messages.PointCloud` with its header stamp and frame; ``extrinsic``
-    (4, 4) maps the cloud's frame into the body frame. Raises :class:`Ros2MessageError`."""
+    (4, 4) maps the cloud's frame into the body frame. Raises :class:`Ros2MessageError`.
+
+    ``msg`` is an rclpy message, a decoded bag message or :func:`pointcloud2_from_cdr`'s view.
+    The drivers' layouts (x, y, z adjacent float32, rows unpadded) are read in one strided
+    pass each for the coordinates and the intensity; anything else goes through
+    :func:`dlfo.registration.pointcloud2.decode_pointcloud2`, which also names what is wrong.
+    """
+    fast = _fast_xyz_intensity(msg)
+    if fast is not None:
+        xyz, intensity = fast
+        header = getattr(msg, "header", None)
+        stamp = getattr(header, "stamp", None)
+        stamp_ns = int(getattr(stamp, "sec", 0)) * 1_000_000_000 + int(getattr(stamp, "nanosec", 0))
+        frame_id = str(getattr(header, "frame_id", ""))
+    else:
+        xyz, intensity, stamp_ns, frame_id = _decode_generic(msg, topic)
+    return m.PointCloud(stamp_ns=max(stamp_ns, 0), frame_id=frame_id or "lidar", points=xyz, intensity=intensity,
+                        extrinsic=np.asarray(extrinsic, dtype="<f8"))
+
+
+def _decode_generic(msg: Any, topic: str) -> tuple[np.ndarray, np.ndarray, int, str]:
     from dlfo.registration.errors import PointCloud2Error
     from dlfo.registration.pointcloud2 import decode_pointcloud2
 
@@ -282,9 +303,126 @@ def cloud_from_pointcloud2(msg: Any, extrinsic: np.ndarray, *, topic: str = "Poi
     intensity = dec.fields["intensity"].astype("<f4") if extra else np.zeros(0, "<f4")
     if intensity.ndim != 1:
         intensity = np.zeros(0, "<f4")
-    return m.PointCloud(stamp_ns=max(dec.stamp_ns, 0), frame_id=dec.frame_id or "lidar",
-                        points=dec.xyz.astype("<f4", copy=False), intensity=intensity,
-                        extrinsic=np.asarray(extrinsic, dtype="<f8"))
+    return dec.xyz.astype("<f4", copy=False), intensity, dec.stamp_ns, dec.frame_id
+
+
+def _fast_xyz_intensity(msg: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(xyz, intensity) of a cloud in a common layout, or None for :func:`_decode_generic`.
+
+    The common layout: x, y, z float32 fields with count 1 at offsets o, o + 4, o + 8, a
+    scalar intensity (or none), no field overrunning the point, no duplicate field names,
+    rows without padding, ``data`` a byte buffer holding every point. The coordinates are one
+    (N, 3) strided view of ``data`` copied once (byte-swapped in place after, for a big-endian
+    cloud); NaN points stay in their slots."""
+    try:
+        height, width = msg.height, msg.width
+        point_step, row_step = msg.point_step, msg.row_step
+        fields = {}
+        for f in msg.fields:
+            name, offset, datatype, count = str(f.name), f.offset, f.datatype, f.count
+            if name in fields or datatype not in _NP or count != 1 or offset < 0:
+                return None
+            if offset + np.dtype(_NP[datatype]).itemsize > point_step:
+                return None
+            fields[name] = (offset, datatype)
+        data = memoryview(msg.data).cast("B")
+    except (AttributeError, TypeError, ValueError):
+        return None
+    if not all(type(v) is int and v >= 0 for v in (height, width, point_step, row_step)):
+        return None
+    n = height * width
+    xyz = [fields.get(k) for k in ("x", "y", "z")]
+    if n == 0 or None in xyz or row_step != width * point_step or data.nbytes < n * point_step:
+        return None
+    ox = xyz[0][0]
+    if [f[1] for f in xyz] != [FLOAT32] * 3 or [f[0] for f in xyz] != [ox, ox + 4, ox + 8]:
+        return None
+    order = ">" if bool(msg.is_bigendian) else "<"
+    # the 12 bytes of each point's x, y, z as one opaque item: a plain strided byte copy, about
+    # three times faster than numpy's element-wise copy of unaligned float32
+    points = np.ndarray((n,), "V12", data, ox, (point_step,)).copy().view(order + "f4").reshape(n, 3)
+    if order == ">":
+        points = points.astype("<f4")
+    if "intensity" in fields:
+        oi, dt = fields["intensity"]
+        intensity = np.ndarray((n,), order + _NP[dt], data, oi, (point_step,)).astype("<f4")
+    else:
+        intensity = np.zeros(0, "<f4")
+    return points, intensity
+
+
+# -- PointCloud2 as serialized CDR (an rclpy ``raw=True`` subscription) ------------------------
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_POINTFIELD_TAIL = struct.Struct("<IBxxxI")  # offset, datatype, (padding to 4), count
+
+
+def pointcloud2_from_cdr(raw: bytes | memoryview, *, topic: str = "PointCloud2") -> SimpleNamespace | None:
+    """A serialized ``sensor_msgs/PointCloud2`` (little-endian CDR, as rmw_fastrtps, rmw_cyclonedds
+    and rmw_zenoh write it on little-endian hosts) read without rclpy's message conversion.
+
+    Returns an object with the attributes of a ``PointCloud2`` message (``header.stamp``,
+    ``header.frame_id``, ``height``, ``width``, ``fields``, ``is_bigendian``, ``point_step``,
+    ``row_step``, ``is_dense``) whose ``data`` is a zero-copy view of ``raw``, for
+    :func:`cloud_from_pointcloud2`; None when ``raw`` is in another CDR encapsulation (big-endian
+    or XCDR2: deserialize it with rclpy instead). Raises :class:`Ros2MessageError` when ``raw``
+    is truncated, naming ``topic``.
+    """
+    buf = memoryview(raw).cast("B")
+    if buf.nbytes < 4:
+        raise Ros2MessageError(f"{topic}: serialized PointCloud2 of {buf.nbytes} bytes has no CDR header")
+    if buf[0] != 0 or buf[1] != 1:  # encapsulation CDR_LE; CDR alignment counts from byte 4
+        return None
+    pos = 4
+    end = buf.nbytes
+
+    def need(n: int, what: str) -> None:
+        if pos + n > end:
+            raise Ros2MessageError(f"{topic}: serialized PointCloud2 is truncated in {what} ({end} bytes)")
+
+    def u32(what: str) -> int:
+        nonlocal pos
+        pos += (-(pos - 4)) % 4
+        need(4, what)
+        value = _U32.unpack_from(buf, pos)[0]
+        pos += 4
+        return value
+
+    def string(what: str) -> str:
+        nonlocal pos
+        size = u32(what)
+        need(size, what)
+        text = bytes(buf[pos:pos + max(size - 1, 0)]).decode("utf-8", "replace")  # without the NUL
+        pos += size
+        return text
+
+    need(8, "header.stamp")
+    sec, nanosec = _STAMP.unpack_from(buf, pos)
+    pos += 8
+    frame_id = string("header.frame_id")
+    height, width = u32("height"), u32("width")
+    fields = []
+    for i in range(u32("fields")):
+        name = string(f"fields[{i}].name")
+        pos += (-(pos - 4)) % 4
+        need(_POINTFIELD_TAIL.size, f"fields[{i}]")
+        offset, datatype, count = _POINTFIELD_TAIL.unpack_from(buf, pos)
+        pos += _POINTFIELD_TAIL.size
+        fields.append(SimpleNamespace(name=name, offset=offset, datatype=datatype, count=count))
+    need(1, "is_bigendian")
+    is_bigendian = bool(buf[pos])
+    pos += 1
+    point_step, row_step = u32("point_step"), u32("row_step")
+    size = u32("data")
+    need(size, "data")
+    data = buf[pos:pos + size]
+    pos += size
+    need(1, "is_dense")
+    is_dense = bool(buf[pos])
+    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    return SimpleNamespace(header=header, height=height, width=width, fields=fields, is_bigendian=is_bigendian,
+                           point_step=point_step, row_step=row_step, data=data, is_dense=is_dense)
 
 
 # -- JointState ------------------------------------------------------------------------------

@@ -91,3 +91,95 @@ def test_a_malformed_cloud_is_refused_naming_the_topic_and_problem(ros, breakage
         ros2.cloud_from_pointcloud2(msg, np.eye(4), topic="/j100_0000/sensors/lidar3d_0/points")
     assert "/j100_0000/sensors/lidar3d_0/points" in str(err.value) and words in str(err.value)
 
+
+
+# -- serialized clouds (the bridge's raw subscription) ------------------------------------------
+
+
+def _serialized(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)
+
+
+@pytest.mark.parametrize("layout", ["velodyne", "ouster", "xyz"])
+@pytest.mark.parametrize("big_endian", [False, True])
+def test_a_serialized_cloud_reads_as_rclpy_s_message_does(ros, layout, big_endian):
+    from dlfo.wire.codec import roundtrip_equal
+
+    pts, ring, intensity = _cloud()
+    values = {"ring": ring, "intensity": intensity} if layout != "xyz" else {}
+    msg = _message(ros, ros2.encode_cloud(pts, layout=layout, height=4, values=values, big_endian=big_endian))
+    view = ros2.pointcloud2_from_cdr(_serialized(msg))
+    assert view is not None
+    assert (view.height, view.width, view.point_step, view.row_step) == (4, 32, msg.point_step, msg.row_step)
+    assert view.is_bigendian == big_endian and view.is_dense is False
+    assert [(f.name, f.offset, f.datatype, f.count) for f in view.fields] == [
+        (f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    assert bytes(view.data) == bytes(msg.data)
+    assert ros2._fast_xyz_intensity(view) is not None  # the drivers' layouts take the one-pass read
+    T = np.eye(4)
+    T[:3, 3] = (0.1, 0.0, 0.3)
+    from_raw = ros2.cloud_from_pointcloud2(view, T)
+    assert roundtrip_equal(from_raw, ros2.cloud_from_pointcloud2(msg, T))
+    assert from_raw.stamp_ns == 1_700_000_000_123_456_789 and from_raw.frame_id == "lidar3d_0_laser"
+    nan = np.isnan(pts).any(axis=1)
+    assert np.array_equal(np.isnan(from_raw.points).any(axis=1), nan)
+    assert np.array_equal(from_raw.points[~nan], pts[~nan])
+    assert from_raw.points.flags.c_contiguous and from_raw.points.dtype.str == "<f4"
+
+
+def test_a_serialized_cloud_with_row_padding_and_a_dense_flag_reads_too(ros):
+    pts = np.arange(2 * 5 * 3, dtype=np.float32).reshape(-1, 3)
+    enc = ros2.encode_cloud(pts, layout="velodyne", height=2, values={"intensity": np.arange(10, dtype=np.float32)})
+    row = enc.width * enc.point_step
+    enc.data = b"".join(enc.data[i * row:(i + 1) * row] + b"\xee" * 6 for i in range(2))
+    enc.row_step = row + 6
+    view = ros2.pointcloud2_from_cdr(_serialized(_message(ros, enc, frame="")))
+    assert view.is_dense is True
+    cloud = ros2.cloud_from_pointcloud2(view, np.eye(4))
+    assert np.array_equal(cloud.points, pts) and cloud.intensity.tolist() == list(range(10))
+    assert cloud.frame_id == "lidar"  # an empty frame, as from rclpy's message
+
+
+def test_layouts_off_the_fast_path_decode_as_the_general_decoder_does(ros):
+    """x, y, z apart (or not float32), a uint16 intensity: each read matches the general decoder."""
+    n = 6
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(-5, 5, (n, 3)).astype(np.float32)
+    cases = {
+        "apart": ([("x", 0, 7), ("intensity", 4, 4), ("y", 8, 7), ("z", 12, 7)], 16),
+        "u16 intensity": ([("x", 4, 7), ("y", 8, 7), ("z", 12, 7), ("intensity", 0, 4)], 16),
+        "float64": ([("x", 0, 8), ("y", 8, 8), ("z", 16, 8)], 24),
+    }
+    for name, (fields, step) in cases.items():
+        dtype = np.dtype({"names": [f[0] for f in fields], "offsets": [f[1] for f in fields],
+                          "formats": [{7: "<f4", 8: "<f8", 4: "<u2"}[f[2]] for f in fields], "itemsize": step})
+        rec = np.zeros(n, dtype)
+        rec["x"], rec["y"], rec["z"] = xyz.T
+        if "intensity" in dtype.names:
+            rec["intensity"] = np.arange(n) * 3
+        msg = ros.PointCloud2()
+        msg.height, msg.width, msg.point_step, msg.row_step = 1, n, step, n * step
+        msg.fields = [ros.PointField(name=f, offset=o, datatype=d, count=1) for f, o, d in fields]
+        msg.data = rec.tobytes()
+        cloud = ros2.cloud_from_pointcloud2(ros2.pointcloud2_from_cdr(_serialized(msg)), np.eye(4))
+        xyz_ref, intensity_ref, _, _ = ros2._decode_generic(msg, "t")
+        assert np.array_equal(cloud.points, xyz_ref), name
+        assert np.array_equal(cloud.points, xyz), name
+        assert np.array_equal(cloud.intensity, intensity_ref), name
+
+
+def test_a_truncated_serialized_cloud_is_refused_and_another_encapsulation_is_left_to_rclpy(ros):
+    pts, ring, intensity = _cloud()
+    raw = _serialized(_message(ros, ros2.encode_cloud(pts, layout="velodyne", height=4, values={"ring": ring})))
+    for cut, words in ((len(raw) - 10, "truncated in data"), (30, "truncated"), (2, "no CDR header")):
+        with pytest.raises(ros2.Ros2MessageError) as err:
+            ros2.pointcloud2_from_cdr(raw[:cut], topic="/j100_0000/sensors/lidar3d_0/points")
+        assert "/j100_0000/sensors/lidar3d_0/points" in str(err.value) and words in str(err.value)
+    assert ros2.pointcloud2_from_cdr(b"\x00\x00\x00\x00" + raw[4:]) is None  # big-endian CDR
+    assert ros2.pointcloud2_from_cdr(b"\x00\x07\x00\x00" + raw[4:]) is None  # XCDR2
+    short = ros2.pointcloud2_from_cdr(raw)
+    short.data = short.data[:-5]  # a data field shorter than the layout: the general decoder says so
+    with pytest.raises(ros2.Ros2MessageError, match="bytes"):
+        ros2.cloud_from_pointcloud2(short, np.eye(4), topic="t")
