@@ -180,7 +180,7 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
     try:
         with Bus(cfg.bus, "bench-ros2", ready=True) as bus:
             seen: list[str] = []  # the warm-up: the bridge delivers to the bus
-            bus.subscribe(topics.LIDAR_POINTS, lambda c: seen.append(c.frame_id))
+            warm = bus.subscribe(topics.LIDAR_POINTS, lambda c: seen.append(c.frame_id))
             cmd = bus.publisher(topics.CMD_WHEELS)
             wait_ready(bus, ["ros2_bridge"], timeout_s=60)
             assert probe.stdout is not None
@@ -198,6 +198,7 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
                 ros2.set_stamp(msg.header.stamp, time.time_ns())
                 pub_cloud.publish(msg)
                 time.sleep(0.2)
+            warm.undeclare()  # the probe is the one dlfo subscriber measured: none decodes beside it
             time.sleep(1.0)
             msg.header.frame_id = "measure"
             for _ in range(clouds):
