@@ -168,10 +168,15 @@ def test_weights_push_swaps_without_a_missed_tick_and_corrupt_pushes_are_refused
     versions = [c.model_version for c in cmds]
     i = versions.index("v5")
     assert set(versions[:i]) == {"nominal"} or set(versions[:i]) <= {"nominal", "jackal-torque"}
-    # one command per simulator step across the swap: consecutive stamps, none missing
-    stamps = np.array([c.stamp_ns for c in cmds[i - 20 : i + 20]]) / 1e9
-    gaps = np.diff(stamps)
-    assert np.all(np.abs(gaps[gaps > 0] - DT) < 1e-6) and np.sum(gaps > 0) >= 38
+    # one command per simulator step across the swap: commands the controller sent one
+    # after the other (consecutive sequence numbers) are one step apart, none missing
+    window = cmds[i - 20 : i + 20]
+    stamps = np.array([c.stamp_ns for c in window]) / 1e9
+    seqs = np.array([c.seq for c in window])
+    gaps, consecutive = np.diff(stamps), np.diff(seqs) == 1
+    assert np.all(np.abs(gaps[consecutive & (gaps > 0)] - DT) < 1e-6), (gaps, np.diff(seqs))
+    # this observer may lose one on the way (the command class drops rather than queues), not more
+    assert np.sum(consecutive & (gaps > 0)) >= 37, (gaps, np.diff(seqs))
     # the pushed model equals the nominal one, so the command stream is smooth across it
     u = np.array([[c.left, c.right] for c in cmds[i - 5 : i + 5]])
     assert np.max(np.abs(np.diff(u, axis=0))) < 2.0
