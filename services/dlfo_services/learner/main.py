@@ -13,7 +13,7 @@ travel on the recoverable journal class, so a sample lost on the way is fetched 
 ``cmd/wheels`` and ``state/truth`` are used only for robots that publish no applied
 inputs. An interval whose input never arrived is masked, never zero-filled. The data
 window is held as the messages' wire encoding (about a third of their decoded size) and
-decoded into each round's snapshot; training memory is bounded by
+decoded into each round's snapshot; training's autograd memory is bounded by
 ``learner.chunk_windows`` (the gradient is accumulated over chunks). The service
 announces readiness only once all of these subscriptions are declared, and drivers wait
 for it.
@@ -85,9 +85,8 @@ class EncodedStream:
     with their stamps, in arrival order.
 
     A decoded message costs about three times its encoding (the pydantic object, its
-    arrays' headers, and the payload they view), and a steady stream of short-lived ones
-    beside long-lived ones fragments the heap: the data window is held encoded and decoded
-    only into a round's snapshot.
+    arrays' headers, and the payload they view): the data window is held encoded and
+    decoded only into a round's snapshot.
     """
 
     __slots__ = ("payloads", "stamps")
