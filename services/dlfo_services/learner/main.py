@@ -161,12 +161,6 @@ class OnlineDataset:
         with self.lock:
             return sum(1 for e in self.events if e.event == "end")
 
-    def stamps(self, name: str) -> list[int]:
-        """Stamps [ns] of the kept messages of one stream (``pairs``, ``commands``,
-        ``truth``, ``applied``), in arrival order."""
-        with self.lock:
-            return list(self.streams[name].stamps)
-
     def snapshot(self) -> Recording:
         """Complete trajectories only (those with an end event), the newest
         ``max_trajectories``, with every message from 1 s before the first of them."""

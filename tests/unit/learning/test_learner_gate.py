@@ -55,7 +55,7 @@ def test_the_learner_keeps_only_what_a_trajectory_can_use():
     for t in range(0, 80):  # one applied input per second, inside and outside trajectories
         data.add_applied(m.AppliedInput(stamp_ns=t * s, left=0.0, right=0.0))
     dropped = data.prune(grace_ns=10 * s)
-    kept = [t // s for t in data.stamps("applied")]
+    kept = [t // s for t in data.streams["applied"].stamps]
     # trajectory 0 is beyond max_trajectories; 29-36 and 49-56 are windows; 69-79 the grace
     assert kept == [*range(29, 37), *range(49, 57), *range(69, 80)]
     assert dropped == 80 - len(kept)
