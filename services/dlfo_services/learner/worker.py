@@ -3,12 +3,16 @@
 The learner service keeps its subscriptions, status and liveliness in its own process and
 hands each round to one long-lived worker process (``spawn``: the worker shares no Zenoh
 threads or locks with the service). A round request and its result are plain Python data
-(numpy arrays, bytes, numbers) passed over a local pipe between two processes of the same
+(paths, bytes, numbers) passed over a local pipe between two processes of the same
 service; nothing received from the network is unpickled, and weights travel as
-safetensors bytes.
+safetensors bytes. The round's messages reach the worker as a file of their wire
+encodings, which it decodes with the bus's own decoder: the service never holds the
+decoded window, and memory a decode leaves behind stays in the worker.
 
 A round:
 
+0. decodes the snapshot and builds the data set (:func:`prepare`): the complete
+   trajectories with enough intervals holding pairs, or nothing and a diagnostic;
 1. trains a candidate (warm-started from the given weights, else the nominal model) on
    all but the last ``held_out`` trajectories;
 2. scores the candidate, the nominal model and the published model on the same held-out
@@ -31,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from dlfo.runtime.service import die_with_parent
+from dlfo_services.learner.rounds import RoundPolicy, check_usable
 
 log = logging.getLogger("dlfo.learner.worker")
 
@@ -93,6 +98,57 @@ def release_memory() -> None:
         pass
 
 
+@dataclasses.dataclass
+class Prepared:
+    """A round's data set as the worker built it, or None with why not, and what the
+    service reports of it: ``diagnostics`` as (code, detail, level), ``info`` as status fields."""
+
+    ts: Any  # TrajectorySet | None
+    diagnostics: list[tuple[str, str, str]]
+    info: dict[str, Any]
+
+
+def prepare(cfg: Any, snapshot_path: Path, policy: RoundPolicy, dump_path: Path | None = None) -> Prepared:
+    """Decode a round's snapshot (:class:`~dlfo_services.learner.window.EncodedSnapshot`)
+    and build its data set: the complete trajectories with at least
+    ``learner.min_pair_fraction`` of their intervals holding pairs, when the policy finds
+    them enough (:func:`~dlfo_services.learner.rounds.check_usable`)."""
+    from dlfo.learning.dataset import build_trajectories, recording_dt
+    from dlfo_services.learner.window import EncodedSnapshot, usable_trajectories
+
+    lc = cfg.learner
+    diagnostics: list[tuple[str, str, str]] = []
+    rec = EncodedSnapshot.read(snapshot_path).decode()
+    dts = {round(e.dt_s, 9) for e in rec.events if e.event == "start"}
+    if len(dts) > 1:
+        diagnostics.append(("mixed_dt", f"trajectories driven at several intervals {sorted(dts)}; using the newest",
+                            "warn"))
+    dt = recording_dt(rec)  # the interval the trajectories were driven at, as their events carry it
+    try:
+        ts = build_trajectories(rec, dt=dt if dt is not None else cfg.collect.dt_s, m_corr=lc.correspondences)
+    except ValueError as exc:
+        return Prepared(None, [*diagnostics, ("no_training_data", str(exc), "warn")], {})
+    del rec
+    # what this round saw, before the minimum-data rule (drivers wait on it)
+    info: dict[str, Any] = {"last_round_seen_trajectories": int(ts.u.shape[0]),
+                            "last_round_seen_pairs": int(ts.info["pairs_used"])}
+    if dump_path is not None:
+        dump_path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(dump_path, **ts.arrays())
+    keep = usable_trajectories(ts, lc.min_pair_fraction)
+    info["last_round_left_out"] = int((~keep).sum())
+    if check_usable(policy, int(keep.sum())) is not None:
+        diagnostics.append(("not_enough_data", f"{int(keep.sum())} of {ts.u.shape[0]} complete trajectories have "
+                            f"pairs on >= {lc.min_pair_fraction:.0%} of their intervals; {policy.min_trajectories} "
+                            "needed",
+                            "info"))
+        return Prepared(None, diagnostics, info)
+    ts = ts.select(keep) if not keep.all() else ts
+    if lc.residual != "plane":  # only the point-to-plane residual reads the normals
+        ts = dataclasses.replace(ts, normals=None)
+    return Prepared(ts, diagnostics, info)
+
+
 def train_round(req: dict[str, Any]) -> dict[str, Any]:
     """One training round (:func:`_train_round`), then :func:`release_memory`."""
     try:
@@ -103,22 +159,34 @@ def train_round(req: dict[str, Any]) -> dict[str, Any]:
 
 def _train_round(req: dict[str, Any]) -> dict[str, Any]:
     """One training round (see module docstring). ``req`` keys: ``config`` (the config tree),
-    ``arrays`` (:meth:`TrajectorySet.arrays`), ``dt``, ``info``, ``input_mode``, ``start_blob`` (weights to
-    warm-start from, or None), ``published_blob`` (or None), ``iterations``, ``held_out``,
-    ``plot_dir`` (or None)."""
+    ``snapshot`` (the path of the round's :class:`~dlfo_services.learner.window.EncodedSnapshot`),
+    ``policy`` (:class:`~dlfo_services.learner.rounds.RoundPolicy`), ``dump`` (a path for the
+    data set's arrays, or None),
+    ``start_blob`` (weights to warm-start from, or None), ``published_blob`` (or None),
+    ``iterations``, ``held_out``, ``plot_dir`` (or None).
+
+    Returns ``trained`` (False: no data set, see ``diagnostics``), ``diagnostics``,
+    ``info`` and, when trained, the data set's size (``trajectories``, ``pairs``), its time
+    window (``window`` [ns]) and the candidate's verdict, weights and metrics."""
     import torch
 
     from dlfo.config import validate_tree
     from dlfo.config.factories import build_model
     from dlfo.learning.train import data_config, fit_from_config, heldout_score, plot_training
     from dlfo.model import check_stability, fingerprint, load_weights, save_weights, weights_sha256
-    from dlfo.model.data import TrajectorySet
 
     cfg = validate_tree(req["config"])
     lc = cfg.learner
-    arrays = dict(req["arrays"])
-    ts = TrajectorySet(dt=req["dt"], info=dict(req["info"]), states=arrays.pop("states", None),
-                       input_mode=req.get("input_mode"), **arrays)
+    dump = Path(req["dump"]) if req.get("dump") else None
+    prep = prepare(cfg, Path(req["snapshot"]), req["policy"], dump)
+    out: dict[str, Any] = {"trained": False, "diagnostics": prep.diagnostics, "info": prep.info}
+    if prep.ts is None:
+        return out
+    ts = prep.ts
+    del prep
+    release_memory()  # the decoded messages are gone: training's peak does not stack on what they held
+    out.update(trajectories=int(ts.u.shape[0]), pairs=int(ts.info["pairs_used"]),
+               window=(int(ts.stamps.min()), int(ts.stamps.max())) if ts.stamps is not None else (0, 0))
     cfg = data_config(cfg, ts)  # the model and the nominal built for the data's input mode
     H = int(req["held_out"])
     start = load_weights(req["start_blob"]) if req.get("start_blob") else build_model(cfg)
@@ -164,6 +232,7 @@ def _train_round(req: dict[str, Any]) -> dict[str, Any]:
         except Exception:  # noqa: BLE001 - plots never stop a round
             log.debug("plots failed", exc_info=True)
     return {
+        **out, "trained": True,
         "accept": verdict.accept, "reasons": verdict.reasons, "unit": unit, "metrics": metrics,
         "blob": blob, "sha256": weights_sha256(blob) if blob else "",
         "architecture": fingerprint(candidate) if finite else "",

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from dlfo_services.learner.main import usable_trajectories
+from dlfo.wire import codec
+from dlfo_services.learner.window import EncodedSnapshot, usable_trajectories
 from dlfo_services.learner.worker import gate
 
 BASE = dict(nominal=0.5, published=None, held_out=2, min_held_out=2, finite=True, stable=True)
@@ -45,7 +47,7 @@ def test_trajectories_whose_pairs_lag_are_left_for_later():
 
 def test_the_learner_keeps_only_what_a_trajectory_can_use():
     from dlfo.wire import messages as m
-    from dlfo_services.learner.main import OnlineDataset
+    from dlfo_services.learner.window import OnlineDataset
 
     s = 10**9
     data = OnlineDataset(max_trajectories=2)
@@ -61,11 +63,11 @@ def test_the_learner_keeps_only_what_a_trajectory_can_use():
     assert dropped == 80 - len(kept)
 
 
-def test_the_learners_snapshot_gives_back_the_messages_it_received():
-    """The data window is kept encoded; a round's snapshot decodes exactly what arrived."""
-    from dlfo.wire import codec
+def test_the_learners_snapshot_gives_back_the_messages_it_received(tmp_path):
+    """The data window is kept encoded; a round's snapshot, through the file the worker
+    reads, decodes to exactly what arrived."""
     from dlfo.wire import messages as m
-    from dlfo_services.learner.main import OnlineDataset
+    from dlfo_services.learner.window import OnlineDataset
 
     s, rng = 10**9, np.random.default_rng(0)
     data = OnlineDataset(max_trajectories=4)
@@ -82,10 +84,67 @@ def test_the_learners_snapshot_gives_back_the_messages_it_received():
         sent.append((pair, applied))
     data.add_event(m.TrajectoryEvent(stamp_ns=13 * s, event="end", index=0, steps=3))
     assert data.new_intervals == 3
-    snap = data.snapshot()
-    assert data.new_intervals == 0 and [e.event for e in snap.events] == ["start"]
+    encoded = data.snapshot()
+    assert data.new_intervals == 0
+    encoded.write(tmp_path / "snap.bin")
+    assert (tmp_path / "snap.bin").stat().st_size > encoded.nbytes()  # the encodings and their lengths
+    snap = EncodedSnapshot.read(tmp_path / "snap.bin").decode()
+    assert [e.event for e in snap.events] == ["start"]
     assert len(snap.pairs) == len(snap.applied) == 3
     for (pair, applied), got_pair, got_applied in zip(sent, snap.pairs, snap.applied, strict=True):
         assert codec.roundtrip_equal(pair, got_pair) and codec.roundtrip_equal(applied, got_applied)
     # held as the wire bytes, not as decoded objects
     assert all(isinstance(b, bytes) for b in data.streams["pairs"].payloads)
+
+
+def test_a_damaged_snapshot_file_is_refused(tmp_path):
+    from dlfo.wire import messages as m
+
+    snap = EncodedSnapshot({"events": [], "applied": [codec.encode(m.AppliedInput(stamp_ns=k, left=0.0, right=0.0))
+                                                      for k in range(4)]})
+    path = tmp_path / "snap.bin"
+    snap.write(path)
+    assert len(EncodedSnapshot.read(path).decode().applied) == 4
+    whole = path.read_bytes()
+    path.write_bytes(whole[:-3])
+    with pytest.raises(ValueError, match="header says"):
+        EncodedSnapshot.read(path)
+    path.write_bytes(b"PK\x03\x04" + whole[4:])
+    with pytest.raises(ValueError, match="not a learner snapshot"):
+        EncodedSnapshot.read(path)
+
+
+def test_the_worker_builds_the_round_from_the_snapshot_file(tmp_path):
+    """What the service writes, the worker decodes into the data set ``build_trajectories``
+    gives for the same messages, and it refuses too little data with the service's rule."""
+    from dlfo.config import load_config
+    from dlfo.learning.dataset import Recording, build_trajectories
+    from dlfo_services.learner.rounds import RoundPolicy
+    from dlfo_services.learner.window import OnlineDataset
+    from dlfo_services.learner.worker import prepare
+    from tests.integration.test_learner_data import _synthetic_trajectories
+
+    cfg = load_config(None, ["learner.min_train_trajectories=1", "learner.held_out=2"])
+    events, applied, pairs = _synthetic_trajectories(3, 20, cfg.learner.correspondences, 0.05)
+    data = OnlineDataset(max_trajectories=8)
+    for e in events:
+        data.add_event(e)
+    for a, p in zip(applied, pairs, strict=True):
+        data.add_applied(a)
+        data.add_pair(p)
+    data.snapshot().write(tmp_path / "snap.bin")
+    prep = prepare(cfg, tmp_path / "snap.bin", RoundPolicy.from_config(cfg.learner), tmp_path / "d" / "round.npz")
+    assert prep.ts is not None and prep.diagnostics == []
+    assert prep.info == {"last_round_seen_trajectories": 3, "last_round_seen_pairs": 60, "last_round_left_out": 0}
+    rec = Recording()
+    rec.events, rec.applied, rec.pairs = [e for e in events if e.event == "start"], applied, pairs
+    expected = build_trajectories(rec, dt=0.05, m_corr=cfg.learner.correspondences)
+    for name, arr in expected.arrays().items():
+        if name != "normals":  # left out: the point-to-point residual does not read them
+            np.testing.assert_array_equal(getattr(prep.ts, name), arr, err_msg=name)
+    assert prep.ts.normals is None
+    assert set(np.load(tmp_path / "d" / "round.npz").files) == set(expected.arrays())
+    strict = RoundPolicy.from_config(cfg.learner.model_copy(update={"min_train_trajectories": 2}))
+    refused = prepare(cfg, tmp_path / "snap.bin", strict)
+    assert refused.ts is None and [d[0] for d in refused.diagnostics] == ["not_enough_data"]
+    assert "3 of 3 complete trajectories" in refused.diagnostics[0][1] and "4 needed" in refused.diagnostics[0][1]

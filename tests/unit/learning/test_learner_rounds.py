@@ -103,7 +103,8 @@ def test_the_policy_follows_the_learner_section():
 
 def test_the_learners_query_reads_the_data_and_changes_no_state():
     from dlfo.wire import messages as m
-    from dlfo_services.learner.main import Learner, OnlineDataset
+    from dlfo_services.learner.main import Learner
+    from dlfo_services.learner.window import OnlineDataset
 
     data = OnlineDataset(max_trajectories=8)
     learner = SimpleNamespace(policy=RoundPolicy(2, 3, 150, 60), round_state=RoundState(), data=data)
