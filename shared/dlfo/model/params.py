@@ -93,7 +93,9 @@ class FitSettings(BaseModel):
             Each further chunk adds a rollout's fixed per-operation cost: on 2 CPU cores, 64
             trajectories of 100 steps (2,944 windows) train 1.55x slower per iteration in
             chunks of 512 and 2x slower in chunks of 256, with 105 and 94 MB of training
-            memory instead of 260 MB; up to 512 windows (the demo's data) nothing changes.
+            memory instead of 260 MB. The default, 256, keeps the online learner's memory
+            nearly flat as its data window fills (a worker's training peak grew 4 MB from 5
+            to 30 trajectories, against 23 MB with 512); up to 256 windows nothing changes.
         device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         dtype: ``float32`` or ``float64``.
     """
@@ -110,7 +112,7 @@ class FitSettings(BaseModel):
     g_l1: float = Field(default=1e-3, ge=0)
     iterations: int = Field(default=200, ge=1)
     lr: float = Field(default=0.03, gt=0)
-    chunk_windows: int = Field(default=512, ge=1)
+    chunk_windows: int = Field(default=256, ge=1)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     dtype: Literal["float32", "float64"] = "float32"
 
