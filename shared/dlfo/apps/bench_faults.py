@@ -741,6 +741,10 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "journal_lost": sum(max(v, 0) for v in lost.values()),
         "cmd_deadline_miss_pct": round(100.0 * misses / max(gaps, 1), 3),
         "models_pushed": int(learner.info.get("model_version", 0)) if learner is not None else 0,
+        # rounds run (a candidate that does not beat the published model is not pushed)
+        "learner_rounds": int(learner.info.get("rounds", 0) or 0) if learner is not None else 0,
+        "learner_last_round_s": round(float(learner.info.get("last_round_s", 0.0) or 0.0), 1)
+        if learner is not None else 0.0,
         "minutes": minutes,
         "trajectories": k,
         "trajectories_failed": len(failed),

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from dlfo.model.adapter import HamiltonianAdapter
-from dlfo.model.fitting import FitParams, batch_loss, fit, make_batch, resolve_device
+from dlfo.model.fitting import FitParams, Segments, batch_loss, fit, make_segments, resolve_device
 from dlfo.model.hamiltonian import PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
 from dlfo.model.nominal import make_nominal
@@ -37,15 +37,20 @@ def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams, chunk_wi
     iteration, its gradient accumulated over chunks of ``chunk_windows`` (None: one pass)."""
     device = resolve_device(params.device)
     model.to(device=device, dtype=torch.float32)
-    batch = make_batch(data, params, device, torch.float32)
-    chunks = batch.chunks(chunk_windows) if chunk_windows is not None else [batch]
+    batch = make_segments(data, params, device, torch.float32)
+    whole = batch.batch() if isinstance(batch, Segments) else batch  # one pass: cut once, outside the timing
     integ = IntegratorParams()
     fwd, bwd = [], []
+    n_chunks = 0
     for _rep in range(ITER_WARMUP + ITER_REPEATS):
         model.zero_grad(set_to_none=True)
         t_f = t_b = 0.0
-        for chunk in chunks:
-            t0 = time.perf_counter()
+        t0 = time.perf_counter()
+        # as fit() runs it: each chunk's windows cut when it is reached (counted as forward time)
+        pieces = batch.chunks(chunk_windows) if chunk_windows is not None else [whole]
+        n_chunks = 0
+        for chunk in pieces:
+            n_chunks += 1
             loss, _ = batch_loss(model, chunk, data.dt, params, integ, chunk.size / batch.size)
             if device.type == "cuda":
                 torch.cuda.synchronize()
@@ -54,11 +59,12 @@ def _time_iteration(model: PortHamiltonianSE3, data, params: FitParams, chunk_wi
             if device.type == "cuda":
                 torch.cuda.synchronize()
             t_f, t_b = t_f + t1 - t0, t_b + time.perf_counter() - t1
+            t0 = time.perf_counter()
         fwd.append(t_f)
         bwd.append(t_b)
     cold = fwd[0] + bwd[0]
-    steps = int(batch.u.shape[0] * batch.u.shape[1])
-    return min(fwd[ITER_WARMUP:]), min(bwd[ITER_WARMUP:]), cold, steps, len(chunks)
+    steps = int(batch.size * (batch.window if isinstance(batch, Segments) else batch.u.shape[1]))
+    return min(fwd[ITER_WARMUP:]), min(bwd[ITER_WARMUP:]), cold, steps, n_chunks
 
 
 def _time_f(model: PortHamiltonianSE3, seed: int) -> float:

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -88,10 +90,54 @@ def window_starts(n_steps: int, window: int, stride: int) -> list[int]:
     return list(range(0, n_steps - window + 1, stride))
 
 
-def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | str | None = None,
-               dtype: torch.dtype | None = None) -> Batch:
-    """Cut the data set into the batch of the chosen scheme, as tensors of ``dtype`` (None:
-    as stored) on ``device`` (None: the CPU); see :meth:`TrajectorySet.to_torch`."""
+@dataclass
+class Segments:
+    """The multiple-shooting windows of a data set, cut on demand: ``data`` holds the
+    trajectories' tensors once, ``traj`` and ``start`` (S,) say where each window lies.
+    The windows overlap (``window`` / ``stride`` times, 5 with the defaults), so a full
+    :class:`Batch` of them holds every pair that many times; :meth:`chunks` gathers one
+    chunk's windows at a time instead."""
+
+    data: Any  # TrajectorySet.to_torch() tensors
+    x0: torch.Tensor  # (S, 18) window start states
+    traj: torch.Tensor  # (S,) int64 trajectory of each window
+    start: torch.Tensor  # (S,) int64 its first interval
+    window: int  # K
+    normals: bool  # cut the normals too (point-to-plane residual)
+    states: bool  # cut the true states too
+    weight: float
+
+    @property
+    def size(self) -> int:
+        return int(self.x0.shape[0])
+
+    def take(self, sel: slice | torch.Tensor) -> Batch:
+        """The windows ``sel`` as a :class:`Batch` (copies of their data)."""
+        d, K = self.data, self.window
+        ti, st = self.traj[sel], self.start[sel]
+        rows = ti[:, None]
+        idx = st[:, None] + torch.arange(K)  # (B, K)
+        cut = lambda t: t[rows, idx]  # noqa: E731
+        states = d.states[rows, st[:, None] + torch.arange(K + 1)] if self.states else None
+        return Batch(self.x0[sel], cut(d.u), cut(d.src), cut(d.tgt), cut(d.mask),
+                     cut(d.normals) if self.normals else None, states, self.weight)
+
+    def batch(self) -> Batch:
+        """Every window in one :class:`Batch`."""
+        return self.take(slice(None))
+
+    def chunks(self, n: int) -> Iterator[Batch]:
+        """Consecutive pieces of at most ``n`` windows, each cut when it is reached and each
+        keeping the whole batch's ``weight``: their data losses sum to the batch's."""
+        for a in range(0, self.size, n):
+            yield self.take(slice(a, a + n))
+
+
+def make_segments(data: TrajectorySet, params: FitParams, device: torch.device | str | None = None,
+                  dtype: torch.dtype | None = None) -> Segments | Batch:
+    """The data set as the chosen scheme integrates it: the multiple-shooting windows as
+    :class:`Segments` (cut on demand), or the ``rollout`` scheme's whole trajectories as a
+    :class:`Batch`; tensors of ``dtype`` (None: as stored) on ``device`` (None: the CPU)."""
     d = data.to_torch(dtype, device)
     if params.residual == "plane" and d.normals is None:
         raise FitError("point-to-plane residual needs target normals in the data")
@@ -111,27 +157,33 @@ def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | st
             mask = mask & known[..., None]
         return Batch(x0, d.u, d.src, d.tgt, mask, normals, d.states, 1.0)
     K = params.window
-    starts = window_starts(d.n_steps, K, params.stride)
+    starts = torch.tensor(window_starts(d.n_steps, K, params.stride))  # (S0,)
     if params.initial_state == "true" and d.states is not None:
         init = d.states
     else:
         init = odometry_states(d.src, d.tgt, d.mask, d.dt, d.x0,
                                d.motion if params.odometry == "registration" else None)
-    idx = torch.tensor(starts)[:, None] + torch.arange(K)  # (S, K)
-    cut = lambda t: None if t is None else t[:, idx].flatten(0, 1)  # noqa: E731  (D*S, K, ...)
-    idx1 = torch.tensor(starts)[:, None] + torch.arange(K + 1)
-    states = None if d.states is None else d.states[:, idx1].flatten(0, 1)
-    x0 = init[:, starts].flatten(0, 1)  # (D*S, 18)
+    D = d.n_trajectories
+    x0 = init[:, starts].flatten(0, 1)  # (D*S0, 18)
     keep = (torch.isfinite(x0).all(-1) & (x0[:, 12:15].norm(dim=-1) <= params.max_initial_speed)
             & (x0[:, 15:18].norm(dim=-1) <= params.max_initial_rate))
     if d.u_mask is not None:  # windows through an unknown input are left out
-        keep &= d.u_mask[:, idx].all(-1).flatten(0, 1)
+        keep &= d.u_mask[:, starts[:, None] + torch.arange(K)].all(-1).flatten(0, 1)
     if not keep.any():
         raise FitError("no window has a plausible initial twist (registration failed?)")
-    pick = lambda t: None if t is None else t[keep]  # noqa: E731
-    weight = d.n_trajectories * d.n_steps / (int(keep.sum()) * K)
-    return Batch(x0[keep], pick(cut(d.u)), pick(cut(d.src)), pick(cut(d.tgt)),
-                 pick(cut(d.mask)), pick(cut(normals)), pick(states), weight)
+    traj = torch.arange(D).repeat_interleave(starts.numel())
+    start = starts.repeat(D)
+    weight = D * d.n_steps / (int(keep.sum()) * K)
+    return Segments(d, x0[keep], traj[keep], start[keep], K, normals is not None, d.states is not None, weight)
+
+
+def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | str | None = None,
+               dtype: torch.dtype | None = None) -> Batch:
+    """Cut the data set into the batch of the chosen scheme, as tensors of ``dtype`` (None:
+    as stored) on ``device`` (None: the CPU); see :meth:`TrajectorySet.to_torch`. Every
+    window at once: :func:`fit` cuts them chunk by chunk (:class:`Segments`)."""
+    seg = make_segments(data, params, device, dtype)
+    return seg.batch() if isinstance(seg, Segments) else seg
 
 
 def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
@@ -166,7 +218,9 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
     """Fit ``model`` to ``data`` in place (full batch, Adam, cosine decay); see the module doc.
 
     Each iteration's gradient is the full batch's, accumulated over chunks of
-    ``params.chunk_windows`` segments: memory stays that of one chunk as the data grow.
+    ``params.chunk_windows`` segments: autograd memory stays that of one chunk as the data
+    grow, and the multiple-shooting windows of a chunk are cut from the trajectories when it
+    is reached (:class:`Segments`), so their overlapping copies are never all held at once.
 
     The model is moved to ``params.device`` and cast to ``params.dtype``. On a non-finite
     loss or gradient the last finite parameters are restored and training stops with
@@ -179,8 +233,7 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
     dtype = torch.float64 if params.dtype == "float64" else torch.float32
     _check_step_stability(model, data.dt, integrator)
     model.to(device=device, dtype=dtype)
-    batch = make_batch(data, params, device, dtype)
-    chunks = batch.chunks(params.chunk_windows)
+    batch = make_segments(data, params, device, dtype)  # windows cut chunk by chunk, each iteration
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=params.iterations, eta_min=params.lr * params.lr_final_fraction)
@@ -190,7 +243,7 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
     for it in range(params.iterations):
         opt.zero_grad(set_to_none=True)
         loss = torch.zeros((), dtype=dtype, device=device)
-        for chunk in chunks:
+        for chunk in batch.chunks(params.chunk_windows):
             part, _ = batch_loss(model, chunk, data.dt, params, integrator, chunk.size / batch.size)
             if not torch.isfinite(part):
                 loss = part.detach()

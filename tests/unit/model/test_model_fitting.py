@@ -10,7 +10,7 @@ import torch
 
 from dlfo.model.blackbox import BlackBoxODE
 from dlfo.model.data import TrajectorySet
-from dlfo.model.fitting import FitError, FitParams, fit, make_batch
+from dlfo.model.fitting import FitError, FitParams, fit, make_batch, make_segments
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
 from dlfo.model.nominal import make_nominal
@@ -197,3 +197,30 @@ def test_chunked_gradient_is_the_full_batch_gradient(scheme: str, gain: str) -> 
     assert loss_a[-1] != loss_a[0]  # the parameters moved
     for a, b in zip(params_a, params_b, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_windows_cut_chunk_by_chunk_are_the_whole_batch() -> None:
+    """The multiple-shooting windows cut on demand (what fit() trains on, chunk by chunk)
+    are the data's own slices, in the full batch's order, with unknown-input windows left out."""
+    import dataclasses
+
+    data = make_dataset(n_traj=3, n_steps=24, n_points=6, seed=2)
+    u_mask = np.ones((3, 24), bool)
+    u_mask[1, 9] = False  # an input lost on the way
+    data = dataclasses.replace(data, u_mask=u_mask)
+    seg = make_segments(data, FitParams(window=6, stride=2, initial_state="true"))
+    whole = seg.batch()
+    assert seg.size == whole.size == 3 * 10 - 3  # windows starting at 4, 6, 8 of trajectory 1 cross step 9
+    for j in range(seg.size):
+        d, a = int(seg.traj[j]), int(seg.start[j])
+        assert not (d == 1 and a <= 9 < a + 6)
+        np.testing.assert_array_equal(whole.src[j].numpy(), data.src[d, a:a + 6])
+        np.testing.assert_array_equal(whole.tgt[j].numpy(), data.tgt[d, a:a + 6])
+        np.testing.assert_array_equal(whole.u[j].numpy(), data.u[d, a:a + 6])
+        np.testing.assert_array_equal(whole.states[j].numpy(), data.states[d, a:a + 7])
+        np.testing.assert_array_equal(whole.x0[j].numpy(), data.states[d, a])
+    pieces = list(seg.chunks(4))
+    assert [p.size for p in pieces] == [4] * 6 + [3]
+    for name in ("x0", "u", "src", "tgt", "mask", "states"):
+        torch.testing.assert_close(torch.cat([getattr(p, name) for p in pieces]), getattr(whole, name), rtol=0, atol=0)
+    assert all(p.weight == whole.weight == pytest.approx(3 * 24 / (27 * 6)) for p in pieces)
