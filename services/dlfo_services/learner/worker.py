@@ -161,9 +161,8 @@ def _train_round(req: dict[str, Any]) -> dict[str, Any]:
     """One training round (see module docstring). ``req`` keys: ``config`` (the config tree),
     ``snapshot`` (the path of the round's :class:`~dlfo_services.learner.window.EncodedSnapshot`),
     ``policy`` (:class:`~dlfo_services.learner.rounds.RoundPolicy`), ``dump`` (a path for the
-    data set's arrays, or None),
-    ``start_blob`` (weights to warm-start from, or None), ``published_blob`` (or None),
-    ``iterations``, ``held_out``, ``plot_dir`` (or None).
+    data set's arrays, or None), ``start_blob`` (weights to warm-start from, or None),
+    ``published_blob`` (or None), ``iterations``, ``held_out``, ``plot_dir`` (or None).
 
     Returns ``trained`` (False: no data set, see ``diagnostics``), ``diagnostics``,
     ``info`` and, when trained, the data set's size (``trajectories``, ``pairs``), its time
