@@ -95,7 +95,8 @@ class Learner:
         bus.subscribe(topics.COLLECT_EVENTS, self.data.add_event)
         bus.subscribe(topics.CMD_WHEELS, self.data.add_command)
         bus.subscribe(topics.STATE_TRUTH, self.data.add_truth)
-        self.bus.info.update(rounds=0, training=False, model_version=0)
+        self.rounds_trained = 0  # rounds that trained a candidate (a round can find too little data)
+        self.bus.info.update(rounds=0, rounds_trained=0, training=False, model_version=0)
         self._resume()
 
     # -- the worker process ------------------------------------------------------------
@@ -219,6 +220,8 @@ class Learner:
         self.bus.info.update(**res["info"])
         if not res["trained"]:
             return False
+        self.rounds_trained += 1
+        self.bus.info.update(rounds_trained=self.rounds_trained)
         if res["info"].get("last_round_left_out"):
             log.info("round leaves out %d trajectories whose pairs have not all arrived",
                      res["info"]["last_round_left_out"])

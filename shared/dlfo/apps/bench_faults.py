@@ -639,7 +639,8 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
             now = time.monotonic()
             with watch.lock:
                 st = watch.status.get("learner")
-            if first_round[0] == float("inf") and st is not None and int(st.info.get("rounds", 0) or 0) >= 1:
+            # a round that found too little data trains nothing: the first one that trained
+            if first_round[0] == float("inf") and st is not None and int(st.info.get("rounds_trained", 0) or 0) >= 1:
                 first_round[0] = now
             for child in launcher.children:
                 if child.proc is not None and child.alive():
@@ -743,6 +744,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "models_pushed": int(learner.info.get("model_version", 0)) if learner is not None else 0,
         # rounds run (a candidate that does not beat the published model is not pushed)
         "learner_rounds": int(learner.info.get("rounds", 0) or 0) if learner is not None else 0,
+        "learner_rounds_trained": int(learner.info.get("rounds_trained", 0) or 0) if learner is not None else 0,
         "learner_last_round_s": round(float(learner.info.get("last_round_s", 0.0) or 0.0), 1)
         if learner is not None else 0.0,
         "minutes": minutes,
