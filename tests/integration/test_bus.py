@@ -160,3 +160,21 @@ def test_large_payload_from_another_process_is_copied_out_of_shared_memory(bus_c
     assert any(via_shm for via_shm, _, _ in got)
     for i, (_, one_copy, two_copies) in enumerate(got):
         assert one_copy == two_copies == np.random.default_rng(i).bytes(1_500_000)
+
+
+@pytest.mark.parametrize(("pool_mb", "shm_expected"), [(4.0, True), (1.0, False), (0.0, False)])
+def test_shared_memory_pool_size_is_the_configured_one(bus_cfg, bus_sets, pool_mb, shm_expected):
+    """1.5 MB samples go through the sender's pool when it holds them (4 MiB), through the
+    socket when it does not (1 MiB) or when shared memory is off (0), and arrive intact."""
+    import numpy as np
+
+    got = []
+    with Bus(bus_cfg.bus, "shm_rx", status=False) as rx:
+        rx.subscribe_raw("dlfo/test/shm", lambda s: got.append((s.payload.as_shm() is not None, s.payload.to_bytes())))
+        proc = subprocess.run([sys.executable, "-c", SHM_PUBLISHER, *bus_sets, f"bus.shm_pool_mb={pool_mb}"],
+                              timeout=30, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        wait_for(lambda: len(got) == 4, 5, what="four 1.5 MB samples")
+    assert any(via_shm for via_shm, _ in got) is shm_expected
+    for i, (_, data) in enumerate(got):
+        assert data == np.random.default_rng(i).bytes(1_500_000)

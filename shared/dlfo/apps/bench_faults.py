@@ -30,6 +30,9 @@ state: after the warm-up and the learner's first training round), ``restarts``,
 ``journal_lost`` (journal samples the learner did not get, counted
 between two pauses of the simulator), ``cmd_deadline_miss_pct`` (controller command gaps
 longer than 1.5 control periods at the robot, while tracking) and ``models_pushed``.
+Resident memory is VmRSS and counts the Zenoh shared-memory pools a process has mapped
+(``rss_growth_shm_mb`` says how much of each service's growth that is);
+``--param keep=true`` keeps the run's folder with the memory series (``rss.json``).
 
 The scenario functions are what the fault tests run, with shorter outages.
 """
@@ -567,15 +570,15 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _rss_mb(pid: int, descendants: bool = True) -> float:
+def _rss_mb(pid: int, descendants: bool = True, field: str = "VmRSS") -> float:
     """Resident memory of a process and (by default) its descendants [MiB] (0 once it is
-    gone)."""
+    gone); ``field="RssShmem"``: the shared-memory part of it (Zenoh's pools mapped)."""
     total = 0.0
     for p in _children(pid) if descendants else [pid]:
         try:
             with open(f"/proc/{p}/status") as f:
                 for line in f:
-                    if line.startswith("VmRSS:"):
+                    if line.startswith(field + ":"):
                         total += float(line.split()[1]) / _MB
                         break
         except OSError:
@@ -627,6 +630,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     runner.start()
     rss: dict[str, list[tuple[float, float]]] = {}
     own_series: dict[str, list[tuple[float, float]]] = {}  # without descendants, where it has some
+    shm_series: dict[str, list[tuple[float, float]]] = {}  # the shared-memory part of ``rss``
     windows: list[tuple[float, float]] = []
     sampling = threading.Event()
     t_warm = float("inf")  # when the warm-up ended: memory growth counts from there
@@ -646,6 +650,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                 if child.proc is not None and child.alive():
                     total = _rss_mb(child.proc.pid)
                     rss.setdefault(child.name, []).append((now, total))
+                    shm_series.setdefault(child.name, []).append((now, _rss_mb(child.proc.pid, field="RssShmem")))
                     own = _rss_mb(child.proc.pid, descendants=False)
                     if total - own > 1.0:  # its worker processes, apart (for the details only)
                         own_series.setdefault(child.name, []).append((now, own))
@@ -731,8 +736,12 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     growth: dict[str, float] = {}
     growth_warm: dict[str, float] = {}
     growth_own: dict[str, float] = {}
-    for name, series in list(rss.items()) + [(f"{n}:own", s) for n, s in own_series.items()]:
-        for since, into in ((t_base, growth if ":" not in name else growth_own), (t_warm, growth_warm)):
+    growth_shm: dict[str, float] = {}
+    for name, series in list(rss.items()) + [(f"{n}:own", s) for n, s in own_series.items()] + [
+            (f"{n}:shm", s) for n, s in shm_series.items()]:
+        kind = name.partition(":")[2]
+        for since, into in ((t_base, {"": growth, "own": growth_own, "shm": growth_shm}[kind]),
+                            (t_warm, growth_warm if kind != "shm" else {})):
             after = [mb for t, mb in series if t >= since] or [mb for _, mb in series]
             if len(after) >= 2:
                 into[name] = round(float(np.median(after[-3:]) - after[0]), 1)
@@ -760,12 +769,17 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "rss_growth_since_warmup_mb": json.dumps(growth_warm),
         # a service with worker processes, itself alone (the rest is its workers')
         "rss_growth_own_mb": json.dumps(growth_own),
+        # the part of each service's growth that is Zenoh shared memory (bounded by the pools)
+        "rss_growth_shm_mb": json.dumps(growth_shm),
         "steady_state_from_s": round(t_base - t0, 1) if t_base < float("inf") else None,
         "rss_final_mb": json.dumps({n: round(s[-1][1], 1) for n, s in rss.items() if s}),
         "rss_final_own_mb": json.dumps({n: round(s[-1][1], 1) for n, s in own_series.items() if s}),
     }
-    if keep:
+    if keep:  # the memory series too, for a look at where a service grew
         out["folder"] = str(root)
+        series = {n: [(round(t - t0, 1), round(mb, 1)) for t, mb in s] for n, s in rss.items()}
+        series.update({f"{n}:own": [(round(t - t0, 1), round(mb, 1)) for t, mb in s] for n, s in own_series.items()})
+        (root / "rss.json").write_text(json.dumps(series))
     else:
         import shutil
 

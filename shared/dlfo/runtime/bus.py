@@ -78,6 +78,11 @@ def zenoh_config(cfg: BusSection, mode: str | None = None) -> zenoh.Config:
     if mode != "client":
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if cfg.shm_pool_mb > 0:
+        conf.insert_json5("transport/shared_memory/transport_optimization/pool_size",
+                          str(int(cfg.shm_pool_mb * (1 << 20))))
+    else:
+        conf.insert_json5("transport/shared_memory/enabled", "false")
     # The weights publisher's cache orders samples by timestamp, which peers and clients
     # do not add unless asked to.
     conf.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
