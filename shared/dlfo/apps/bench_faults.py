@@ -771,6 +771,8 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "rss_growth_own_mb": json.dumps(growth_own),
         # the part of each service's growth that is Zenoh shared memory (bounded by the pools)
         "rss_growth_shm_mb": json.dumps(growth_shm),
+        "rss_growth_private_mb_max": round(max((g - growth_shm.get(f"{n}:shm", 0.0) for n, g in growth.items()),
+                                               default=0.0), 1),
         "steady_state_from_s": round(t_base - t0, 1) if t_base < float("inf") else None,
         "rss_final_mb": json.dumps({n: round(s[-1][1], 1) for n, s in rss.items() if s}),
         "rss_final_own_mb": json.dumps({n: round(s[-1][1], 1) for n, s in own_series.items() if s}),

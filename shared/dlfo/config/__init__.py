@@ -42,13 +42,15 @@ class BusSection(Section):
     connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     #: Endpoints this session listens on; empty lets Zenoh pick (peers) or none (clients).
     listen: list[str] = Field(default_factory=list)
-    #: Zenoh's shared-memory pool of this session [MiB]: payloads over 3 KB to sessions on
-    #: the same host go through it instead of the socket (a 262 KB cloud: 1.0 ms instead of
-    #: 1.3 ms here). Every receiving process maps each sender's pool, and its resident memory
-    #: grows by the pool's size as the pool's pages cycle (Zenoh's default, 16 MiB, showed as
-    #: 16 MB of slow "growth" in every subscriber of a large message). A message larger than
-    #: the pool goes through the socket. 0: no shared memory.
-    shm_pool_mb: float = Field(default=4.0, ge=0)
+    #: Zenoh's shared-memory pool of this session [MiB] (Zenoh's default, 16): payloads over
+    #: 3 KB to sessions on the same host go through it instead of the socket (a 262 KB
+    #: payload: 1.0 ms instead of 1.3 ms on a 2-core host). Every receiving process maps each
+    #: sender's pool, so its resident memory grows by up to the pool's size per sender as the
+    #: pool's pages cycle; that is bounded, not a leak. A message larger than the pool goes
+    #: through the socket, but a pool too small for what the receivers still hold loses
+    #: samples: with 4 MiB, a 10-minute simulation run lost nearly all ``lidar/scan``
+    #: samples at the recorder and a fifth of the pairs. 0: no shared memory.
+    shm_pool_mb: float = Field(default=16.0, ge=0)
     #: Optional Zenoh JSON5 file applied before the keys above (TLS, auth, ...).
     zenoh_config: Path | None = None
     #: Seconds between status reports of each service (rates, counters).
