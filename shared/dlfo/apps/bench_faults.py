@@ -570,20 +570,29 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _rss_mb(pid: int, descendants: bool = True, field: str = "VmRSS") -> float:
-    """Resident memory of a process and (by default) its descendants [MiB] (0 once it is
-    gone); ``field="RssShmem"``: the shared-memory part of it (Zenoh's pools mapped)."""
-    total = 0.0
+def _rss_mb(pid: int, descendants: bool = True) -> tuple[float, float]:
+    """Resident memory of a process and (by default) its descendants, and the shared-memory
+    part of it (Zenoh's pools mapped): (VmRSS, RssShmem) [MiB], (0, 0) once it is gone."""
+    total = shared = 0.0
     for p in _children(pid) if descendants else [pid]:
         try:
             with open(f"/proc/{p}/status") as f:
                 for line in f:
-                    if line.startswith(field + ":"):
+                    if line.startswith("VmRSS:"):
                         total += float(line.split()[1]) / _MB
-                        break
+                    elif line.startswith("RssShmem:"):
+                        shared += float(line.split()[1]) / _MB
+                        break  # listed after VmRSS
         except OSError:
             continue
-    return total
+    return total, shared
+
+
+def _growth(series: list[tuple[float, float]], since: float) -> float | None:
+    """Growth of a memory series from its first sample at or after ``since`` to the median of
+    its last three [MiB]; None with fewer than two samples."""
+    after = [mb for t, mb in series if t >= since] or [mb for _, mb in series]
+    return round(float(np.median(after[-3:]) - after[0]), 1) if len(after) >= 2 else None
 
 
 def _with_overrides(items: list[str], overrides: dict[str, str]) -> list[str]:
@@ -648,10 +657,10 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                 first_round[0] = now
             for child in launcher.children:
                 if child.proc is not None and child.alive():
-                    total = _rss_mb(child.proc.pid)
+                    total, shared = _rss_mb(child.proc.pid)
                     rss.setdefault(child.name, []).append((now, total))
-                    shm_series.setdefault(child.name, []).append((now, _rss_mb(child.proc.pid, field="RssShmem")))
-                    own = _rss_mb(child.proc.pid, descendants=False)
+                    shm_series.setdefault(child.name, []).append((now, shared))
+                    own = _rss_mb(child.proc.pid, descendants=False)[0]
                     if total - own > 1.0:  # its worker processes, apart (for the details only)
                         own_series.setdefault(child.name, []).append((now, own))
 
@@ -733,18 +742,12 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     # Growth counts from the steady state: after the warm-up and after the learner's first
     # training round (its worker allocates the optimiser and batch buffers once).
     t_base = max(t_warm, first_round[0]) if first_round[0] < float("inf") else t_warm
-    growth: dict[str, float] = {}
-    growth_warm: dict[str, float] = {}
-    growth_own: dict[str, float] = {}
-    growth_shm: dict[str, float] = {}
-    for name, series in list(rss.items()) + [(f"{n}:own", s) for n, s in own_series.items()] + [
-            (f"{n}:shm", s) for n, s in shm_series.items()]:
-        kind = name.partition(":")[2]
-        for since, into in ((t_base, {"": growth, "own": growth_own, "shm": growth_shm}[kind]),
-                            (t_warm, growth_warm if kind != "shm" else {})):
-            after = [mb for t, mb in series if t >= since] or [mb for _, mb in series]
-            if len(after) >= 2:
-                into[name] = round(float(np.median(after[-3:]) - after[0]), 1)
+    def growths(named: dict[str, list[tuple[float, float]]], since: float, suffix: str = "") -> dict[str, float]:
+        return {n + suffix: g for n, s in named.items() if (g := _growth(s, since)) is not None}
+
+    growth, growth_shm = growths(rss, t_base), growths(shm_series, t_base)
+    growth_own = growths(own_series, t_base, ":own")
+    growth_warm = growths(rss, t_warm) | growths(own_series, t_warm, ":own")
     out: dict[str, Any] = {
         "rss_growth_mb_max": max(growth.values(), default=0.0),
         "restarts": sum(c.restarts for c in launcher.children) + sum(1 for c in launcher.children if c.given_up),
@@ -771,7 +774,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "rss_growth_own_mb": json.dumps(growth_own),
         # the part of each service's growth that is Zenoh shared memory (bounded by the pools)
         "rss_growth_shm_mb": json.dumps(growth_shm),
-        "rss_growth_private_mb_max": round(max((g - growth_shm.get(f"{n}:shm", 0.0) for n, g in growth.items()),
+        "rss_growth_private_mb_max": round(max((g - growth_shm.get(n, 0.0) for n, g in growth.items()),
                                                default=0.0), 1),
         "steady_state_from_s": round(t_base - t0, 1) if t_base < float("inf") else None,
         "rss_final_mb": json.dumps({n: round(s[-1][1], 1) for n, s in rss.items() if s}),
@@ -779,8 +782,9 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     }
     if keep:  # the memory series too, for a look at where a service grew
         out["folder"] = str(root)
-        series = {n: [(round(t - t0, 1), round(mb, 1)) for t, mb in s] for n, s in rss.items()}
-        series.update({f"{n}:own": [(round(t - t0, 1), round(mb, 1)) for t, mb in s] for n, s in own_series.items()})
+        kinds = (("", rss), (":own", own_series), (":shm", shm_series))
+        series = {n + suffix: [(round(t - t0, 1), round(mb, 1)) for t, mb in s]
+                  for suffix, named in kinds for n, s in named.items()}
         (root / "rss.json").write_text(json.dumps(series))
     else:
         import shutil
