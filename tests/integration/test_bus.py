@@ -166,8 +166,6 @@ def test_large_payload_from_another_process_is_copied_out_of_shared_memory(bus_c
 def test_shared_memory_pool_size_is_the_configured_one(bus_cfg, bus_sets, pool_mb, shm_expected):
     """1.5 MB samples go through the sender's pool when it holds them (4 MiB), through the
     socket when it does not (1 MiB) or when shared memory is off (0), and arrive intact."""
-    import numpy as np
-
     got = []
     with Bus(bus_cfg.bus, "shm_rx", status=False) as rx:
         rx.subscribe_raw("dlfo/test/shm", lambda s: got.append((s.payload.as_shm() is not None, s.payload.to_bytes())))

@@ -570,22 +570,24 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _rss_mb(pid: int, descendants: bool = True) -> tuple[float, float]:
-    """Resident memory of a process and (by default) its descendants, and the shared-memory
-    part of it (Zenoh's pools mapped): (VmRSS, RssShmem) [MiB], (0, 0) once it is gone."""
-    total = shared = 0.0
-    for p in _children(pid) if descendants else [pid]:
+def _rss_mb(pid: int) -> dict[int, tuple[float, float]]:
+    """Resident memory of a process and each of its descendants, and the shared-memory part
+    of it (Zenoh's pools mapped): {pid: (VmRSS, RssShmem)} [MiB]; a process gone is left out."""
+    out: dict[int, tuple[float, float]] = {}
+    for p in _children(pid):
+        total = shared = 0.0
         try:
             with open(f"/proc/{p}/status") as f:
                 for line in f:
                     if line.startswith("VmRSS:"):
-                        total += float(line.split()[1]) / _MB
+                        total = float(line.split()[1]) / _MB
                     elif line.startswith("RssShmem:"):
-                        shared += float(line.split()[1]) / _MB
+                        shared = float(line.split()[1]) / _MB
                         break  # listed after VmRSS
         except OSError:
             continue
-    return total, shared
+        out[p] = (total, shared)
+    return out
 
 
 def _growth(series: list[tuple[float, float]], since: float) -> float | None:
@@ -657,10 +659,11 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                 first_round[0] = now
             for child in launcher.children:
                 if child.proc is not None and child.alive():
-                    total, shared = _rss_mb(child.proc.pid)
+                    tree = _rss_mb(child.proc.pid)  # one read of each process's status
+                    total, shared = sum(t for t, _ in tree.values()), sum(sh for _, sh in tree.values())
                     rss.setdefault(child.name, []).append((now, total))
                     shm_series.setdefault(child.name, []).append((now, shared))
-                    own = _rss_mb(child.proc.pid, descendants=False)[0]
+                    own = tree.get(child.proc.pid, (0.0, 0.0))[0]
                     if total - own > 1.0:  # its worker processes, apart (for the details only)
                         own_series.setdefault(child.name, []).append((now, own))
 

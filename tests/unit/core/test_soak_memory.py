@@ -9,13 +9,13 @@ from dlfo.apps.bench_faults import _growth, _rss_mb
 
 
 def test_shared_pages_count_in_the_resident_memory_and_in_its_shared_part():
-    total0, shared0 = _rss_mb(os.getpid(), descendants=False)
+    total0, shared0 = _rss_mb(os.getpid())[os.getpid()]
     size = 8 << 20
     buf = mmap.mmap(-1, size, flags=mmap.MAP_SHARED)  # shared anonymous memory, as a shm pool's pages
     try:
         for off in range(0, size, mmap.PAGESIZE):  # touch every page
             buf[off] = 1
-        total1, shared1 = _rss_mb(os.getpid(), descendants=False)
+        total1, shared1 = _rss_mb(os.getpid())[os.getpid()]
     finally:
         buf.close()
     assert shared1 - shared0 >= 7.5
