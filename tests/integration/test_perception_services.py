@@ -12,6 +12,7 @@ import pytest
 from dlfo.apps.collect import Collector, make_plans
 from dlfo.geometry import invert_transform, make_transform, quat_to_matrix
 from dlfo.runtime.bus import Bus
+from dlfo.runtime.introspect import wait_ready
 from dlfo.wire import messages as m
 from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
@@ -43,8 +44,10 @@ def test_pairs_and_odometry_from_the_simulator(bus_cfg, bus_sets):
             bus.subscribe(topics.STATE_TRUTH, truth.append)
             bus.subscribe(topics.LIDAR_SCAN, scans.append, newest_only=False)
             bus.subscribe(topics.DIAGNOSTICS, diags.append)
-            wait_for(lambda: scans, 40, what="first scan")
             collector = Collector(bus, cfg)
+            # The lockstep simulator publishes its first state once; a reset (inside drive)
+            # publishes again, so only readiness is waited for here, not a first scan.
+            wait_ready(bus, ["sim_robot", "lidar_ingest", "registration"], timeout_s=90.0)
             plan = make_plans(cfg)[0]
             collector.drive(0, plan)
             wait_for(lambda: len(pairs) >= 75, 30, what="pairs")
@@ -54,6 +57,7 @@ def test_pairs_and_odometry_from_the_simulator(bus_cfg, bus_sets):
             pts.put(m.PointCloud(points=np.full((100, 3), np.nan, "<f4"), ))
             bus.session.put(pts.key, b"\x00" * 64)
             wait_for(lambda: any(d.code == "scan_skipped" for d in diags), 10, what="scan diagnostic")
+            assert scans, "no lidar/scan sample reached the test"
             n_before = len(pairs)
             collector.drive(1, make_plans(cfg)[0])
             wait_for(lambda: len(pairs) > n_before + 40, 30, what="pairs after bad clouds")
