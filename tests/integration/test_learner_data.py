@@ -71,8 +71,13 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
             assert any(s.ready for s in statuses), [(s.ready, s.state) for s in statuses][-5:]
             assert time.monotonic() - t0 >= 5.0
             wait_for(lambda: list((ckpt / "datasets").glob("round_*.npz")), 120, what="a learner round")
+            wait_for(lambda: "worker_rss_mb" in statuses[-1].info, 60, what="the worker's memory after a round")
+            info = statuses[-1].info
     finally:
         stop_process(launcher, timeout_s=10)  # the recorder closes its file
+    # the worker's memory at rest (torch loaded) and the round's peak, which is no less
+    assert 100.0 < info["worker_rss_mb"] <= info["worker_round_peak_mb"], info
+    assert info["worker_pid"] != launcher.pid
     learner = np.load(sorted((ckpt / "datasets").glob("round_*.npz"))[-1])
     for path in (tmp_path / "run.mcap", tmp_path / "collect.mcap"):
         ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)

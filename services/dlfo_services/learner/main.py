@@ -18,7 +18,10 @@ encodings, and the worker decodes it and builds the data set, so the service nev
 decoded data. Training's autograd memory is bounded by
 ``learner.chunk_windows`` (the gradient is accumulated over chunks). The service
 announces readiness only once all of these subscriptions are declared, and drivers wait
-for it.
+for it. After each round its status reports the worker's memory: ``worker_rss_mb`` at rest
+(once the round has released what it allocated) and ``worker_round_peak_mb``, the round's
+peak; both grow with the data window (about 1 MiB per 100-interval trajectory at the peak)
+up to ``learner.max_trajectories``.
 
 Rounds. Each time ``learner.retrain_every_intervals`` new intervals with pairs have
 arrived, or once data has stopped arriving (one round with the full iteration budget), a
@@ -46,6 +49,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import multiprocessing
 import os
 import tempfile
@@ -218,6 +222,11 @@ class Learner:
         for code, detail, level in res["diagnostics"]:
             self.bus.diagnostic(code, detail, level=level)
         self.bus.info.update(**res["info"])
+        mem = res.get("memory", {})
+        if all(math.isfinite(mem.get(k, math.nan)) for k in ("rss_mb", "peak_mb")):
+            # the worker at rest (between rounds) and at this round's peak [MiB]
+            self.bus.info.update(worker_pid=int(mem["pid"]), worker_rss_mb=round(mem["rss_mb"], 1),
+                                 worker_round_peak_mb=round(mem["peak_mb"], 1))
         if not res["trained"]:
             return False
         self.rounds_trained += 1

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
+import os
 import signal
 import time
 from pathlib import Path
@@ -34,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from dlfo.runtime.procmem import reset_peak, status_mb
 from dlfo.runtime.service import die_with_parent
 from dlfo_services.learner.rounds import RoundPolicy, check_usable
 
@@ -57,6 +60,7 @@ def warm_up() -> str:
 
     import dlfo.learning.train  # noqa: F401
 
+    reset_peak()  # the first round's peak is the round's own, not the imports'
     return torch.__version__
 
 
@@ -149,12 +153,28 @@ def prepare(cfg: Any, snapshot_path: Path, policy: RoundPolicy, dump_path: Path 
     return Prepared(ts, diagnostics, info)
 
 
-def train_round(req: dict[str, Any]) -> dict[str, Any]:
-    """One training round (:func:`_train_round`), then :func:`release_memory`."""
+def round_memory() -> dict[str, float]:
+    """This worker's memory once a round is over: ``rss_mb``, its resident size at rest
+    (after :func:`release_memory`), and ``peak_mb``, the round's peak [MiB], with ``pid``.
+    The peak is then reset, so each round reports its own. Values are NaN off Linux."""
     try:
-        return _train_round(req)
+        st = status_mb()
+    except OSError:
+        st = {}
+    mem = {"pid": os.getpid(), "rss_mb": st.get("VmRSS", math.nan), "peak_mb": st.get("VmHWM", math.nan)}
+    reset_peak()
+    return mem
+
+
+def train_round(req: dict[str, Any]) -> dict[str, Any]:
+    """One training round (:func:`_train_round`), then :func:`release_memory`; the result
+    carries the worker's memory at rest and the round's peak (:func:`round_memory`)."""
+    try:
+        res = _train_round(req)
     finally:
         release_memory()
+    res["memory"] = round_memory()
+    return res
 
 
 def _train_round(req: dict[str, Any]) -> dict[str, Any]:

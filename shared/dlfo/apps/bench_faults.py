@@ -31,7 +31,10 @@ state: after the warm-up and the learner's first training round), ``restarts``,
 between two pauses of the simulator), ``cmd_deadline_miss_pct`` (controller command gaps
 longer than 1.5 control periods at the robot, while tracking) and ``models_pushed``.
 Resident memory is VmRSS and counts the Zenoh shared-memory pools a process has mapped
-(``rss_growth_shm_mb`` says how much of each service's growth that is);
+(``rss_growth_shm_mb`` says how much of each service's growth that is). The learner's
+training worker counts at rest, with the size it reports after each round: a round's
+working set comes and goes with the round (``learner_round_peak_growth_mb`` is the growth
+of the rounds' peaks, ``learner_sampled_growth_mb`` that of the learner as sampled).
 ``--param keep=true`` keeps the run's folder with the memory series (``rss.json``).
 
 The scenario functions are what the fault tests run, with shorter outages.
@@ -67,6 +70,7 @@ from dlfo.runtime import acl
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.graph import Host
 from dlfo.runtime.netutil import free_port, wait_endpoint, wait_until
+from dlfo.runtime.procmem import status_mb
 from dlfo.wire import messages as m
 from dlfo.wire import topics
 
@@ -547,7 +551,6 @@ def run_bench(outage_s: float = 3.0, cut_s: float = 30.0, keep: bool = False) ->
 
 #: The profile the soak runs (every service on one machine).
 SIM_PROFILE = REPO_ROOT / "deploy" / "profiles" / "sim.yaml"
-_MB = 1024.0
 
 
 def _children(pid: int) -> list[int]:
@@ -575,19 +578,26 @@ def _rss_mb(pid: int) -> dict[int, tuple[float, float]]:
     of it (Zenoh's pools mapped): {pid: (VmRSS, RssShmem)} [MiB]; a process gone is left out."""
     out: dict[int, tuple[float, float]] = {}
     for p in _children(pid):
-        total = shared = 0.0
         try:
-            with open(f"/proc/{p}/status") as f:
-                for line in f:
-                    if line.startswith("VmRSS:"):
-                        total = float(line.split()[1]) / _MB
-                    elif line.startswith("RssShmem:"):
-                        shared = float(line.split()[1]) / _MB
-                        break  # listed after VmRSS
+            st = status_mb(p)
         except OSError:
             continue
-        out[p] = (total, shared)
+        out[p] = (st.get("VmRSS", 0.0), st.get("RssShmem", 0.0))
     return out
+
+
+def _worker_at_rest(tree: dict[int, tuple[float, float]], info: dict[str, Any]) -> bool:
+    """Put the learner worker's resident size at rest, as its last round reported it
+    (``worker_pid``, ``worker_rss_mb`` in the learner's status), in place of the sample in
+    ``tree`` (from :func:`_rss_mb`). A sample taken while a round runs holds that round's
+    working set, one taken between rounds does not: compared with each other they would
+    measure where the samples fell, not growth. False (``tree`` unchanged) before the first
+    round or when that worker is gone."""
+    pid = info.get("worker_pid")
+    if not isinstance(pid, int) or pid not in tree or "worker_rss_mb" not in info:
+        return False
+    tree[pid] = (float(info["worker_rss_mb"]), tree[pid][1])
+    return True
 
 
 def _growth(series: list[tuple[float, float]], since: float) -> float | None:
@@ -648,18 +658,26 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     failed: list[str] = []  # trajectories the collector could not drive
 
     first_round = [float("inf")]  # when the learner had finished its first training round
+    round_peaks: list[tuple[float, float]] = []  # the learner worker's peak in its last round
+    learner_sampled: list[tuple[float, float]] = []  # the learner's tree as sampled, mid-round or not
 
     def sample() -> None:
         while not sampling.wait(sample_period_s):
             now = time.monotonic()
             with watch.lock:
                 st = watch.status.get("learner")
+                info = dict(st.info) if st is not None else {}
             # a round that found too little data trains nothing: the first one that trained
-            if first_round[0] == float("inf") and st is not None and int(st.info.get("rounds_trained", 0) or 0) >= 1:
+            if first_round[0] == float("inf") and int(info.get("rounds_trained", 0) or 0) >= 1:
                 first_round[0] = now
+            if "worker_round_peak_mb" in info:
+                round_peaks.append((now, float(info["worker_round_peak_mb"])))
             for child in launcher.children:
                 if child.proc is not None and child.alive():
                     tree = _rss_mb(child.proc.pid)  # one read of each process's status
+                    if child.name == "learner":
+                        learner_sampled.append((now, sum(t for t, _ in tree.values())))
+                        _worker_at_rest(tree, info)
                     total, shared = sum(t for t, _ in tree.values()), sum(sh for _, sh in tree.values())
                     rss.setdefault(child.name, []).append((now, total))
                     shm_series.setdefault(child.name, []).append((now, shared))
@@ -749,6 +767,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         return {n + suffix: g for n, s in named.items() if (g := _growth(s, since)) is not None}
 
     growth, growth_shm = growths(rss, t_base), growths(shm_series, t_base)
+    peak_growth, sampled_growth = _growth(round_peaks, t_base), _growth(learner_sampled, t_base)
     growth_own = growths(own_series, t_base, ":own")
     growth_warm = growths(rss, t_warm) | growths(own_series, t_warm, ":own")
     out: dict[str, Any] = {
@@ -779,13 +798,18 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "rss_growth_shm_mb": json.dumps(growth_shm),
         "rss_growth_private_mb_max": round(max((g - growth_shm.get(n, 0.0) for n, g in growth.items()),
                                                default=0.0), 1),
+        # the learner worker's peak in a round, and the learner as sampled (a sample can fall
+        # inside a round or between two): both grow with the data window
+        "learner_round_peak_growth_mb": peak_growth,
+        "learner_sampled_growth_mb": sampled_growth,
         "steady_state_from_s": round(t_base - t0, 1) if t_base < float("inf") else None,
         "rss_final_mb": json.dumps({n: round(s[-1][1], 1) for n, s in rss.items() if s}),
         "rss_final_own_mb": json.dumps({n: round(s[-1][1], 1) for n, s in own_series.items() if s}),
     }
     if keep:  # the memory series too, for a look at where a service grew
         out["folder"] = str(root)
-        kinds = (("", rss), (":own", own_series), (":shm", shm_series))
+        kinds = (("", rss), (":own", own_series), (":shm", shm_series),
+                 (":round_peak", {"learner": round_peaks}), (":sampled", {"learner": learner_sampled}))
         series = {n + suffix: [(round(t - t0, 1), round(mb, 1)) for t, mb in s]
                   for suffix, named in kinds for n, s in named.items()}
         (root / "rss.json").write_text(json.dumps(series))

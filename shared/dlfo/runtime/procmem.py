@@ -1,0 +1,38 @@
+"""Resident memory of Linux processes, read from ``/proc/<pid>/status``.
+
+Sizes are in MiB (the file gives kB, i.e. KiB). ``VmRSS`` is the resident size now, ``VmHWM``
+its peak since the process started or since :func:`reset_peak`, and ``RssShmem`` the part of
+``VmRSS`` that is shared memory (for dlfo: the Zenoh shared-memory pools a process has
+mapped or written to). See proc(5).
+"""
+
+from __future__ import annotations
+
+#: The fields :func:`status_mb` reads.
+FIELDS = ("VmRSS", "VmHWM", "RssShmem")
+_KIB_PER_MIB = 1024.0
+
+
+def status_mb(pid: int | str = "self") -> dict[str, float]:
+    """``{field: MiB}`` of :data:`FIELDS` for process ``pid``; raises OSError when it is
+    gone. A field the kernel does not report is left out."""
+    out: dict[str, float] = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, rest = line.partition(":")
+            if key in FIELDS:
+                out[key] = float(rest.split()[0]) / _KIB_PER_MIB
+                if len(out) == len(FIELDS):
+                    break
+    return out
+
+
+def reset_peak() -> bool:
+    """Start this process's ``VmHWM`` again from its current resident size (Linux 4.0+:
+    ``5`` written to ``/proc/self/clear_refs``). False where the kernel does not allow it."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
