@@ -4,6 +4,8 @@ class, and training runs in a worker process that never starves the service."""
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -12,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
+from dlfo.apps.bench_faults import _children
 from dlfo.apps.collect import collect
 from dlfo.config import load_config
 from dlfo.learning.dataset import Recording, build_trajectories
@@ -128,7 +131,10 @@ def test_training_in_a_worker_loses_no_input_and_no_status_window(tmp_path, bus_
                        "learner.threads=2", "learner.retrain_every_intervals=100000",
                        f"learner.checkpoint_dir={tmp_path / 'ckpt'}"]
     cfg = load_config(None, sets)
-    proc = _start(dlfo_argv("run", "learner", *set_args(sets)))
+    log_path = tmp_path / "learner.log"
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(dlfo_argv("run", "learner", *set_args(sets)), stdout=log_file,
+                                stderr=subprocess.STDOUT, start_new_session=True)
     statuses: list[tuple[float, m.ServiceStatus]] = []
     try:
         with Bus(cfg.bus, "feeder", status=False) as bus:
@@ -153,9 +159,23 @@ def test_training_in_a_worker_loses_no_input_and_no_status_window(tmp_path, bus_
             still_training = statuses[-1][1].info.get("training")
             time.sleep(1.0)
             final = statuses[-1][1]
+            stopped_in_round = final.info.get("training")
+            # A stop signal to the group, as the launcher sends it, where the worker (and the
+            # pool's resource tracker) die and the round fails before the service has handled
+            # its own signal (0.5 s later here).
+            for pid in _children(proc.pid):
+                if pid != proc.pid:
+                    os.kill(pid, signal.SIGTERM)
+            time.sleep(0.5)
     finally:
-        stop_process(proc)
+        stop_process(proc, timeout_s=15.0)
     assert still_training, "the round ended before the extra samples were sent: make it longer"
+    assert stopped_in_round
+    # the round is abandoned, not failed: no error, no traceback, a clean exit
+    log_text = log_path.read_text()
+    assert proc.returncode == 0, log_text[-2000:]
+    assert "training round failed" not in log_text and "Traceback" not in log_text, log_text[-2000:]
+    assert "training round abandoned: stopping" in log_text, log_text[-2000:]
     sent = len(applied) + len(extra)
     assert final.counters.get("sub:robot/applied") == sent
     assert final.counters.get("sub:registration/pairs") == len(pairs) + len(extra)

@@ -272,6 +272,11 @@ class Learner:
                 try:
                     self.round(stop, decision)
                 except Exception as exc:  # noqa: BLE001 - the learner keeps serving its last model
+                    # A stop signal sent to the process group reaches the worker too, maybe
+                    # before this process has handled it: the round is abandoned, not failed.
+                    if stop.is_set() or (isinstance(exc, BrokenProcessPool) and stop.wait(1.0)):
+                        log.info("training round abandoned: stopping (%s)", type(exc).__name__)
+                        break
                     log.exception("training round failed")
                     self.bus.diagnostic("training_error", repr(exc), level="error")
                 worker.release_memory()  # the round's data set copy and request, here too
