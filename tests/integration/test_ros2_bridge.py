@@ -29,6 +29,9 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 WATCHDOG_S = 0.5
 PERIOD_S = 0.05
+#: The collection: three trajectories to train on besides the two held out (one alone beat
+#: the nominal model by 0.04-0.16 m, and fell short of it in one fresh-clone run).
+N_TRAJ, STEPS = 5, 50
 
 
 def ros2_test_env() -> dict[str, str]:
@@ -74,7 +77,7 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
             "controller.estimator_topic=state/odom",
             "learner.retrain_every_intervals=60", "learner.online_iterations=30", "learner.threads=1",
             "learner.min_train_trajectories=1", f"learner.checkpoint_dir={tmp_path / 'ckpt'}",
-            "collect.trajectories=3", "collect.steps=50", "collect.state_timeout_s=10"]
+            f"collect.trajectories={N_TRAJ}", f"collect.steps={STEPS}", "collect.state_timeout_s=10"]
     standin = [sys.executable, "-m", "dlfo_services.ros2_bridge.standin", *set_args(sets),
                "--twist-log", str(twist_log)]
     profile = {"router": {"listen": [endpoint]}, "services": [
@@ -113,16 +116,16 @@ def test_collect_learn_and_control_a_ros2_jackal_through_the_bridge(tmp_path):
             for i, plan in enumerate(make_plans(cfg)):
                 collector.drive(i, plan)
             collector.stop_robot()
-            wait_for(lambda: len(pairs) >= 120, 90, what="registration pairs")
+            wait_for(lambda: len(pairs) >= N_TRAJ * STEPS - 30, 90, what="registration pairs")
             wait_for(lambda: weights, 150, what="a learner push")
             # one robot step per command: each trajectory ends N control periods after its start
             starts = {e.index: e for e in events if e.event == "start"}
             ends = {e.index: e for e in events if e.event == "end"}
-            assert sorted(ends) == [0, 1, 2]
+            assert sorted(ends) == list(range(N_TRAJ))
             for i, end in ends.items():
                 assert end.stamp_ns - starts[i].initial_state.stamp_ns == end.steps * int(PERIOD_S * 1e9)
             from_commands = [a for a in applied if a.source == "command"]
-            assert len(from_commands) >= 140
+            assert len(from_commands) >= N_TRAJ * STEPS - 10
             assert all(a.mode == "velocity" and a.state_after is not None for a in from_commands)
             # the true state after each interval is the one a period later, not a later reset
             assert all(a.state_after.stamp_ns - a.stamp_ns == int(PERIOD_S * 1e9) for a in from_commands)
