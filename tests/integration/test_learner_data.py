@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -76,11 +77,14 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
             wait_for(lambda: list((ckpt / "datasets").glob("round_*.npz")), 120, what="a learner round")
             wait_for(lambda: "worker_rss_mb" in statuses[-1].info, 60, what="the worker's memory after a round")
             info = statuses[-1].info
+            # torch lives in the worker only: nothing the service received from it loaded torch there
+            service_maps = Path(f"/proc/{statuses[-1].pid}/maps").read_text()
     finally:
         stop_process(launcher, timeout_s=10)  # the recorder closes its file
     # the worker's memory at rest (torch loaded) and the round's peak, which is no less
     assert 100.0 < info["worker_rss_mb"] <= info["worker_round_peak_mb"], info
     assert info["worker_pid"] != launcher.pid
+    assert "libtorch" not in service_maps
     learner = np.load(sorted((ckpt / "datasets").glob("round_*.npz"))[-1])
     for path in (tmp_path / "run.mcap", tmp_path / "collect.mcap"):
         ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)

@@ -61,7 +61,9 @@ def warm_up() -> str:
     import dlfo.learning.train  # noqa: F401
 
     reset_peak()  # the first round's peak is the round's own, not the imports'
-    return torch.__version__
+    # a plain str: torch.__version__ is a TorchVersion, and unpickling one in the service
+    # would import torch there (about 200 MB resident that the service never uses)
+    return str(torch.__version__)
 
 
 @dataclasses.dataclass
