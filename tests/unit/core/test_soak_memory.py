@@ -57,7 +57,8 @@ def test_the_worker_reports_its_memory_at_rest_and_its_round_peak():
     mem = round_memory()
     assert mem["pid"] == os.getpid()
     assert mem["peak_mb"] - mem["rss_mb"] >= 44.0  # the round's peak, well above what is left
-    assert status_mb()["VmHWM"] - status_mb()["VmRSS"] < 8.0  # the next round starts a new peak
+    now = status_mb()
+    assert now["VmHWM"] - now["VmRSS"] < 8.0  # the next round starts a new peak
 
 
 def test_the_soak_counts_the_learner_worker_at_rest():
