@@ -4,7 +4,6 @@ class, and training runs in a worker process that never starves the service."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -12,10 +11,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 import yaml
 
-from dlfo.apps.bench_faults import _children
 from dlfo.apps.collect import collect
 from dlfo.config import load_config
 from dlfo.learning.dataset import Recording, build_trajectories
@@ -167,9 +166,8 @@ def test_training_in_a_worker_loses_no_input_and_no_status_window(tmp_path, bus_
             # A stop signal to the group, as the launcher sends it, where the worker (and the
             # pool's resource tracker) die and the round fails before the service has handled
             # its own signal (0.5 s later here).
-            for pid in _children(proc.pid):
-                if pid != proc.pid:
-                    os.kill(pid, signal.SIGTERM)
+            for child in psutil.Process(proc.pid).children(recursive=True):
+                child.send_signal(signal.SIGTERM)
             time.sleep(0.5)
     finally:
         stop_process(proc, timeout_s=15.0)

@@ -63,6 +63,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import psutil
 
 from dlfo.apps import REPO_ROOT
 from dlfo.config import BusSection, load_config
@@ -553,31 +554,20 @@ def run_bench(outage_s: float = 3.0, cut_s: float = 30.0, keep: bool = False) ->
 SIM_PROFILE = REPO_ROOT / "deploy" / "profiles" / "sim.yaml"
 
 
-def _children(pid: int) -> list[int]:
-    """``pid`` and every descendant of it (from /proc)."""
-    parents: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        parents.setdefault(ppid, []).append(int(entry))
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        todo += parents.get(p, [])
-    return out
+def _tree(pid: int) -> list[int]:
+    """``pid`` and every descendant of it; empty once it is gone."""
+    try:
+        proc = psutil.Process(pid)
+        return [pid, *(c.pid for c in proc.children(recursive=True))]
+    except psutil.NoSuchProcess:
+        return []
 
 
 def _rss_mb(pid: int) -> dict[int, tuple[float, float]]:
     """Resident memory of a process and each of its descendants, and the shared-memory part
     of it (Zenoh's pools mapped): {pid: (VmRSS, RssShmem)} [MiB]; a process gone is left out."""
     out: dict[int, tuple[float, float]] = {}
-    for p in _children(pid):
+    for p in _tree(pid):
         try:
             st = status_mb(p)
         except OSError:
