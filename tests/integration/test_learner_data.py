@@ -49,7 +49,8 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
     ``build_trajectories`` of the recorder's MCAP (and of collect's own), array for array."""
     ckpt = tmp_path / "ckpt"
     sets = [s for s in bus_sets if not s.startswith("bus.connect")] + PIPELINE + [
-        "collect.trajectories=4", "collect.steps=40", "learner.min_train_trajectories=2", "learner.held_out=2",
+        "collect.trajectories=4", "collect.steps=40", "collect.state_timeout_s=5",
+        "learner.min_train_trajectories=2", "learner.held_out=2",
         "learner.iterations=3", "learner.online_iterations=3", "learner.retrain_every_intervals=100000",
         "learner.dump_datasets=true", f"learner.checkpoint_dir={ckpt}"]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
