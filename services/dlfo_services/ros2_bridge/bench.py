@@ -15,7 +15,8 @@ a robot would and drives the bridge with ``cmd/wheels``. Measures:
   configured ``watchdog_s`` and control period beside it.
 
 Clouds carry their publish time in the header stamp; all clocks are this host's.
-``--param clouds=N`` (default 100, at ``--param cloud_hz=10``), ``--param commands=N``.
+``--param clouds=N`` (default 100, at ``--param cloud_hz=10``), ``--param commands=N``;
+``--set key=value`` is passed to the bridge (e.g. ``--set ros2_bridge.cloud_thread=false``).
 """
 
 from __future__ import annotations
@@ -110,7 +111,8 @@ def bus_probe(timeout_s: float, sets: list[str]) -> None:
     print(json.dumps(lat), flush=True)
 
 
-def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, watchdog_s: float = 0.25) -> dict:
+def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, watchdog_s: float = 0.25,
+              overrides: list[str] | None = None) -> dict:
     from dlfo.config import load_config
     from dlfo.runtime.netutil import free_port, wait_endpoint
 
@@ -121,7 +123,7 @@ def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, wat
     ns = "/bench" + uuid.uuid4().hex[:8]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     sets = [f"bus.connect=[{endpoint}]", f"bus.robot_id=b{uuid.uuid4().hex[:8]}", f"ros2_bridge.namespace={ns}",
-            f"ros2_bridge.watchdog_s={watchdog_s}"]
+            f"ros2_bridge.watchdog_s={watchdog_s}", *(overrides or [])]
     cfg = load_config(None, sets)
     rc = cfg.ros2_bridge
     cloud_topic = ros2.topic_name(ns, rc.cloud_topic)

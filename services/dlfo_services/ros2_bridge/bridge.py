@@ -17,6 +17,7 @@ from dlfo.runtime.bus import Bus
 from dlfo.wire import messages as m
 from dlfo.wire import ros2, topics
 from dlfo.wire.ros2 import shutdown_node
+from dlfo_services.ros2_bridge import taker
 from dlfo_services.ros2_bridge.core import BridgeCore, Decision, IntervalRecord
 
 log = logging.getLogger("dlfo.ros2_bridge")
@@ -79,16 +80,29 @@ class Ros2Bridge:
         self.pub_odom = bus.publisher(topics.STATE_ODOM, lossless=rc.lossless)
         self.pub_truth = bus.publisher(topics.STATE_TRUTH, lossless=rc.lossless)
         self.pub_applied = bus.publisher(topics.ROBOT_APPLIED)
-        sub = self.node.create_subscription
+
+        def sub(msg_type: Any, topic_key: str, handler: Any, qos_profile: Any, raw: bool = False) -> None:
+            self.node.create_subscription(msg_type, self.names.get(topic_key, topic_key),
+                                          self._guarded(handler, topic_key), qos_profile, raw=raw)
+
         # cloud_raw: the serialized cloud, read by ros2.pointcloud2_from_cdr (rclpy's conversion of
-        # its data to an array.array, which would only be copied again, is skipped)
-        sub(ros.PointCloud2, self.names["cloud_topic"], self._on_cloud_raw if rc.cloud_raw else self._on_cloud,
-            qos(rc.cloud_qos), raw=rc.cloud_raw)
-        sub(ros.JointState, self.names["joint_states_topic"], self._on_joints, qos(rc.joint_states_qos))
-        sub(ros.Odometry, self.names["odom_topic"], self._on_odom, qos(rc.odom_qos))
-        sub(ros.Bool, self.names["estop_topic"], self._on_estop, qos(rc.estop_qos))
+        # its data to an array.array, which would only be copied again, is skipped); cloud_thread:
+        # taken on a thread of its own, not through the executor
+        self.cloud_taker: taker.RawTaker | None = None
+        if rc.cloud_raw and rc.cloud_thread and taker.available():
+            self.cloud_taker = taker.RawTaker(ros, self.context, rc.node_name + "_clouds", ros.PointCloud2,
+                                              self.names["cloud_topic"], qos(rc.cloud_qos), self._on_cloud_raw,
+                                              on_error=lambda exc: self._handler_failed("cloud_topic", exc))
+        else:
+            if rc.cloud_thread and rc.cloud_raw:
+                log.info("this rclpy has no wait set for a cloud thread: clouds are taken by the executor")
+            sub(ros.PointCloud2, "cloud_topic", self._on_cloud_raw if rc.cloud_raw else self._on_cloud,
+                qos(rc.cloud_qos), raw=rc.cloud_raw)
+        sub(ros.JointState, "joint_states_topic", self._on_joints, qos(rc.joint_states_qos))
+        sub(ros.Odometry, "odom_topic", self._on_odom, qos(rc.odom_qos))
+        sub(ros.Bool, "estop_topic", self._on_estop, qos(rc.estop_qos))
         if "truth_topic" in self.names:
-            sub(ros.Odometry, self.names["truth_topic"], self._on_truth, qos("reliable"))
+            sub(ros.Odometry, "truth_topic", self._on_truth, qos("reliable"))
         if rc.use_tf_static and ros.TFMessage is not None:
             sub(ros.TFMessage, "/tf_static", self._on_tf_static, qos("transient_local"))
         elif rc.use_tf_static:
@@ -116,6 +130,22 @@ class Ros2Bridge:
 
     def _bad(self, topic_key: str, exc: Exception) -> None:
         self.bus.diagnostic("ros2_message_refused", str(exc), key=self.names.get(topic_key, topic_key))
+
+    def _guarded(self, handler: Any, topic_key: str) -> Any:
+        """``handler`` with any exception it raises logged and reported: an exception that
+        reached rclpy's executor would end its spin, and with it every ROS 2 subscription."""
+
+        def run(msg: Any) -> None:
+            try:
+                handler(msg)
+            except Exception as exc:  # noqa: BLE001 - one bad message must not stop the bridge
+                log.exception("handler for %s failed", self.names.get(topic_key, topic_key))
+                self._handler_failed(topic_key, exc)
+
+        return run
+
+    def _handler_failed(self, topic_key: str, exc: Exception) -> None:
+        self.bus.diagnostic("handler_error", repr(exc), key=self.names.get(topic_key, topic_key))
 
     def _on_cloud_raw(self, raw: bytes) -> None:
         topic = self.names["cloud_topic"]
@@ -276,6 +306,9 @@ class Ros2Bridge:
             time.sleep(0.05)  # let it leave before the node goes
 
     def close(self) -> None:
-        """Stop the executor and wait for its thread before the node and context go (an
-        rclpy thread still spinning when the interpreter exits aborts the process)."""
+        """Stop the cloud thread and the executor and wait for their threads before the nodes
+        and context go (an rclpy thread still spinning when the interpreter exits aborts the
+        process)."""
+        if self.cloud_taker is not None:
+            self.cloud_taker.close()
         shutdown_node(self.executor, self.spin_thread, self.node, self.context)

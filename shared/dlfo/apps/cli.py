@@ -177,6 +177,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             kwargs["runs"] = args.runs
     elif (args.runs, args.load, args.keep) != (None, 0, False):
         raise SystemExit("dlfo: --runs, --load and --keep are options of 'dlfo bench demo'")
+    elif args.name == "ros2":
+        kwargs["overrides"] = args.overrides  # the bridge's settings under test
     if args.minutes is not None:
         if args.name != "soak":
             raise SystemExit("dlfo: --minutes is an option of 'dlfo bench soak'")
