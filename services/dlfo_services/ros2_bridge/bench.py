@@ -16,7 +16,7 @@ a robot would and drives the bridge with ``cmd/wheels``. Measures:
 
 Clouds carry their publish time in the header stamp; all clocks are this host's.
 ``--param clouds=N`` (default 100, at ``--param cloud_hz=10``), ``--param commands=N``;
-``--set key=value`` is passed to the bridge (e.g. ``--set ros2_bridge.cloud_thread=false``).
+``--set key=value`` is passed to the bridge (e.g. ``--set ros2_bridge.cloud_raw=false``).
 """
 
 from __future__ import annotations

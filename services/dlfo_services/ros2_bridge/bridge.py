@@ -17,7 +17,6 @@ from dlfo.runtime.bus import Bus
 from dlfo.wire import messages as m
 from dlfo.wire import ros2, topics
 from dlfo.wire.ros2 import shutdown_node
-from dlfo_services.ros2_bridge import taker
 from dlfo_services.ros2_bridge.core import BridgeCore, Decision, IntervalRecord
 
 log = logging.getLogger("dlfo.ros2_bridge")
@@ -86,18 +85,9 @@ class Ros2Bridge:
                                           self._guarded(handler, topic_key), qos_profile, raw=raw)
 
         # cloud_raw: the serialized cloud, read by ros2.pointcloud2_from_cdr (rclpy's conversion of
-        # its data to an array.array, which would only be copied again, is skipped); cloud_thread:
-        # taken on a thread of its own, not through the executor
-        self.cloud_taker: taker.RawTaker | None = None
-        if rc.cloud_raw and rc.cloud_thread and taker.available():
-            self.cloud_taker = taker.RawTaker(ros, self.context, rc.node_name + "_clouds", ros.PointCloud2,
-                                              self.names["cloud_topic"], qos(rc.cloud_qos), self._on_cloud_raw,
-                                              on_error=lambda exc: self._handler_failed("cloud_topic", exc))
-        else:
-            if rc.cloud_thread and rc.cloud_raw:
-                log.info("this rclpy has no wait set for a cloud thread: clouds are taken by the executor")
-            sub(ros.PointCloud2, "cloud_topic", self._on_cloud_raw if rc.cloud_raw else self._on_cloud,
-                qos(rc.cloud_qos), raw=rc.cloud_raw)
+        # its data to an array.array, which would only be copied again, is skipped)
+        sub(ros.PointCloud2, "cloud_topic", self._on_cloud_raw if rc.cloud_raw else self._on_cloud,
+            qos(rc.cloud_qos), raw=rc.cloud_raw)
         sub(ros.JointState, "joint_states_topic", self._on_joints, qos(rc.joint_states_qos))
         sub(ros.Odometry, "odom_topic", self._on_odom, qos(rc.odom_qos))
         sub(ros.Bool, "estop_topic", self._on_estop, qos(rc.estop_qos))
@@ -140,12 +130,9 @@ class Ros2Bridge:
                 handler(msg)
             except Exception as exc:  # noqa: BLE001 - one bad message must not stop the bridge
                 log.exception("handler for %s failed", self.names.get(topic_key, topic_key))
-                self._handler_failed(topic_key, exc)
+                self.bus.diagnostic("handler_error", repr(exc), key=self.names.get(topic_key, topic_key))
 
         return run
-
-    def _handler_failed(self, topic_key: str, exc: Exception) -> None:
-        self.bus.diagnostic("handler_error", repr(exc), key=self.names.get(topic_key, topic_key))
 
     def _on_cloud_raw(self, raw: bytes) -> None:
         topic = self.names["cloud_topic"]
@@ -306,9 +293,6 @@ class Ros2Bridge:
             time.sleep(0.05)  # let it leave before the node goes
 
     def close(self) -> None:
-        """Stop the cloud thread and the executor and wait for their threads before the nodes
-        and context go (an rclpy thread still spinning when the interpreter exits aborts the
-        process)."""
-        if self.cloud_taker is not None:
-            self.cloud_taker.close()
+        """Stop the executor and wait for its thread before the node and context go (an
+        rclpy thread still spinning when the interpreter exits aborts the process)."""
         shutdown_node(self.executor, self.spin_thread, self.node, self.context)

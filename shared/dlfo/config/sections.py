@@ -343,10 +343,6 @@ class Ros2BridgeSection(Section):
     #: Take clouds serialized (an rclpy ``raw`` subscription) and read the CDR directly, the
     #: points without a copy through rclpy's ``array.array``; false: rclpy's message objects.
     cloud_raw: bool = True
-    #: With ``cloud_raw``: take clouds on a thread of their own, waiting on the cloud
-    #: subscription alone, instead of through rclpy's executor (about 0.2-0.3 ms less per
-    #: 360 KB cloud on a 2-core host).
-    cloud_thread: bool = True
     joint_states_qos: Ros2Qos = "sensor_data"
     odom_qos: Ros2Qos = "sensor_data"
     estop_qos: Ros2Qos = "sensor_data"
