@@ -19,7 +19,6 @@ nanoseconds. Wheel speeds are (left, right) [rad/s], positive driving forward.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import struct
@@ -279,32 +278,25 @@ def cloud_from_pointcloud2(msg: Any, extrinsic: np.ndarray, *, topic: str = "Poi
     pass each for the coordinates and the intensity; anything else goes through
     :func:`dlfo.registration.pointcloud2.decode_pointcloud2`, which also names what is wrong.
     """
-    fast = _fast_layout(msg)
+    fast = _fast_xyz_intensity(msg)
     if fast is not None:
-        xyz = np.empty((fast.n, 3), "<f4")
-        intensity = np.empty(fast.n if fast.intensity else 0, "<f4")
-        fast.read(xyz, intensity)
-        stamp_ns, frame_id = _header_of(msg)
+        xyz, intensity = fast
+        header = getattr(msg, "header", None)
+        stamp = getattr(header, "stamp", None)
+        stamp_ns = int(getattr(stamp, "sec", 0)) * 1_000_000_000 + int(getattr(stamp, "nanosec", 0))
+        frame_id = str(getattr(header, "frame_id", ""))
     else:
         xyz, intensity, stamp_ns, frame_id = _decode_generic(msg, topic)
     try:
         return m.PointCloud(stamp_ns=max(stamp_ns, 0), frame_id=frame_id or "lidar", points=xyz, intensity=intensity,
                             extrinsic=np.asarray(extrinsic, dtype="<f8"))
-    except ValidationError as exc:
+    except ValidationError as exc:  # e.g. a NaN intensity: the model's words, under the topic's name
         raise Ros2MessageError(f"{topic}: {'; '.join(_error_text(e) for e in exc.errors())}") from None
 
 
 def _error_text(err: Any) -> str:
     loc = ".".join(str(p) for p in err["loc"]) or "<root>"
     return f"{loc}: {str(err['msg']).removeprefix('Value error, ')}"
-
-
-def _header_of(msg: Any) -> tuple[int, str]:
-    """(stamp [ns], frame_id) of a message's ``header``."""
-    header = getattr(msg, "header", None)
-    stamp = getattr(header, "stamp", None)
-    stamp_ns = int(getattr(stamp, "sec", 0)) * 1_000_000_000 + int(getattr(stamp, "nanosec", 0))
-    return stamp_ns, str(getattr(header, "frame_id", ""))
 
 
 def _decode_generic(msg: Any, topic: str) -> tuple[np.ndarray, np.ndarray, int, str]:
@@ -323,62 +315,14 @@ def _decode_generic(msg: Any, topic: str) -> tuple[np.ndarray, np.ndarray, int, 
     return dec.xyz.astype("<f4", copy=False), intensity, dec.stamp_ns, dec.frame_id
 
 
-@dataclass(frozen=True)
-class _FastLayout:
-    """Where a drivers' layout cloud keeps its coordinates and intensity in ``data``."""
+def _fast_xyz_intensity(msg: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(xyz, intensity) of a cloud in a common layout, or None for :func:`_decode_generic`.
 
-    n: int
-    data: memoryview
-    point_step: int
-    xyz_offset: int
-    big_endian: bool
-    intensity: tuple[int, str] | None  # (offset, numpy dtype code) or none
-
-    def _intensity_source(self) -> np.ndarray:
-        offset, code = self.intensity  # type: ignore[misc]
-        return np.ndarray((self.n,), (">" if self.big_endian else "<") + code, self.data, offset, (self.point_step,))
-
-    def read(self, points: np.ndarray, intensity: np.ndarray) -> None:
-        """Copy the coordinates into ``points`` ((n, 3) little-endian float32) and, when the
-        cloud has one, the intensity into ``intensity`` ((n,) little-endian float32)."""
-        # the 12 bytes of each point's x, y, z as one opaque item: a plain strided byte copy, about
-        # three times faster than numpy's element-wise copy of unaligned float32
-        src = np.ndarray((self.n,), "V12", self.data, self.xyz_offset, (self.point_step,))
-        np.copyto(points.reshape(-1).view("V12"), src)
-        if self.big_endian:
-            points.byteswap(inplace=True)
-        if self.intensity is not None:
-            np.copyto(intensity, self._intensity_source(), casting="unsafe")
-
-
-def _fast_layout(msg: Any) -> _FastLayout | None:
-    """The layout of a cloud in a drivers' layout, or None for :func:`_decode_generic`.
-
-    The drivers' layout: x, y, z float32 fields with count 1 at offsets o, o + 4, o + 8, a
+    The common layout: x, y, z float32 fields with count 1 at offsets o, o + 4, o + 8, a
     scalar intensity (or none), no field overrunning the point, no duplicate field names,
-    rows without padding, ``data`` a byte buffer holding every point. NaN points stay in their
-    slots."""
-    global _LAYOUT_LAST
-    last = _LAYOUT_LAST  # the clouds of one prefix from pointcloud2_from_cdr share their fields
-    if last is not None and last[0] is getattr(msg, "fields", None):
-        fields_obj, key, layout = last
-        if key == (msg.height, msg.width, msg.point_step, msg.row_step, bool(msg.is_bigendian)):
-            data = memoryview(msg.data).cast("B")
-            if data.nbytes >= layout.n * layout.point_step:
-                return dataclasses.replace(layout, data=data)
-    layout = _fast_layout_parsed(msg)
-    if layout is not None and isinstance(msg.fields, tuple):
-        _LAYOUT_LAST = (msg.fields, (msg.height, msg.width, msg.point_step, msg.row_step, bool(msg.is_bigendian)),
-                        layout)
-    return layout
-
-
-#: (fields, (height, width, point_step, row_step, is_bigendian), layout) of the last cloud read
-#: from CDR: the fields tuple is the prefix cache's own, so identity means the same layout.
-_LAYOUT_LAST: tuple[tuple, tuple, _FastLayout] | None = None
-
-
-def _fast_layout_parsed(msg: Any) -> _FastLayout | None:
+    rows without padding, ``data`` a byte buffer holding every point. The coordinates are one
+    (N, 3) strided view of ``data`` copied once (byte-swapped in place after, for a big-endian
+    cloud); NaN points stay in their slots."""
     try:
         height, width = msg.height, msg.width
         point_step, row_step = msg.point_step, msg.row_step
@@ -402,9 +346,18 @@ def _fast_layout_parsed(msg: Any) -> _FastLayout | None:
     ox = xyz[0][0]
     if [f[1] for f in xyz] != [FLOAT32] * 3 or [f[0] for f in xyz] != [ox, ox + 4, ox + 8]:
         return None
-    inten = fields.get("intensity")
-    return _FastLayout(n=n, data=data, point_step=point_step, xyz_offset=ox, big_endian=bool(msg.is_bigendian),
-                       intensity=None if inten is None else (inten[0], _NP[inten[1]]))
+    order = ">" if bool(msg.is_bigendian) else "<"
+    # the 12 bytes of each point's x, y, z as one opaque item: a plain strided byte copy, about
+    # three times faster than numpy's element-wise copy of unaligned float32
+    points = np.ndarray((n,), "V12", data, ox, (point_step,)).copy().view(order + "f4").reshape(n, 3)
+    if order == ">":
+        points = points.astype("<f4")
+    if "intensity" in fields:
+        oi, dt = fields["intensity"]
+        intensity = np.ndarray((n,), order + _NP[dt], data, oi, (point_step,)).astype("<f4")
+    else:
+        intensity = np.zeros(0, "<f4")
+    return points, intensity
 
 
 # -- PointCloud2 as serialized CDR (an rclpy ``raw=True`` subscription) ------------------------
@@ -430,9 +383,6 @@ def pointcloud2_from_cdr(raw: bytes | memoryview, *, topic: str = "PointCloud2")
         raise Ros2MessageError(f"{topic}: serialized PointCloud2 of {buf.nbytes} bytes has no CDR header")
     if buf[0] != 0 or buf[1] != 1:  # encapsulation CDR_LE; CDR alignment counts from byte 4
         return None
-    known = _cdr_cached(buf, topic)
-    if known is not None:
-        return known
     pos = 4
     end = buf.nbytes
 
@@ -473,62 +423,15 @@ def pointcloud2_from_cdr(raw: bytes | memoryview, *, topic: str = "PointCloud2")
     is_bigendian = bool(buf[pos])
     pos += 1
     point_step, row_step = u32("point_step"), u32("row_step")
-    pos += (-(pos - 4)) % 4
-    global _CDR_LAST
-    _CDR_LAST = _CdrPrefix(bytes(buf[_CDR_PREFIX_START:pos]), frame_id, height, width, tuple(fields), is_bigendian,
-                           point_step, row_step)
-    return _CDR_LAST.read(buf, sec, nanosec, topic)
-
-
-#: The prefix of a serialized PointCloud2 that starts after the stamp and ends before the
-#: data's length: frame, height, width, fields, byte order, point and row steps.
-_CDR_PREFIX_START = 12
-
-
-@dataclass(frozen=True)
-class _CdrPrefix:
-    """One parsed cloud prefix: a driver sends the same one with every cloud, so the next
-    cloud whose bytes there are equal skips parsing it (about 0.1 ms a cloud, cold)."""
-
-    raw: bytes
-    frame_id: str
-    height: int
-    width: int
-    fields: tuple
-    is_bigendian: bool
-    point_step: int
-    row_step: int
-
-    def read(self, buf: memoryview, sec: int, nanosec: int, topic: str) -> SimpleNamespace:
-        pos = _CDR_PREFIX_START + len(self.raw)
-        end = buf.nbytes
-        if pos + 4 > end:
-            raise Ros2MessageError(f"{topic}: serialized PointCloud2 is truncated in data ({end} bytes)")
-        size = _U32.unpack_from(buf, pos)[0]
-        pos += 4
-        if pos + size > end:
-            raise Ros2MessageError(f"{topic}: serialized PointCloud2 is truncated in data ({end} bytes)")
-        if pos + size + 1 > end:
-            raise Ros2MessageError(f"{topic}: serialized PointCloud2 is truncated in is_dense ({end} bytes)")
-        header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=self.frame_id)
-        return SimpleNamespace(header=header, height=self.height, width=self.width, fields=self.fields,
-                               is_bigendian=self.is_bigendian, point_step=self.point_step, row_step=self.row_step,
-                               data=buf[pos:pos + size], is_dense=bool(buf[pos + size]))
-
-
-_CDR_LAST: _CdrPrefix | None = None
-
-
-def _cdr_cached(buf: memoryview, topic: str) -> SimpleNamespace | None:
-    """The cloud read with the last parsed prefix when its prefix bytes are the same, else None."""
-    last = _CDR_LAST  # one read: another thread may replace it
-    if last is None:
-        return None
-    stop = _CDR_PREFIX_START + len(last.raw)
-    if buf.nbytes < stop or buf[_CDR_PREFIX_START:stop] != last.raw:
-        return None
-    sec, nanosec = _STAMP.unpack_from(buf, 4)
-    return last.read(buf, sec, nanosec, topic)
+    size = u32("data")
+    need(size, "data")
+    data = buf[pos:pos + size]
+    pos += size
+    need(1, "is_dense")
+    is_dense = bool(buf[pos])
+    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    return SimpleNamespace(header=header, height=height, width=width, fields=fields, is_bigendian=is_bigendian,
+                           point_step=point_step, row_step=row_step, data=data, is_dense=is_dense)
 
 
 # -- JointState ------------------------------------------------------------------------------

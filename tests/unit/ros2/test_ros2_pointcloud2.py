@@ -117,7 +117,7 @@ def test_a_serialized_cloud_reads_as_rclpy_s_message_does(ros, layout, big_endia
     assert [(f.name, f.offset, f.datatype, f.count) for f in view.fields] == [
         (f.name, f.offset, f.datatype, f.count) for f in msg.fields]
     assert bytes(view.data) == bytes(msg.data)
-    assert ros2._fast_layout(view) is not None  # the drivers' layouts take the one-pass read
+    assert ros2._fast_xyz_intensity(view) is not None  # the drivers' layouts take the one-pass read
     T = np.eye(4)
     T[:3, 3] = (0.1, 0.0, 0.3)
     from_raw = ros2.cloud_from_pointcloud2(view, T)
@@ -183,37 +183,6 @@ def test_a_truncated_serialized_cloud_is_refused_and_another_encapsulation_is_le
     short.data = short.data[:-5]  # a data field shorter than the layout: the general decoder says so
     with pytest.raises(ros2.Ros2MessageError, match="bytes"):
         ros2.cloud_from_pointcloud2(short, np.eye(4), topic="t")
-
-
-def test_clouds_that_share_a_prefix_reuse_its_parse_and_a_changed_one_is_read_anew(ros):
-    """The serialized read keeps the last cloud's parsed prefix (frame .. row step); a cloud
-    with other bytes there (frame, fields, size, byte order) must be parsed again, and a
-    truncated cloud with a known prefix is still refused."""
-    pts, ring, intensity = _cloud()
-    velodyne = _message(ros, ros2.encode_cloud(pts, layout="velodyne", height=4,
-                                               values={"ring": ring, "intensity": intensity}))
-    other_frame = _message(ros, ros2.encode_cloud(pts, layout="velodyne", height=4,
-                                                  values={"ring": ring, "intensity": intensity}), frame="os_lidar")
-    ouster = _message(ros, ros2.encode_cloud(pts[:64], layout="ouster", height=2,
-                                             values={"ring": ring[:64], "intensity": intensity[:64]}))
-    big = _message(ros, ros2.encode_cloud(pts, layout="xyz", height=4, big_endian=True))
-    sequence = [velodyne, velodyne, other_frame, ouster, velodyne, big, big, velodyne]
-    for k, msg in enumerate(sequence):
-        msg.header.stamp.sec = 1_700_000_000 + k  # the stamp lies outside the prefix
-        view = ros2.pointcloud2_from_cdr(_serialized(msg), topic="/cloud")
-        assert view.header.frame_id == msg.header.frame_id and view.header.stamp.sec == msg.header.stamp.sec
-        assert (view.height, view.width, view.point_step, view.is_bigendian) == (
-            msg.height, msg.width, msg.point_step, msg.is_bigendian)
-        assert [f.name for f in view.fields] == [f.name for f in msg.fields]
-        got, want = ros2.cloud_from_pointcloud2(view, np.eye(4)), ros2.cloud_from_pointcloud2(msg, np.eye(4))
-        assert np.array_equal(got.points, want.points, equal_nan=True), k
-        assert np.array_equal(got.intensity, want.intensity), k
-    raw = _serialized(velodyne)
-    assert ros2.pointcloud2_from_cdr(raw) is not None  # its prefix is the known one now
-    with pytest.raises(ros2.Ros2MessageError, match=r"/cloud.*truncated in data"):
-        ros2.pointcloud2_from_cdr(raw[: len(raw) // 2], topic="/cloud")
-    with pytest.raises(ros2.Ros2MessageError, match=r"truncated in is_dense"):
-        ros2.pointcloud2_from_cdr(raw[:-1], topic="/cloud")
 
 
 def test_a_cloud_with_a_non_finite_intensity_is_refused_naming_the_topic_and_field(ros):
