@@ -39,6 +39,30 @@ sys.exit(main(["run", "learner", *sys.argv[1:]]))
 """
 
 
+def _rounds(ckpt: Path) -> list[Path]:
+    return sorted((ckpt / "datasets").glob("round_*.npz"))
+
+
+def _trajectory_arrays(path: Path, cfg) -> dict[str, np.ndarray]:
+    ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
+    return ts.arrays()
+
+
+def _newest_round_equals(ckpt: Path, expected: dict[str, np.ndarray]) -> bool:
+    rounds = _rounds(ckpt)
+    if not rounds:
+        return False
+    try:
+        with np.load(rounds[-1]) as dumped:
+            for name, arr in expected.items():
+                np.testing.assert_array_equal(dumped[name], arr)  # NaN equals NaN here
+    except (OSError, ValueError, EOFError, KeyError):  # the worker is still writing it
+        return False
+    except AssertionError:  # not yet: a later round will hold the rest
+        return False
+    return True
+
+
 def _start(argv):
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
@@ -46,7 +70,11 @@ def _start(argv):
 @pytest.mark.timeout(300)
 def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus_sets):
     """Under the launcher: the learner's data set of its last round equals
-    ``build_trajectories`` of the recorder's MCAP (and of collect's own), array for array."""
+    ``build_trajectories`` of the recorder's MCAP (and of collect's own), array for array.
+
+    Registration can fall behind the lockstep collection and pause for longer than the
+    learner's settle time, so a first round may start before the last pairs are in; the
+    round after them must then hold everything (a pair the learner lost never comes)."""
     ckpt = tmp_path / "ckpt"
     sets = [s for s in bus_sets if not s.startswith("bus.connect")] + PIPELINE + [
         "collect.trajectories=4", "collect.steps=40", "collect.state_timeout_s=5",
@@ -74,7 +102,9 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
             collect(cfg, tmp_path / "collect.mcap")  # drives at once; waits for readiness itself
             assert any(s.ready for s in statuses), [(s.ready, s.state) for s in statuses][-5:]
             assert time.monotonic() - t0 >= 5.0
-            wait_for(lambda: list((ckpt / "datasets").glob("round_*.npz")), 120, what="a learner round")
+            expected = _trajectory_arrays(tmp_path / "collect.mcap", cfg)  # complete once collect returns
+            wait_for(lambda: _newest_round_equals(ckpt, expected), 120, period_s=0.5,
+                     what="a learner round on all the collected data")
             wait_for(lambda: "worker_rss_mb" in statuses[-1].info, 60, what="the worker's memory after a round")
             info = statuses[-1].info
             # torch lives in the worker only: nothing the service received from it loaded torch there
@@ -85,7 +115,7 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
     assert 100.0 < info["worker_rss_mb"] <= info["worker_round_peak_mb"], info
     assert info["worker_pid"] != launcher.pid
     assert "libtorch" not in service_maps
-    learner = np.load(sorted((ckpt / "datasets").glob("round_*.npz"))[-1])
+    learner = np.load(_rounds(ckpt)[-1])
     for path in (tmp_path / "run.mcap", tmp_path / "collect.mcap"):
         ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
         assert ts.info["input_source"] == "robot/applied"
