@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from dlfo.config import DlfoConfig
+from dlfo.runtime import procmem
 from dlfo.runtime.bus import Bus
 from dlfo.wire import messages as m
 from dlfo.wire import ros2, topics
@@ -48,6 +49,8 @@ class Ros2Bridge:
 
         self.bus, self.cfg, self.rc, self.ros = bus, cfg, cfg.ros2_bridge, ros
         rc = self.rc
+        if rc.malloc_keep_mb > 0 and not procmem.keep_heap(rc.malloc_keep_mb):
+            log.info("malloc's thresholds left as they are (no glibc mallopt here)")
         self.core = make_core(cfg)
         self.lock = threading.Lock()
         self.extrinsic = configured_extrinsic(cfg)

@@ -343,6 +343,10 @@ class Ros2BridgeSection(Section):
     #: Take clouds serialized (an rclpy ``raw`` subscription) and read the CDR directly, the
     #: points without a copy through rclpy's ``array.array``; false: rclpy's message objects.
     cloud_raw: bool = True
+    #: Allocations below this many MiB come from malloc's heap, and up to this much freed
+    #: heap is kept (glibc ``mallopt``; at most 32): each cloud's buffers are then reused,
+    #: not mapped and faulted in anew. 0: glibc's defaults.
+    malloc_keep_mb: float = Field(default=32.0, ge=0.0, le=32.0)
     joint_states_qos: Ros2Qos = "sensor_data"
     odom_qos: Ros2Qos = "sensor_data"
     estop_qos: Ros2Qos = "sensor_data"

@@ -36,3 +36,30 @@ def reset_peak() -> bool:
         return True
     except OSError:
         return False
+
+
+# glibc's mallopt(3) parameters
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+def keep_heap(mb: float) -> bool:
+    """Have glibc's malloc serve allocations below ``mb`` MiB from the heap and keep up to
+    ``mb`` MiB of freed heap (``mallopt`` ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD``).
+
+    A process that allocates and frees the same large buffers at a steady rate (a 360 KB
+    cloud at 10 Hz) otherwise may get each one as fresh pages, mapped and faulted in every
+    time: measured in the ROS 2 bridge, about 230 page faults per cloud in some runs and none
+    in others. Fixed thresholds also end glibc's own adjustment of them. Returns False
+    where there is no glibc (the call then changes nothing)."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    size = int(mb * (1 << 20))
+    return bool(mallopt(_M_MMAP_THRESHOLD, size)) and bool(mallopt(_M_TRIM_THRESHOLD, size))

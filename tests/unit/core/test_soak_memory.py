@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import mmap
 import os
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 
 from dlfo.apps.bench_faults import _growth, _rss_mb, _worker_at_rest
 from dlfo.runtime.procmem import reset_peak, status_mb
@@ -70,3 +73,32 @@ def test_the_soak_counts_the_learner_worker_at_rest():
     assert not _worker_at_rest(gone, info)
     assert gone == {10: (250.0, 16.0), 13: (300.0, 0.0)}
     assert not _worker_at_rest(dict(tree), {"rounds": 0})  # before the first round
+
+
+_FAULTS_PER_BUFFER = """
+import resource, sys
+from dlfo.runtime import procmem
+if sys.argv[1] == "keep":
+    assert procmem.keep_heap(32.0)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(50):
+    buf = bytearray(400_000)  # a cloud-sized buffer, written, then freed
+    buf[::4096] = b"x" * len(buf[::4096])
+    del buf
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 50)
+"""
+
+
+@pytest.mark.parametrize("keep", [False, True])
+def test_keep_heap_reuses_a_freed_cloud_buffer_instead_of_faulting_in_new_pages(keep):
+    """With glibc told to map anything over 64 KB (its tunable, as some allocation patterns
+    make it do by itself), each 400 KB buffer faults in about 98 fresh pages; after
+    ``keep_heap`` the same buffer is reused from the heap."""
+    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536", PYTHONPATH=os.pathsep.join(sys.path))
+    out = subprocess.run([sys.executable, "-c", _FAULTS_PER_BUFFER, "keep" if keep else "plain"], env=env,
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    faults = float(out.strip().splitlines()[-1])
+    if keep:
+        assert faults < 5, faults
+    else:
+        assert faults > 50, faults  # the control: the pattern that keep_heap removes
