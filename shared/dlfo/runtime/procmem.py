@@ -1,4 +1,5 @@
-"""Resident memory of Linux processes, read from ``/proc/<pid>/status``.
+"""Resident memory of Linux processes, read from ``/proc/<pid>/status``, and glibc malloc's
+thresholds for a process that cycles large buffers (:func:`keep_heap`).
 
 Sizes are in MiB (the file gives kB, i.e. KiB). ``VmRSS`` is the resident size now, ``VmHWM``
 its peak since the process started or since :func:`reset_peak`, and ``RssShmem`` the part of
