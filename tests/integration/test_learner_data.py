@@ -43,9 +43,8 @@ def _rounds(ckpt: Path) -> list[Path]:
     return sorted((ckpt / "datasets").glob("round_*.npz"))
 
 
-def _trajectory_arrays(path: Path, cfg) -> dict[str, np.ndarray]:
-    ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
-    return ts.arrays()
+def _trajectories(path: Path, cfg):
+    return build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
 
 
 def _newest_round_equals(ckpt: Path, expected: dict[str, np.ndarray]) -> bool:
@@ -56,10 +55,8 @@ def _newest_round_equals(ckpt: Path, expected: dict[str, np.ndarray]) -> bool:
         with np.load(rounds[-1]) as dumped:
             for name, arr in expected.items():
                 np.testing.assert_array_equal(dumped[name], arr)  # NaN equals NaN here
-    except (OSError, ValueError, EOFError, KeyError):  # the worker is still writing it
-        return False
-    except AssertionError:  # not yet: a later round will hold the rest
-        return False
+    except (OSError, ValueError, EOFError, KeyError, AssertionError):  # still being written, or a later
+        return False  # round will hold the rest
     return True
 
 
@@ -102,7 +99,7 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
             collect(cfg, tmp_path / "collect.mcap")  # drives at once; waits for readiness itself
             assert any(s.ready for s in statuses), [(s.ready, s.state) for s in statuses][-5:]
             assert time.monotonic() - t0 >= 5.0
-            expected = _trajectory_arrays(tmp_path / "collect.mcap", cfg)  # complete once collect returns
+            expected = _trajectories(tmp_path / "collect.mcap", cfg).arrays()  # complete once collect returns
             wait_for(lambda: _newest_round_equals(ckpt, expected), 120, period_s=0.5,
                      what="a learner round on all the collected data")
             wait_for(lambda: "worker_rss_mb" in statuses[-1].info, 60, what="the worker's memory after a round")
@@ -117,7 +114,7 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
     assert "libtorch" not in service_maps
     learner = np.load(_rounds(ckpt)[-1])
     for path in (tmp_path / "run.mcap", tmp_path / "collect.mcap"):
-        ts = build_trajectories(Recording.from_mcap([path]), dt=0.05, m_corr=cfg.learner.correspondences)
+        ts = _trajectories(path, cfg)
         assert ts.info["input_source"] == "robot/applied"
         assert ts.u_mask.all() and ts.u.shape[0] == 4
         assert np.abs(ts.u).max() > 0.1  # the commands that were driven, not zeros
