@@ -204,7 +204,7 @@ def decode(payload: bytes | memoryview, expected: type[M] | None = None) -> M:
     try:
         return cls.__pydantic_validator__.validate_python(values)  # type: ignore[return-value]
     except ValidationError as exc:
-        raise DecodeError(f"invalid {name}: {_summarise(exc)}") from None
+        raise DecodeError(f"invalid {name}: {summarise(exc)}") from None
 
 
 def _view_array(
@@ -250,11 +250,12 @@ def _empty(dtype: np.dtype, shape: tuple[int, ...]) -> np.ndarray:
     return arr
 
 
-def _summarise(exc: ValidationError) -> str:
+def summarise(exc: ValidationError) -> str:
+    """A model's validation errors in one line: ``field: problem`` for the first four."""
     parts = []
     for err in exc.errors()[:4]:
         loc = ".".join(str(p) for p in err["loc"]) or "<root>"
-        parts.append(f"{loc}: {err['msg']}")
+        parts.append(f"{loc}: {str(err['msg']).removeprefix('Value error, ')}")
     return "; ".join(parts)
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from dlfo.geometry import make_transform, quat_to_matrix
+from dlfo.wire import codec
 from dlfo.wire import messages as m
 
 #: Set in the environment of a process that :func:`ensure_ros2_env` restarted (no loop).
@@ -291,12 +292,7 @@ def cloud_from_pointcloud2(msg: Any, extrinsic: np.ndarray, *, topic: str = "Poi
         return m.PointCloud(stamp_ns=max(stamp_ns, 0), frame_id=frame_id or "lidar", points=xyz, intensity=intensity,
                             extrinsic=np.asarray(extrinsic, dtype="<f8"))
     except ValidationError as exc:  # e.g. a NaN intensity: the model's words, under the topic's name
-        raise Ros2MessageError(f"{topic}: {'; '.join(_error_text(e) for e in exc.errors())}") from None
-
-
-def _error_text(err: Any) -> str:
-    loc = ".".join(str(p) for p in err["loc"]) or "<root>"
-    return f"{loc}: {str(err['msg']).removeprefix('Value error, ')}"
+        raise Ros2MessageError(f"{topic}: {codec.summarise(exc)}") from None
 
 
 def _decode_generic(msg: Any, topic: str) -> tuple[np.ndarray, np.ndarray, int, str]:
