@@ -75,6 +75,8 @@ def test_sigterm_stops_everything_within_5_s(tmp_path):
                  what="services up")
         launcher = psutil.Process(proc.pid)
         wait_for(lambda: len(launcher.children(recursive=True)) >= 6, 30, what="router and recorder up")
+        # a recorder stopped while it still imports has recorded nothing and leaves no file; wait until it records
+        wait_for(lambda: (tmp_path / "r.mcap").exists(), 60, what="recorder writing")
         everything = [p.pid for p in launcher.children(recursive=True)]
         time.sleep(1.0)
         t0 = time.monotonic()
