@@ -154,6 +154,18 @@ def run_bench(clouds: int = 100, cloud_hz: float = 10.0, commands: int = 60, wat
                     p.kill()
 
 
+def _bridge_status(bus: Any, timeout_s: float = 5.0) -> dict:
+    """The bridge's status info once it reports cloud timing (its status comes every
+    ``bus.status_period_s``); empty if none comes within ``timeout_s``."""
+    got: list[m.ServiceStatus] = []
+    sub = bus.subscribe(topics.status_topic("ros2_bridge"), got.append)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not any("cloud_work_ms_p50" in s.info for s in got):
+        time.sleep(0.05)
+    sub.undeclare()
+    return next((s.info for s in reversed(got) if "cloud_work_ms_p50" in s.info), {})
+
+
 def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subprocess.Popen, clouds: int,
              cloud_hz: float, commands: int) -> dict:
     from dlfo.runtime.bus import Bus
@@ -215,6 +227,7 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
             for _ in range(5):
                 pub_cloud.publish(msg)
                 time.sleep(0.1)
+            bridge_info = _bridge_status(bus)
             probe_out = probe.communicate(timeout=120)[0].strip().splitlines()
             rclpy_lat = json.loads(probe_out[-1]) if probe_out else []
             bus_out = bus_probe_proc.communicate(timeout=120)[0].strip().splitlines()
@@ -250,6 +263,9 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
         "cloud_ros_to_bus_ms_p50": p50_bus, "cloud_ros_to_bus_ms_p99": _pct(bus_lat, 99),
         "cloud_rclpy_ms_p50": p50_ros, "cloud_rclpy_ms_p99": _pct(rclpy_lat, 99),
         "cloud_ratio_vs_rclpy": round(p50_bus / p50_ros, 3) if p50_ros > 0 else float("nan"),
+        # where the bridge's time goes: the stamp's age when its callback ran, then its own work
+        "bridge_cloud_stamp_age_ms_p50": bridge_info.get("cloud_stamp_age_ms_p50", float("nan")),
+        "bridge_cloud_work_ms_p50": bridge_info.get("cloud_work_ms_p50", float("nan")),
         "cmd_bus_to_ros_ms_p50": _pct(cmd_lat, 50), "cmd_bus_to_ros_ms_p99": _pct(cmd_lat, 99),
         "commands_answered": len(cmd_lat), "commands_sent": commands,
         "watchdog_zero_twist_ms": round((zero - t_last) * 1e3, 1) if zero is not None else float("nan"),

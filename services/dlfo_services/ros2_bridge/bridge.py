@@ -26,6 +26,10 @@ log = logging.getLogger("dlfo.ros2_bridge")
 TRUTH_WAIT_S = 1.0
 #: True states kept to find the one at an interval's end.
 TRUTH_HISTORY = 64
+#: Clouds whose timing the status reports (``cloud_stamp_age_ms_p50``, ``cloud_work_ms_p50``).
+CLOUD_TIMING_WINDOW = 100
+#: Every this many clouds the status's cloud timing is refreshed.
+CLOUD_TIMING_EVERY = 10
 
 
 def make_core(cfg: DlfoConfig) -> BridgeCore:
@@ -62,6 +66,9 @@ class Ros2Bridge:
             "cloud_topic", "joint_states_topic", "odom_topic", "estop_topic", "cmd_vel_topic",
             "truth_topic", "sim_command_topic") if getattr(rc, k)}
         self.twists_sent = 0
+        #: (stamp age on arrival, bridge work) [ms] of the last clouds, see _note_cloud
+        self.cloud_timing: deque[tuple[float, float]] = deque(maxlen=CLOUD_TIMING_WINDOW)
+        self.clouds_sent = 0
         # -- ROS 2
         rclpy = ros.rclpy
         self.context = rclpy.context.Context()
@@ -138,6 +145,7 @@ class Ros2Bridge:
         return run
 
     def _on_cloud_raw(self, raw: bytes) -> None:
+        arrived_ns = time.time_ns()
         topic = self.names["cloud_topic"]
         try:
             msg = ros2.pointcloud2_from_cdr(raw, topic=topic)
@@ -151,9 +159,10 @@ class Ros2Bridge:
         except ros2.Ros2MessageError as exc:
             self._bad("cloud_topic", exc)
             return
-        self._on_cloud(msg)
+        self._on_cloud(msg, arrived_ns)
 
-    def _on_cloud(self, msg: Any) -> None:
+    def _on_cloud(self, msg: Any, arrived_ns: int | None = None) -> None:
+        arrived_ns = time.time_ns() if arrived_ns is None else arrived_ns
         try:
             cloud = ros2.cloud_from_pointcloud2(msg, self._extrinsic_for(msg.header.frame_id),
                                                 topic=self.names["cloud_topic"])
@@ -163,7 +172,19 @@ class Ros2Bridge:
         with self.lock:
             self.core.on_interval_start(cloud.stamp_ns)
         self.pub_points.put(cloud)
+        self._note_cloud(arrived_ns, cloud.stamp_ns)
         self._flush_applied()
+
+    def _note_cloud(self, arrived_ns: int, stamp_ns: int) -> None:
+        """Keep one cloud's timing and, every few clouds, report the window's medians: the
+        stamp's age when the callback ran (wall clock minus header stamp: the sensor-to-bridge
+        delay where the driver stamps with this host's clock) and the bridge's own work from
+        the callback to the bus (with ``cloud_raw: false``, after rclpy's conversion)."""
+        self.cloud_timing.append(((arrived_ns - stamp_ns) / 1e6, (time.time_ns() - arrived_ns) / 1e6))
+        self.clouds_sent += 1
+        if self.clouds_sent % CLOUD_TIMING_EVERY == 0:
+            age, work = np.median(np.asarray(self.cloud_timing), axis=0)
+            self.bus.info.update(cloud_stamp_age_ms_p50=round(float(age), 3), cloud_work_ms_p50=round(float(work), 3))
 
     def _on_joints(self, msg: Any) -> None:
         rc = self.rc

@@ -25,3 +25,23 @@ def test_a_bridge_handler_that_raises_is_reported_and_does_not_reach_the_executo
         run(msg)  # raises nothing
     assert seen == ["ok", "bad", "next"]
     assert diagnostics == [("handler_error", "/j100/platform/odom")]
+
+
+def test_the_status_reports_each_cloud_s_stamp_age_and_the_bridge_s_own_work():
+    """The medians over the last clouds, refreshed every CLOUD_TIMING_EVERY clouds: the age of a
+    cloud's stamp when its callback ran, and the time from the callback to the bus."""
+    import time
+    from collections import deque
+    from types import SimpleNamespace
+
+    from dlfo_services.ros2_bridge.bridge import CLOUD_TIMING_EVERY, CLOUD_TIMING_WINDOW, Ros2Bridge
+
+    info: dict = {}
+    bridge = SimpleNamespace(cloud_timing=deque(maxlen=CLOUD_TIMING_WINDOW), clouds_sent=0,
+                             bus=SimpleNamespace(info=info))
+    for i in range(CLOUD_TIMING_EVERY):
+        assert info == {}, f"reported after {i} clouds"
+        arrived = time.time_ns() - 5_000_000  # the callback ran 5 ms ago
+        Ros2Bridge._note_cloud(bridge, arrived, arrived - 2_000_000_000)  # on a cloud stamped 2 s before that
+    assert info["cloud_stamp_age_ms_p50"] == 2000.0
+    assert 5.0 <= info["cloud_work_ms_p50"] < 1000.0
