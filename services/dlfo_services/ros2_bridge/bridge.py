@@ -68,7 +68,6 @@ class Ros2Bridge:
         self.twists_sent = 0
         #: (stamp age on arrival, bridge work) [ms] of the last clouds, see _note_cloud
         self.cloud_timing: deque[tuple[float, float]] = deque(maxlen=CLOUD_TIMING_WINDOW)
-        self.clouds_sent = 0
         # -- ROS 2
         rclpy = ros.rclpy
         self.context = rclpy.context.Context()
@@ -176,13 +175,12 @@ class Ros2Bridge:
         self._flush_applied()
 
     def _note_cloud(self, arrived_ns: int, stamp_ns: int) -> None:
-        """Keep one cloud's timing and, every few clouds, report the window's medians: the
+        """Keep the timing of the cloud just put and, every few clouds, report the window's medians: the
         stamp's age when the callback ran (wall clock minus header stamp: the sensor-to-bridge
         delay where the driver stamps with this host's clock) and the bridge's own work from
         the callback to the bus (with ``cloud_raw: false``, after rclpy's conversion)."""
         self.cloud_timing.append(((arrived_ns - stamp_ns) / 1e6, (time.time_ns() - arrived_ns) / 1e6))
-        self.clouds_sent += 1
-        if self.clouds_sent % CLOUD_TIMING_EVERY == 0:
+        if self.pub_points.sent % CLOUD_TIMING_EVERY == 0:
             age, work = np.median(np.asarray(self.cloud_timing), axis=0)
             self.bus.info.update(cloud_stamp_age_ms_p50=round(float(age), 3), cloud_work_ms_p50=round(float(work), 3))
 

@@ -37,10 +37,11 @@ def test_the_status_reports_each_cloud_s_stamp_age_and_the_bridge_s_own_work():
     from dlfo_services.ros2_bridge.bridge import CLOUD_TIMING_EVERY, CLOUD_TIMING_WINDOW, Ros2Bridge
 
     info: dict = {}
-    bridge = SimpleNamespace(cloud_timing=deque(maxlen=CLOUD_TIMING_WINDOW), clouds_sent=0,
+    bridge = SimpleNamespace(cloud_timing=deque(maxlen=CLOUD_TIMING_WINDOW), pub_points=SimpleNamespace(sent=0),
                              bus=SimpleNamespace(info=info))
     for i in range(CLOUD_TIMING_EVERY):
         assert info == {}, f"reported after {i} clouds"
+        bridge.pub_points.sent += 1  # the cloud was put on the bus
         arrived = time.time_ns() - 5_000_000  # the callback ran 5 ms ago
         Ros2Bridge._note_cloud(bridge, arrived, arrived - 2_000_000_000)  # on a cloud stamped 2 s before that
     assert info["cloud_stamp_age_ms_p50"] == 2000.0
