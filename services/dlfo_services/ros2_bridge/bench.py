@@ -38,6 +38,8 @@ from dlfo.wire import ros2, topics
 
 PROBE_FLAG = "--rclpy-probe"
 BUS_PROBE_FLAG = "--bus-probe"
+#: Longest warm-up (discovery, matching, the first cloud through the bridge) [s].
+WARMUP_S = 30.0
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -195,6 +197,8 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
         with Bus(cfg.bus, "bench-ros2", ready=True) as bus:
             seen: list[str] = []  # the warm-up: the bridge delivers to the bus
             warm = bus.subscribe(topics.LIDAR_POINTS, lambda c: seen.append(c.frame_id))
+            diags: list[m.Diagnostic] = []  # what the bridge says if it delivers nothing
+            diag_sub = bus.subscribe(topics.DIAGNOSTICS, diags.append)
             cmd = bus.publisher(topics.CMD_WHEELS)
             wait_ready(bus, ["ros2_bridge"], timeout_s=60)
             assert probe.stdout is not None
@@ -206,13 +210,18 @@ def _measure(ros: Any, cfg: Any, probe: subprocess.Popen, bus_probe_proc: subpro
             js.name = list(rc.left_joints) + list(rc.right_joints)
             js.velocity = [1.0, 1.0, 1.0, 1.0]
             # warm-up: discovery and matching on both paths
-            deadline = time.monotonic() + 30
+            deadline = time.monotonic() + WARMUP_S
             msg.header.frame_id = "warmup"
             while not seen and time.monotonic() < deadline:
                 ros2.set_stamp(msg.header.stamp, time.time_ns())
                 pub_cloud.publish(msg)
                 time.sleep(0.2)
             warm.undeclare()  # the probe is the one dlfo subscriber measured: none decodes beside it
+            diag_sub.undeclare()
+            if not seen:
+                said = "; ".join(dict.fromkeys(f"{d.code}: {d.detail}" for d in diags if d.source == "ros2_bridge"))
+                raise SystemExit(f"dlfo bench ros2: the bridge put no cloud on the bus in {WARMUP_S:.0f} s of "
+                                 f"publishing on {name('cloud_topic')}" + (f" (it reported {said})" if said else ""))
             time.sleep(1.0)
             msg.header.frame_id = "measure"
             for _ in range(clouds):
