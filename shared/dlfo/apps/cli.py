@@ -308,17 +308,23 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=cmd_demo)
 
-    for name, module, attr, helptext in (
-        ("collect", "dlfo.apps.collect", "cli_collect", "drive the robot with exciting inputs and record"),
-        ("teleop", "dlfo.apps.teleop", "cli_teleop", "drive the robot from the keyboard or a gamepad"),
-        ("train", "dlfo.learning.train", "cli_train", "train a model from recorded logs"),
-    ):
-        p = sub.add_parser(name, help=helptext)
-        p.add_argument("-o", "--output", default=None)
-        p.add_argument("--mcap", nargs="*", default=[])
-        p.add_argument("--paper", action="store_true")
-        _common(p)
-        p.set_defaults(func=_extension(module, attr))
+    p = sub.add_parser("collect", help="drive the robot with exciting inputs and record")
+    p.add_argument("-o", "--output", default=None, help="output .mcap file (default out/collect.mcap)")
+    p.add_argument("--paper", action="store_true", help="the paper's number and length of trajectories")
+    _common(p)
+    p.set_defaults(func=_extension("dlfo.apps.collect", "cli_collect"))
+
+    p = sub.add_parser("teleop", help="drive the robot from the keyboard or a gamepad")
+    _common(p)
+    p.set_defaults(func=_extension("dlfo.apps.teleop", "cli_teleop"))
+
+    p = sub.add_parser("train", help="train a model from recorded logs")
+    p.add_argument("--mcap", nargs="*", default=[], metavar="FILE",
+                   help="dlfo recordings, or ROS 2 bags with learner.ros2_cloud_topic set")
+    p.add_argument("-o", "--output", default=None, help="output folder (default out/train)")
+    p.add_argument("--paper", action="store_true", help="the paper's number of training iterations")
+    _common(p)
+    p.set_defaults(func=_extension("dlfo.learning.train", "cli_train"))
     return parser
 
 

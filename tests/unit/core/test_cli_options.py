@@ -1,0 +1,29 @@
+"""Each of ``dlfo collect``, ``teleop`` and ``train`` takes the options it reads and no others."""
+
+from __future__ import annotations
+
+import pytest
+
+from dlfo.apps.cli import build_parser
+
+
+def test_train_takes_its_recordings_output_and_iterations() -> None:
+    args = build_parser().parse_args(["train", "--mcap", "a.mcap", "b.mcap", "-o", "out/m", "--paper",
+                                      "--set", "seed=3"])
+    assert (args.mcap, args.output, args.paper, args.overrides) == (["a.mcap", "b.mcap"], "out/m", True, ["seed=3"])
+
+
+def test_collect_takes_an_output_but_no_recordings() -> None:
+    args = build_parser().parse_args(["collect", "-o", "x.mcap"])
+    assert (args.output, args.paper) == ("x.mcap", False)
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["collect", "--mcap", "x.mcap"])
+    assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("option", [["--mcap", "x.mcap"], ["-o", "x"], ["--paper"]])
+def test_teleop_refuses_the_training_options(option: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["teleop", *option])
+    assert exc.value.code == 2
+    assert "unrecognized arguments" in capsys.readouterr().err
