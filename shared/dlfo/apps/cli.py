@@ -338,6 +338,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as exc:
+        from dlfo.wire.topics import UnknownTopicError
+
+        if isinstance(exc, UnknownTopicError):  # dlfo echo/hz of a name dlfo does not define
+            print(f"dlfo: {exc.args[0]}", file=sys.stderr)
+            return 2
         if type(exc).__name__ != "ZError":
             raise
         # Zenoh's own error: most often no router where bus.connect points.

@@ -27,3 +27,11 @@ def test_teleop_refuses_the_training_options(option: list[str], capsys: pytest.C
         build_parser().parse_args(["teleop", *option])
     assert exc.value.code == 2
     assert "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_an_unknown_topic_is_one_line_naming_the_known_ones(capsys: pytest.CaptureFixture[str]) -> None:
+    from dlfo.apps.cli import main
+
+    assert main(["echo", "no/such", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dlfo: unknown topic 'no/such'") and "cmd/wheels" in err and "\n" not in err
