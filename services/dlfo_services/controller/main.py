@@ -81,7 +81,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlfo.config import DlfoConfig
+from dlfo.config import ConfigError, DlfoConfig
 from dlfo.config.factories import reference_from_config, sim_params
 from dlfo.control.guard import ModelGuard, TrackingMonitor, Verdict
 from dlfo.control.ida_pbc import IdaPbcController
@@ -259,7 +259,14 @@ class ControllerService:
             model = TrueDiffDriveModel(sim_params(self.cfg))
             model.version = "oracle"
             return model
-        return _model_from_file(choice, self.dt)
+        from dlfo.model.checkpoint import CheckpointError
+
+        try:
+            return _model_from_file(choice, self.dt)
+        except OSError as exc:  # the configured file is missing or unreadable: stop, naming the key
+            raise ConfigError(f"controller.model={choice}: {exc.strerror or exc}") from None
+        except (CheckpointError, ModelRejected) as exc:
+            raise ConfigError(f"controller.model={choice}: {exc}") from None
 
     # -- inputs (subscriber threads) ------------------------------------------------------
     def _on_command(self, cmd: m.ControllerCommand) -> None:

@@ -8,11 +8,12 @@ only when asked to run it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from dlfo.config import ConfigError, DlfoConfig, dump_config, load_config
@@ -99,13 +100,25 @@ def cmd_acl(args: argparse.Namespace) -> int:
     return cli_acl(args)
 
 
+@contextlib.contextmanager
+def _mcap_input(path: str) -> Iterator[None]:
+    """A file that is not MCAP at all as one line naming it (a damaged one is read up to the damage)."""
+    from mcap.exceptions import McapError
+
+    try:
+        yield
+    except McapError as exc:
+        raise SystemExit(f"dlfo: {path}: not a readable MCAP file ({exc})") from None
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from dlfo.recording import mcaplog
 
     if args.recover:
         if not args.output:
             raise SystemExit("dlfo record --recover IN needs -o OUT")
-        stats = mcaplog.recover(args.recover, args.output)
+        with _mcap_input(args.recover):
+            stats = mcaplog.recover(args.recover, args.output)
         print(f"recovered {stats.messages} messages ({stats.bytes} bytes) into {args.output}")
         for key, n in sorted(stats.per_key.items()):
             print(f"  {n:8d}  {key}")
@@ -136,7 +149,8 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from dlfo.recording.replay import replay
 
-    return replay(_cfg(args), args.file, speed=args.speed, loop=args.loop)
+    with _mcap_input(args.file):
+        return replay(_cfg(args), args.file, speed=args.speed, loop=args.loop)
 
 
 def cmd_topics(args: argparse.Namespace) -> int:
@@ -342,6 +356,10 @@ def main(argv: list[str] | None = None) -> int:
 
         if isinstance(exc, UnknownTopicError):  # dlfo echo/hz of a name dlfo does not define
             print(f"dlfo: {exc.args[0]}", file=sys.stderr)
+            return 2
+        if isinstance(exc, OSError) and exc.filename:  # a file named on the command line or in the config
+            logging.getLogger("dlfo").debug("stopped on", exc_info=True)
+            print(f"dlfo: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
             return 2
         if type(exc).__name__ != "ZError":
             raise

@@ -43,12 +43,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.exceptions import McapError
+from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from dlfo.config.sections import DEFAULT_PHASES, DEFAULT_RULES, PhaseRules, RecordRule
 from dlfo.recording.views import RunClock, TimeBase, ViewConverter, ViewMessage
@@ -470,12 +470,17 @@ def recover(src: str | Path, dst: str | Path) -> RecordStats:
 
     Reads the file as a stream, so a missing footer or a torn last chunk only ends the
     read; schemas, channels, messages, attachments and metadata seen before it are kept.
+    Raises ``mcap.exceptions.InvalidMagic`` for a file that does not start as MCAP.
     """
     stats = RecordStats()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     out_schema: dict[int, int] = {}
     out_channel: dict[int, int] = {}
+    with open(src, "rb") as f:  # a file that is no MCAP at all is refused before dst is made
+        head = f.read(len(MCAP0_MAGIC))
+    if head != MCAP0_MAGIC:
+        raise InvalidMagic(head)
     with open(src, "rb") as f, open(dst, "wb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile=PROFILE, library="dlfo-recover")

@@ -54,10 +54,10 @@ def replay(cfg: DlfoConfig, path: str | Path, *, speed: float = 1.0, loop: bool 
     if stop is None:
         stop = threading.Event()
         install_stop_handlers(stop)
+    samples = list(iter_samples(path))  # a missing or unreadable file stops here, before the bus
     with Bus(cfg.bus, "replay", status=False) as bus:
         pubs: dict[tuple[str, str], Any] = {}
         # Declare every publisher first and give subscribers a moment to match them.
-        samples = list(iter_samples(path))
         for s in samples:
             if (s.key, s.encoding) not in pubs:
                 pubs[(s.key, s.encoding)] = _publisher(bus, s.key, s.encoding)
