@@ -101,14 +101,14 @@ def cmd_acl(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def _mcap_input(path: str) -> Iterator[None]:
-    """A file that is not MCAP at all as one line naming it (a damaged one is read up to the damage)."""
+def _mcap_input(path: str, hint: str = "") -> Iterator[None]:
+    """An input file that the mcap reader refuses, as one line naming it."""
     from mcap.exceptions import McapError
 
     try:
         yield
     except McapError as exc:
-        raise SystemExit(f"dlfo: {path}: not a readable MCAP file ({exc})") from None
+        raise SystemExit(f"dlfo: {path}: not a readable MCAP file ({exc}){hint}") from None
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -149,7 +149,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from dlfo.recording.replay import replay
 
-    with _mcap_input(args.file):
+    with _mcap_input(args.file, "; dlfo record --recover repairs a recording cut off by a crash"):
         return replay(_cfg(args), args.file, speed=args.speed, loop=args.loop)
 
 
