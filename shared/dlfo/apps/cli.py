@@ -184,7 +184,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     kwargs: dict[str, Any] = {}
     for item in args.param:
         key, _, value = item.partition("=")
-        kwargs[key] = json.loads(value) if value else True
+        try:
+            kwargs[key] = json.loads(value) if value else True
+        except json.JSONDecodeError:
+            raise SystemExit(f"dlfo bench: --param {item}: the value must be JSON (e.g. {key}=100, "
+                             f"{key}=true, {key}='\"text\"')") from None
     if args.name == "demo":
         kwargs.update(load=args.load, keep=args.keep, overrides=args.overrides, config=args.config)
         if args.runs is not None:
@@ -313,7 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="run the whole pipeline in simulation")
     p.add_argument("--paper", action="store_true", help="the paper's data sizes and iterations")
-    p.add_argument("--scenario", default="default")
+    p.add_argument("--scenario", choices=["default", "payload-change"], default="default",
+                   help="payload-change: a payload is added after the first evaluation, then learned again")
     p.add_argument("--robot", choices=["sim", "ros2"], default="sim",
                    help="sim: the simulator on the bus; ros2: a stand-in Jackal on ROS 2 behind the ROS 2 bridge")
     p.add_argument("--duration", type=float, default=None)

@@ -43,6 +43,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from dlfo.config import ConfigError, DlfoConfig, dump_config, load_config
 from dlfo.runtime.netutil import wait_endpoint
 from dlfo.runtime.service import die_with_parent
+from dlfo.wire import codec
 
 log = logging.getLogger("dlfo.launch")
 
@@ -90,8 +91,10 @@ def load_profile(path: str | os.PathLike) -> Profile:
         return Profile.model_validate(tree)
     except OSError as exc:
         raise ConfigError(f"cannot read profile {p}: {exc.strerror}") from None
-    except (yaml.YAMLError, ValidationError) as exc:
-        raise ConfigError(f"profile {p} is invalid: {exc}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"profile {p} is not valid YAML: {exc}") from None
+    except ValidationError as exc:
+        raise ConfigError(f"profile {p} is invalid: {codec.summarise(exc)}") from None
 
 
 

@@ -35,3 +35,28 @@ def test_an_unknown_topic_is_one_line_naming_the_known_ones(capsys: pytest.Captu
     assert main(["echo", "no/such", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("dlfo: unknown topic 'no/such'") and "cmd/wheels" in err and "\n" not in err
+
+
+def test_demo_knows_its_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
+    assert build_parser().parse_args(["demo", "--scenario", "payload-change"]).scenario == "payload-change"
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["demo", "--scenario", "payload_change"])
+    assert exc.value.code == 2 and "invalid choice: 'payload_change'" in capsys.readouterr().err
+
+
+def test_a_bench_parameter_that_is_not_json_is_named() -> None:
+    from dlfo.apps.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "ros2", "--param", "clouds=abc"])
+    assert str(exc.value.code).startswith("dlfo bench: --param clouds=abc: the value must be JSON")
+
+
+def test_a_profile_with_a_wrong_key_is_one_line_naming_it(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    from dlfo.apps.cli import main
+
+    prof = tmp_path / "p.yaml"
+    prof.write_text("services:\n  - name: controller\n    restrat: always\n")
+    assert main(["launch", str(prof)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"dlfo: profile {prof} is invalid: services.0.restrat: Extra inputs are not permitted"
