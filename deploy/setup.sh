@@ -41,10 +41,10 @@ if [[ ! -x "$VENV/bin/python" ]]; then
     # unpacking a little more: say so now rather than fail half-way with ENOSPC
     mkdir -p "$(dirname "$VENV")"
     need_kb=$((NEED_FREE_GB * 1024 * 1024))
-    free_kb=$(df -Pk "$(dirname "$VENV")" | awk 'NR==2 {print $4}')
+    read -r free_kb mount < <(df -Pk "$(dirname "$VENV")" | awk 'NR==2 {print $4, $6}')
     if [[ -n "$free_kb" && "$free_kb" -lt "$need_kb" ]]; then
-        echo "not enough disk for $VENV: $((free_kb / 1024)) MB free on $(df -P "$(dirname "$VENV")" \
-            | awk 'NR==2 {print $6}'), about ${NEED_FREE_GB} GB needed (NEED_FREE_GB=... to change)" >&2
+        echo "not enough disk for $VENV: $((free_kb / 1024)) MB free on $mount," \
+            "about ${NEED_FREE_GB} GB needed (NEED_FREE_GB=... to change)" >&2
         exit 1
     fi
     echo "creating $VENV"

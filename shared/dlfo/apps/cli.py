@@ -147,9 +147,10 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from dlfo.recording.mcaplog import RECOVER_HINT
     from dlfo.recording.replay import replay
 
-    with _mcap_input(args.file, "; dlfo record --recover repairs a recording cut off by a crash"):
+    with _mcap_input(args.file, f"; {RECOVER_HINT}"):
         return replay(_cfg(args), args.file, speed=args.speed, loop=args.loop)
 
 

@@ -310,8 +310,9 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
         try:
             rec = Recording.from_mcap(args.mcap, robot_id=None)
         except Exception as exc:  # noqa: BLE001 - a damaged file: one line, not a traceback
-            raise _train_error(f"cannot read {' '.join(args.mcap)}: {exc} (dlfo record --recover repairs a "
-                               "recording cut off by a crash)") from None
+            from dlfo.recording.mcaplog import RECOVER_HINT
+
+            raise _train_error(f"cannot read {' '.join(args.mcap)}: {exc} ({RECOVER_HINT})") from None
     dt = recording_dt(rec)  # the interval the trajectories' events carry
     if dt is not None and abs(dt - cfg.collect.dt_s) > 1e-9:
         print(f"the recording's trajectories were driven at dt {dt:g} s: training with collect.dt_s={dt:g} "

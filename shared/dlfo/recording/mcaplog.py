@@ -60,6 +60,8 @@ log = logging.getLogger(__name__)
 
 RAW_ENCODING = "application/octet-stream"
 PROFILE = "dlfo"
+#: What to do about a recording the reader refuses (said with the refusal).
+RECOVER_HINT = "dlfo record --recover repairs a recording cut off by a crash"
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
