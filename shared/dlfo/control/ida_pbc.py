@@ -68,6 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dlfo.control import scalar as sc
 from dlfo.control.errors import ControlInputError
 from dlfo.control.params import PAPER_SIM_GAINS as PAPER_SIM_GAINS
 from dlfo.control.params import GainParams as GainParams
@@ -161,14 +162,22 @@ class IdaPbcController:
     """The IDA-PBC law on a model; stateful only through the rate limiter and the integral
     action at pose goals (both cleared by :meth:`reset`).
 
+    :meth:`compute` evaluates the law on plain floats (:mod:`dlfo.control.scalar`, numpy
+    only for the 6x6 products), some 25 us a step besides the model's terms;
+    :meth:`compute_reference` is the same law written with numpy arrays, the reference the
+    fast path is tested against. ``fast=False`` makes :meth:`compute` take the reference.
+
     Args:
         model: anything implementing HamiltonianModelLike (terms evaluated every step at
             the current state).
         params: IdaPbcParams (defaults: corrected law, physical gains).
+        fast: evaluate the law on plain floats (default) or with numpy arrays.
     """
 
-    def __init__(self, model: HamiltonianModelLike, params: IdaPbcParams | None = None):
+    def __init__(self, model: HamiltonianModelLike, params: IdaPbcParams | None = None,
+                 fast: bool = True):
         self.params = params if params is not None else IdaPbcParams()
+        self.fast = fast
         # the variant's choices, resolved by IdaPbcParams' validation
         self._fade = self.params.fade
         self._printed = self.params.printed_gradient
@@ -232,7 +241,151 @@ class IdaPbcController:
 
     def compute(self, t: float, p: np.ndarray, R: np.ndarray, zeta: np.ndarray,
                 reference: Reference) -> ControlResult:
-        """One control step at time t [s] and state p (3,), R (3, 3), zeta (6,)."""
+        """One control step at time t [s] and state p (3,) world position [m], R (3, 3)
+        body to world, zeta (6,) body twist (v [m/s], omega [rad/s])."""
+        if not self.fast:
+            return self.compute_reference(t, p, R, zeta, reference)
+        return self._compute_fast(t, p, R, zeta, reference)
+
+    def _compute_fast(self, t: float, p: np.ndarray, R: np.ndarray, zeta: np.ndarray,
+                      reference: Reference) -> ControlResult:
+        """:meth:`compute_reference` on plain floats (3-vectors as 3-tuples, 3x3 matrices
+        as row-major 9-tuples; see :mod:`dlfo.control.scalar`); the same results to
+        rounding, and the same state (rate limiter, integral action)."""
+        p, R, zeta = (np.asarray(x, dtype=np.float64) for x in (p, R, zeta))
+        if p.shape != (3,) or R.shape != (3, 3) or zeta.shape != (6,):
+            raise ControlInputError(
+                f"state must be p (3,), R (3, 3), zeta (6,); got {p.shape}, {R.shape}, {zeta.shape}")
+        pl, Rl, zl = p.tolist(), tuple(R.reshape(9).tolist()), zeta.tolist()
+        if not all(map(math.isfinite, pl + zl)) or not all(map(math.isfinite, Rl)):
+            raise ControlInputError("state contains NaN or inf")
+        t = float(t)
+        ref = reference.sample(t)
+        terms = self._model.terms(p, R, zeta)
+        kind = self.potential_kind(reference)
+        gains = self.gains_for(terms, kind)
+        rp = ref.p.tolist()
+        Rs = tuple(ref.R.reshape(9).tolist())
+        p_e = (pl[0] - rp[0], pl[1] - rp[1], pl[2] - rp[2])
+        R_e = sc.tmm(Rs, Rl)                                              # R*^T R
+        if kind == "parking":
+            V, dV_dpe, dV_dRe = sc.parking_potential(
+                p_e, Rl, Rs, gains.k_p, gains.k_R1, gains.k_R2,
+                fade_radius_m=self.params.fade_radius_m if self._fade else None,
+                printed_gradient=self._printed)
+        else:
+            V, dV_dpe, dV_dRe = sc.tracking_potential(p_e, R_e, Rs, gains.k_p, gains.k_psi,
+                                                      gains.k_y)
+        # -- the wrench (see _wrench)
+        v, w = (zl[0], zl[1], zl[2]), (zl[3], zl[4], zl[5])
+        rv, rw = ref.v.tolist(), ref.omega.tolist()
+        zd_v, zd_w = sc.tmv(R_e, rv), sc.tmv(R_e, rw)                    # zeta_d
+        dz = [zl[0] - zd_v[0], zl[1] - zd_v[1], zl[2] - zd_v[2],
+              zl[3] - zd_w[0], zl[4] - zd_w[1], zl[5] - zd_w[2]]
+        if self._rate == "printed":
+            dzeta_d = [0.0] * 6
+        else:
+            a = sc.tmv(R_e, ref.dv.tolist())
+            c = sc.tmv(R_e, ref.domega.tolist())
+            if self._rate == "full":
+                w_e = (w[0] - zd_w[0], w[1] - zd_w[1], w[2] - zd_w[2])
+                x, y = sc.cross(w_e, zd_v), sc.cross(w_e, zd_w)
+                a = (a[0] - x[0], a[1] - x[1], a[2] - x[2])
+                c = (c[0] - y[0], c[1] - y[1], c[2] - y[2])
+            dzeta_d = [*a, *c]
+        M, D = terms.M, terms.D
+        mom, rate, Mdz = np.array((zl, dzeta_d, dz)).dot(M.T).tolist()    # M zeta, M dzeta_d, M dz
+        if self._rate == "printed":
+            rate = [*sc.mv(Rs, rv), 0.0, 0.0, 0.0]
+        Dz = D.dot(zeta).tolist()
+        mv_, mw = (mom[0], mom[1], mom[2]), (mom[3], mom[4], mom[5])
+        g1 = sc.cross(mv_, w)
+        g2a, g2b = sc.cross(mv_, v), sc.cross(mw, w)
+        gyro = (*g1, g2a[0] + g2b[0], g2a[1] + g2b[1], g2a[2] + g2b[2])
+        pm = (*sc.tmv(Rl, terms.dV_dp.tolist()),
+              *sc.body_torque(Rl, tuple(terms.dV_dR.reshape(9).tolist())))
+        e = (*sc.tmv(Rl, dV_dpe), *sc.body_torque(R_e, dV_dRe))         # potential wrench
+        Kv, Kw = gains.K_dv, gains.K_dw
+        b = [pm[i] - gyro[i] + Dz[i] + rate[i] - e[i] - (Kv if i < 3 else Kw) * dz[i]
+             for i in range(6)]
+        yaw_err = math.atan2(R_e[3], R_e[0])
+        dist = math.sqrt(p_e[0] * p_e[0] + p_e[1] * p_e[1] + p_e[2] * p_e[2])
+        if (self._k_int > 0.0 or self._k_yaw > 0.0) and reference.kind == "pose":
+            z = self._integral_fast(t, dist, zl, terms.g, e, yaw_err, float(M[5, 5]))
+            if z is not None:
+                b = [bi + zi for bi, zi in zip(b, z, strict=True)]
+        u_raw, u, residual = self._inputs_fast(terms.g, b, t)
+        H_d = V + 0.5 * sum(x * y for x, y in zip(dz, Mdz, strict=True))
+        rnorm = math.sqrt(sum(x * x for x in residual))
+        return ControlResult(
+            u=np.array(u), u_unsat=np.array(u_raw), saturated=u != u_raw,
+            position_error_m=dist, yaw_error_rad=yaw_err, wrench=np.array(b),
+            matching_residual=np.array(residual), matching_residual_norm=rnorm,
+            V_d=float(V), H_d=float(H_d), potential=kind, model_version=self._model.version,
+        )
+
+    def _integral_fast(self, t: float, dist: float, zeta: list[float], g: np.ndarray,
+                       e: tuple[float, ...], yaw_err: float, yaw_inertia: float
+                       ) -> list[float] | None:
+        """:meth:`_integral` on floats; None for no integral wrench (outside the radius)."""
+        prm = self.params
+        if dist > prm.integral_radius_m:
+            self._z, self._t_int = None, None
+            return None
+        if self._z is None:
+            self._z, self._t_int = np.zeros(6), t
+        dt = t - self._t_int if self._t_int is not None else 0.0
+        if 0.0 < dt <= 1.0 and abs(zeta[0]) <= prm.integral_max_speed_mps:
+            frac = prm.integral_limit_fraction * prm.input_limit
+            rows = g.tolist()
+            reach = frac * sum(abs(x) for x in rows[0])
+            z0 = float(self._z[0]) - self._k_int * dt * e[0]
+            self._z[0] = min(max(z0, -reach), reach)
+            if abs(zeta[5]) <= prm.integral_max_rate_radps:
+                reach = frac * sum(abs(x) for x in rows[5])
+                z5 = float(self._z[5]) - self._k_yaw * yaw_inertia * dt * yaw_err
+                self._z[5] = min(max(z5, -reach), reach)
+        self._t_int = t
+        return self._z.tolist()
+
+    def _inputs_fast(self, g: np.ndarray, b: list[float], t: float
+                     ) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`_inputs` on floats: u = g^+ b (closed form for two inputs), saturation,
+        rate limit, and the residual (I - g g^+) b."""
+        if g.shape[1] == 2:
+            rows = g.tolist()
+            a = bb = c = r0 = r1 = 0.0
+            for (x, y), bi in zip(rows, b, strict=True):
+                a += x * x
+                bb += x * y
+                c += y * y
+                r0 += x * bi
+                r1 += y * bi
+            det = a * c - bb * bb
+            if det == 0.0:
+                raise np.linalg.LinAlgError("Singular matrix")
+            u_raw = [(c * r0 - bb * r1) / det, (a * r1 - bb * r0) / det]
+            residual = [bi - x * u_raw[0] - y * u_raw[1] for (x, y), bi in zip(rows, b, strict=True)]
+        else:
+            ba = np.array(b)
+            ua = np.linalg.solve(g.T @ g, g.T @ ba)
+            u_raw, residual = ua.tolist(), (ba - g @ ua).tolist()
+        lim = self.params.input_limit
+        u = [min(max(x, -lim), lim) for x in u_raw]
+        rate = self.params.rate_limit_per_s
+        if rate is not None and self._u_last is not None and self._t_last is not None \
+                and t >= self._t_last:             # time going backwards: a new run
+            step = rate * (t - self._t_last)
+            last = self._u_last.tolist()
+            u = [min(max(x, lo - step), lo + step) for x, lo in zip(u, last, strict=True)]
+        if not all(map(math.isfinite, u_raw)):
+            raise ControlInputError("non-finite control: model terms are ill-conditioned")
+        self._u_last, self._t_last = np.array(u), t
+        return u_raw, u, residual
+
+    def compute_reference(self, t: float, p: np.ndarray, R: np.ndarray, zeta: np.ndarray,
+                          reference: Reference) -> ControlResult:
+        """:meth:`compute` written with numpy arrays (the reference of the fast path)."""
         p, R, zeta = _check_state(p, R, zeta)
         ref = reference.sample(float(t))
         terms = self._model.terms(p, R, zeta)

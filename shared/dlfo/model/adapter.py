@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dlfo.model.fast_terms import FastTerms, Unsupported
 from dlfo.model.hamiltonian import PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.physics.terms import ModelTerms
@@ -16,9 +17,14 @@ class HamiltonianAdapter:
 
     Constant terms (M, D, g, and dV when V is the nominal gravity or zero) are evaluated once
     and returned as cached float64 arrays (copies), so ``terms`` costs microseconds. State-
-    dependent terms are evaluated per call under ``torch.no_grad`` (dV by one autograd call;
-    the damping bound with the exact spectral radius).
-    Call :meth:`refresh` after the model's weights change.
+    dependent terms are evaluated per call by :class:`dlfo.model.fast_terms.FastTerms`:
+    float64 numpy in closed form from weights copied out once (dV/dq by the potential
+    MLP's vector-Jacobian product, the damping bound with the exact spectral radius), some
+    20 us a call. :meth:`reference_terms` is the torch path (``torch.no_grad``, dV by one
+    autograd call), which ``terms`` also takes with ``fast=False`` or for a model the numpy
+    evaluator does not reproduce (a subclass, a network other than ``Linear, Tanh, ...,
+    Linear``; ``fast_path`` then says False). Call :meth:`refresh` after the model's
+    weights change.
 
     It also offers the optional hooks of the contract: ``constant_terms``, ``batch_terms``
     (B states in one torch call) and ``predict_batch`` (the model's own rollout, which
@@ -27,14 +33,22 @@ class HamiltonianAdapter:
     Args:
         model: the model (its weights are snapshotted by :meth:`refresh`).
         version: version string reported to the controller.
+        fast: evaluate state-dependent terms with the numpy evaluator where it applies
+            (False: always the torch path).
     """
 
-    def __init__(self, model: PortHamiltonianSE3, version: str = "learned") -> None:
+    def __init__(self, model: PortHamiltonianSE3, version: str = "learned", fast: bool = True) -> None:
         if not isinstance(model, PortHamiltonianSE3):
             raise TypeError("HamiltonianAdapter needs a PortHamiltonianSE3 model")
         self.model = model
         self.version = version
+        self.fast = fast
         self.refresh()
+
+    @property
+    def fast_path(self) -> bool:
+        """True when ``terms`` of a state-dependent model runs the numpy evaluator."""
+        return self._numpy is not None
 
     def refresh(self) -> None:
         """Re-evaluate the cached constant terms from the current weights."""
@@ -51,6 +65,13 @@ class HamiltonianAdapter:
         self._dVdp = np.array([0.0, 0.0, grav]) if m.nominal.gravity_mass_kg > 0 else np.zeros(3)
         self._fast = all(a is not None for a in (self._M, self._D, self._g)) and \
             self._static_potential
+        self._numpy: FastTerms | None = None
+        self.fast_unsupported = ""
+        if self.fast and not self._fast:
+            try:
+                self._numpy = FastTerms(m)
+            except Unsupported as exc:  # the torch path serves it
+                self.fast_unsupported = str(exc)
 
     @property
     def constant_terms(self) -> bool:
@@ -68,6 +89,15 @@ class HamiltonianAdapter:
         if self._fast:
             return ModelTerms(M=self._M.copy(), D=self._D.copy(), g=self._g.copy(),
                               dV_dp=self._dVdp.copy(), dV_dR=np.zeros((3, 3)))
+        if self._numpy is not None:
+            M, D, g, dVdp, dVdR = self._numpy.terms(p, R, zeta)
+            return ModelTerms(M=M, D=D, g=g, dV_dp=dVdp, dV_dR=dVdR)
+        return self._evaluate(p, R, zeta)
+
+    def reference_terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> ModelTerms:
+        """``terms`` by the torch path (in the model's dtype; dV by autograd; the damping
+        bound by ``eigvalsh``), whatever ``fast`` says: the reference of the numpy path."""
+        p, R, zeta = np.asarray(p, float), np.asarray(R, float), np.asarray(zeta, float)
         return self._evaluate(p, R, zeta)
 
     def _evaluate(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> ModelTerms:
