@@ -155,3 +155,33 @@ def test_collect_records_what_the_learner_needs(tmp_path, bus_cfg, bus_sets):
     assert counts["cmd/wheels"] >= 50 and counts["lidar/points"] >= 50 and counts["state/truth"] >= 50
     assert [(e.event, e.index) for e in events] == [("start", 0), ("end", 0), ("start", 1), ("end", 1)]
     assert events[0].initial_state is not None and np.linalg.norm(events[0].initial_state.linear_velocity) < 0.01
+
+
+def test_lidar_switch_and_stage_times(bus_cfg, bus_sets):
+    proc = _start_sim(bus_sets, "--set", "sim.clock=lockstep", "--set", "bus.status_period_s=0.2")
+    statuses = []
+    try:
+        with Bus(bus_cfg.bus, "driver") as bus:
+            d = Driver(bus)
+            bus.subscribe(topics.status_topic("sim_robot"), statuses.append)
+            d.first_state()
+            d.drive([(1.0, 1.0)] * 5)
+            wait_for(lambda: len(d.clouds) >= 5, 5, what="clouds while the LiDAR is on")
+            d.sim.put(m.SimCommand(action="set_lidar", lidar=False))
+            d.sim.put(m.SimCommand(action="reset", pose=(0.0, 0.0, 0.0)))
+            d.states.get(timeout=10)  # the reset's state: both commands are applied
+            time.sleep(0.2)
+            n_off = len(d.clouds)
+            d.drive([(1.0, 1.0)] * 10)
+            time.sleep(0.3)
+            assert len(d.clouds) == n_off  # no cloud cast or sent with the LiDAR off
+            wait_for(lambda: statuses and statuses[-1].info.get("lidar") is False, 5, what="status lidar off")
+            d.sim.put(m.SimCommand(action="set_lidar", lidar=True))
+            d.drive([(1.0, 1.0)] * 5)
+            wait_for(lambda: len(d.clouds) >= n_off + 4, 5, what="clouds once the LiDAR is back on")
+            wait_for(lambda: statuses[-1].info.get("lidar") is True, 5, what="status lidar on")
+            stage = statuses[-1].info["stage_s"]
+    finally:
+        stop_process(proc)
+    assert set(stage) == {"physics", "lidar", "publish", "wait_command"}
+    assert stage["physics"] > 0 and stage["lidar"] > 0 and stage["wait_command"] > 0

@@ -239,6 +239,8 @@ class StandinJackal:
                 self.paused = c.action == "pause"
                 self.setpoint = np.zeros(2)
                 publish = publish or c.action == "resume"
+            elif c.action == "set_lidar":
+                self.robot.set_lidar(c.lidar)
             log.info("sim command %s done", c.action)
 
     def _set_payload(self, c: m.SimCommand) -> None:
@@ -301,6 +303,7 @@ class StandinJackal:
         estop = ros.Bool()
         estop.data = self.estop
         self.pub_estop.publish(estop)
+        cloud = cloud and self.robot.lidar_enabled
         if cloud and stepped:
             for sweep in self.robot.pop_sweeps():
                 end = stamp - int(round((self.robot.time - sweep.stamp_s) * 1e9))

@@ -10,7 +10,8 @@ Publishes ``lidar/points`` (sensor frame, extrinsic in the message), ``state/tru
 (world pose, body twist), ``wheels/odom`` and ``sim/clock`` every control period;
 subscribes ``cmd/wheels`` and ``sim/command`` (reset to a pose, switch world, change
 payload, pause and resume: a paused simulator ignores commands; reset, set_world
-and resume publish the resulting state at once). A command that is not finite, in the wrong input mode, or beyond
+and resume publish the resulting state at once; ``set_lidar`` stops or restarts the
+LiDAR, for experiments that read no clouds). A command that is not finite, in the wrong input mode, or beyond
 ``sim.refuse_factor`` times the saturation limit is refused with a diagnostic; no valid
 command for ``sim.watchdog_s`` means zero input and a diagnostic.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 
 import numpy as np
 
@@ -62,11 +64,14 @@ class SimService:
         self.steps_per_scan = max(1, round(1.0 / (self.params.lidar.rate_hz * self.dt)))
         self.steps_since_scan = 0
         self.wall = SteadyWallClock()  # real-time stamps that a wall-clock step cannot reorder
+        #: Where the service's time goes [s, wall], in its status ``info.stage_s``: physics,
+        #: LiDAR casting, publishing, and (lockstep) waiting for the next command.
+        self.stage_s = dict.fromkeys(("physics", "lidar", "publish", "wait_command"), 0.0)
         bus.subscribe(topics.CMD_WHEELS, self._on_command)
         bus.subscribe(topics.SIM_COMMAND, self.control.put)
         x, y, yaw = self.sc.start_pose
         self.state = self.robot.reset(x, y, yaw)
-        bus.info.update(world=self.params.world.name, mode=self.params.input.mode, clock=self.sc.clock)
+        bus.info.update(world=self.params.world.name, mode=self.params.input.mode, clock=self.sc.clock, lidar=True)
 
     # -- input --------------------------------------------------------------------
     def _on_command(self, cmd: m.WheelCommand) -> None:
@@ -139,6 +144,9 @@ class SimService:
                 elif c.action in ("pause", "resume"):
                     self.paused = c.action == "pause"
                     self.last_cmd = None
+                elif c.action == "set_lidar":
+                    self.robot.set_lidar(c.lidar)
+                    self.bus.info.update(lidar=c.lidar)
                 log.info("sim command %s done", c.action)
             except (SimError, ValueError) as exc:
                 self.bus.diagnostic("sim_command_failed", f"{c.action}: {exc}", key=topics.SIM_COMMAND.name)
@@ -168,7 +176,9 @@ class SimService:
         self.pub_truth.put(self._truth(stamp))
         self.pub_odom.put(m.WheelOdometry(stamp_ns=stamp, left=float(s.wheel_speeds[0]),
                                           right=float(s.wheel_speeds[1])))
-        if self.params.lidar.motion_skew and stepped:
+        if not self.robot.lidar_enabled:
+            pass
+        elif self.params.lidar.motion_skew and stepped:
             for sweep in self.robot.pop_sweeps():
                 end = stamp - int(round((self.robot.time - sweep.stamp_s) * 1e9))
                 self.pub_points.put(m.PointCloud(stamp_ns=max(end, 0), points=sweep.points,
@@ -189,11 +199,17 @@ class SimService:
             return
         u = self._input(cmd)
         t_k = self.last_stamp
+        robot, t0 = self.robot, time.perf_counter()
+        lidar0 = robot.lidar_s
         try:
-            self.state = self.robot.step(u)
+            self.state = robot.step(u)
         except SimError as exc:
             self.bus.diagnostic("sim_diverged", str(exc), level="error")
-            self.state = self.robot.reset(*self.sc.start_pose)
+            self.state = robot.reset(*self.sc.start_pose)
+        t1 = time.perf_counter()
+        cast = robot.lidar_s - lidar0
+        self.stage_s["lidar"] += cast
+        self.stage_s["physics"] += t1 - t0 - cast
         self.clock_s += self.dt
         applied = self.last_cmd if self.applied_source != "watchdog" else None
         stamp = self._stamp()
@@ -202,7 +218,12 @@ class SimService:
             source=self.applied_source, command_seq=applied.seq if applied is not None else 0,
             model_version=applied.model_version if applied is not None else "",
             state_after=self._truth(stamp)))
+        lidar0 = robot.lidar_s
         self.publish(stamp, stepped=True)
+        cast = robot.lidar_s - lidar0  # an instantaneous scan is cast while publishing
+        self.stage_s["lidar"] += cast
+        self.stage_s["publish"] += time.perf_counter() - t1 - cast
+        self.bus.info["stage_s"] = {k: round(v, 3) for k, v in self.stage_s.items()}
 
     # -- loops ----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -220,6 +241,7 @@ class SimService:
     def _run_lockstep(self, stop: threading.Event) -> None:
         timeout = self.sc.lockstep_timeout_s
         while not stop.is_set():
+            t0 = time.perf_counter()
             cmd = self._take_command(0.05)
             if cmd is None:
                 waited = 0.05
@@ -234,6 +256,8 @@ class SimService:
                     continue
                 if cmd is None and (stop.is_set() or timeout == 0):
                     continue
+            if not self.paused:
+                self.stage_s["wait_command"] += time.perf_counter() - t0
             self.step(cmd)
 
 

@@ -63,6 +63,7 @@ from dlfo.apps.report import (
     ModelInfo,
     StabilisationResult,
     StabilisationRun,
+    TimingSegment,
     TrackingResult,
     as_report,
 )
@@ -78,6 +79,9 @@ from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.apps.demo")
 
+#: A reset state within this of the requested position is the robot placed [m] (the
+#: robot settles on its wheels first).
+PLACED_TOL_M = 0.05
 STARTS_DEG = [(-5.0, -5.0, 60.0), (-5.0, 5.0, 45.0), (5.0, -5.0, -120.0), (5.0, -5.0, 120.0), (6.0, 0.0, 90.0)]
 SERVICES = ["recorder", "sim_robot", "lidar_ingest", "registration", "learner", "controller"]
 #: ``--robot ros2``: the stand-in Jackal (a ROS 2 node, not on the bus) behind the ROS 2 bridge.
@@ -92,6 +96,8 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
     """The demo's effective config: the user's, with the settings the demo needs."""
     tree = cfg.model_dump(mode="json")
     tree["bus"]["connect"] = [endpoint]
+    # the services' status (the learner's rounds, the simulator's stage times) 4 times a second
+    tree["bus"]["status_period_s"] = min(tree["bus"]["status_period_s"], 0.25)
     tree["sim"]["clock"] = "lockstep"
     tree["lidar_ingest"]["lossless"] = True
     tree["registration"]["lossless"] = True
@@ -152,16 +158,17 @@ def _wait_router(endpoint: str, timeout_s: float) -> None:
 class Experiment:
     """The demo's own bus client: drives collection and evaluation episodes."""
 
-    def __init__(self, bus: Bus, cfg: DlfoConfig) -> None:
+    def __init__(self, bus: Bus, cfg: DlfoConfig, services: list[str] = SERVICES) -> None:
         self.bus, self.cfg = bus, cfg
+        self.statuses: dict[str, m.ServiceStatus] = {}  # the newest status of each service
         self.states: queue.Queue[m.RobotState] = queue.Queue()
         self.sim_ns = 0  # newest simulation stamp seen: the clock of everything the demo sends
         self.weights: list[m.ModelWeights] = []
         self.ctl_status: list[m.ControllerStatus] = []
         self.pairs = 0
         self.episode_versions: list[str] = []
-        self.learner: m.ServiceStatus | None = None
-        bus.subscribe(topics.status_topic("learner"), self._on_learner)
+        for name in services:
+            bus.subscribe(topics.status_topic(name), self._on_service_status)
         bus.subscribe(topics.STATE_TRUTH, self._on_state)
         self.weights_t = 0.0  # when the newest model arrived [s, monotonic]
         bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
@@ -196,8 +203,12 @@ class Experiment:
         self.ctl_status.append(s)
         self.episode_versions.append(s.model_version)
 
-    def _on_learner(self, s: m.ServiceStatus) -> None:
-        self.learner = s
+    def _on_service_status(self, s: m.ServiceStatus) -> None:
+        self.statuses[s.service] = s
+
+    @property
+    def learner(self) -> m.ServiceStatus | None:
+        return self.statuses.get("learner")
 
     def _on_pair(self, _p: m.Correspondences) -> None:
         self.pairs += 1
@@ -209,16 +220,20 @@ class Experiment:
 
     def episode(self, start: tuple[float, float, float], reference: m.ReferenceTrajectory, steps: int,
                 model: str) -> tuple[list[m.RobotState], str]:
-        """Place the robot, select the model, run the controller for ``steps`` states."""
+        """Place the robot, select the model, run the controller for ``steps`` states.
+
+        The hand-over is acknowledged, not slept on: the simulator's state at ``start``
+        shows the reset done, and the controller's answer to that state after
+        ``activate`` shows the model and reference in use; the simulator resumes then.
+        """
         st = self.stamped
         self.ctl.put(st(m.ControllerCommand(action="deactivate")))
         self.ctl.put(st(m.ControllerCommand(action="select_model", model=model)))
-        self.sim.put(st(m.SimCommand(action="pause")))
-        self.sim.put(st(m.SimCommand(action="reset", pose=start)))
         self.ref.put(st(reference.model_copy()))
-        time.sleep(0.4)
+        self.sim.put(st(m.SimCommand(action="pause")))
+        placed = self._placed(start)
         self.ctl.put(st(m.ControllerCommand(action="activate")))
-        time.sleep(0.3)
+        self._answered(placed)
         self.drain()
         self.episode_versions = []
         self.sim.put(st(m.SimCommand(action="resume")))
@@ -231,6 +246,33 @@ class Experiment:
         self.ctl.put(self.stamped(m.ControllerCommand(action="deactivate")))
         versions = list(self.episode_versions)
         return out, (max(set(versions), key=versions.count) if versions else "")
+
+    def _placed(self, start: tuple[float, float, float], timeout_s: float = 20.0) -> m.RobotState:
+        """Reset the paused simulator to ``start`` (x [m], y [m], yaw [rad]) and return the
+        state it publishes there (at rest at ``start``: a state of the last episode still in
+        flight is moving, or elsewhere)."""
+        self.drain()
+        self.sim.put(self.stamped(m.SimCommand(action="reset", pose=start)))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                s = self.states.get(timeout=max(deadline - time.monotonic(), 0.01))
+            except queue.Empty:
+                break
+            at_rest = np.linalg.norm(s.linear_velocity) < 1e-3 and np.linalg.norm(s.angular_velocity) < 1e-3
+            if at_rest and np.hypot(s.position[0] - start[0], s.position[1] - start[1]) < PLACED_TOL_M:
+                return s
+        raise DemoError(f"the simulator did not report the robot at {start} within {timeout_s:.0f} s")
+
+    def _answered(self, placed: m.RobotState, timeout_s: float = 2.0) -> None:
+        """Wait until the controller has answered ``placed`` (its tick on activation). A
+        state that aged past ``controller.max_state_age_s`` meanwhile gets a stop instead
+        and no status: the first state after ``resume`` starts the loop then."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(c.stamp_ns == placed.stamp_ns for c in self.ctl_status[-4:]):
+                return
+            time.sleep(0.002)
 
 
 def _xy_yaw(states: list[m.RobotState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -290,6 +332,70 @@ def _references(cfg: DlfoConfig) -> dict[str, tuple[Any, m.ReferenceTrajectory, 
     }
 
 
+def needs_clouds(cfg: DlfoConfig, args: argparse.Namespace) -> bool:
+    """Whether the evaluation needs LiDAR clouds: when they are recorded
+    (``--record-clouds``) or the controller reads a state estimated from them."""
+    return bool(getattr(args, "record_clouds", False)) or cfg.controller.state_source != "truth"
+
+
+class Timeline:
+    """Where the run's time goes: at each :meth:`mark`, the wall time, every process's CPU
+    time and the simulator's stage times since the previous mark (``report.json``
+    ``timing``, see :class:`dlfo.apps.report.TimingSegment`)."""
+
+    def __init__(self, launcher: Launcher) -> None:
+        import psutil
+
+        self.launcher = launcher
+        self.ex: Experiment | None = None
+        self.segments: list[TimingSegment] = []
+        self._me = psutil.Process()
+        self._lock = threading.Lock()
+        self._last = (time.monotonic(), self._cpu(), {})
+
+    def _cpu(self) -> dict[str, float]:
+        t = self._me.cpu_times()
+        return {"demo": t.user + t.system, **self.launcher.cpu_seconds()}
+
+    def mark(self, name: str) -> None:
+        """End the current stretch at event ``name`` (any thread)."""
+        sim = self.ex.statuses.get("sim_robot") if self.ex is not None else None
+        stage = dict((sim.info.get("stage_s") if sim is not None else None) or {})
+        with self._lock:
+            now, cpu = time.monotonic(), self._cpu()
+            t0, cpu0, stage0 = self._last
+            self.segments.append(TimingSegment(
+                name=name, wall_s=round(now - t0, 3),
+                cpu_s={k: round(v - cpu0.get(k, 0.0), 3) for k, v in cpu.items()},
+                sim_s={k: round(float(v) - float(stage0.get(k, 0.0)), 3) for k, v in stage.items()}))
+            self._last = (now, cpu, stage or stage0)
+
+
+class EvaluationThread(threading.Thread):
+    """:func:`evaluate_models` in the background (the demo's other thread waits for the
+    learner meanwhile); :meth:`join` re-raises what stopped it."""
+
+    def __init__(self, ex: Experiment, cfg: DlfoConfig, models: dict[str, str], stop: threading.Event,
+                 report: DemoReport, progress: Any, done: Any) -> None:
+        super().__init__(name="evaluate", daemon=True)
+        self.args = (ex, cfg, models, stop, report, progress)
+        self.done, self.error = done, None
+
+    def run(self) -> None:
+        try:
+            if self.args[2]:
+                evaluate_models(*self.args)
+                self.done()
+        except BaseException as exc:  # noqa: BLE001 - handed to the joining thread
+            self.error = exc
+
+    def finish(self) -> None:
+        """Wait for the evaluation; raises what stopped it."""
+        self.join()
+        if self.error is not None:
+            raise self.error
+
+
 def evaluate_models(ex: Experiment, cfg: DlfoConfig, models: dict[str, str], stop: threading.Event,
                     report: DemoReport, progress: Any) -> None:
     """Stabilisation from every start and tracking of every reference with each model.
@@ -346,9 +452,11 @@ def _wait_final_model(ex: Experiment, n_traj: int, n_pairs: int, timeout_s: floa
     while time.monotonic() < deadline and not stop.is_set():
         info = ex.learner.info if ex.learner is not None else {}
         # the round saw every trajectory and nearly every pair (some of its trajectories may
-        # have been left out by the learner's minimum-data rule)
+        # have been left out by the learner's minimum-data rule), and it is over: its push,
+        # if it made one, is the newest model here
         if info.get("last_round_seen_trajectories", 0) >= n_traj and info.get("last_round_seen_pairs", 0) >= n_pairs \
-                and info.get("last_round_full") and ex.weights:
+                and info.get("last_round_full") and not info.get("training", True) and ex.weights \
+                and ex.weights[-1].version >= int(info.get("model_version", 0)):
             first_seen = time.monotonic() if first_seen is None else first_seen
             # a trajectory left out because its last pairs were still arriving (registration
             # behind on a busy machine) gets the next round, which the learner starts once
@@ -357,9 +465,8 @@ def _wait_final_model(ex: Experiment, n_traj: int, n_pairs: int, timeout_s: floa
             no_new_pairs = ex.last_pair_t < ex.weights_t - 5.0
             if not info.get("last_round_left_out") or no_new_pairs \
                     or time.monotonic() - first_seen > FINAL_ROUND_GRACE_S:
-                time.sleep(1.0)  # a push from that round may still be in flight
                 return ex.weights[-1]
-        time.sleep(0.5)
+        time.sleep(0.05)
     return ex.weights[-1] if ex.weights else None
 
 
@@ -382,13 +489,15 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     services = ROS2_SERVICES if robot == "ros2" else SERVICES
     report.robot_interface = _robot_interface(cfg, robot)
     launcher = Launcher(_profile(run_dir, endpoint, robot), cfg, out=open(run_dir / "services.log", "w"))
+    timeline = Timeline(launcher)
     thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
     t0 = time.monotonic()
     thread.start()
     try:
         _wait_router(endpoint, 30)
         with Bus(cfg.bus, "demo") as bus:
-            ex = Experiment(bus, cfg)
+            ex = Experiment(bus, cfg, services)
+            timeline.ex = ex
             from dlfo.runtime.introspect import wait_ready
 
             try:  # ready, not just alive: every subscription declared, models loaded
@@ -396,6 +505,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             except TimeoutError as exc:
                 raise DemoError(str(exc)) from None
             report.wall_s.launch = time.monotonic() - t0
+            timeline.mark("launch")
             ex.phase("collect")
             say(f"phase 1/5 launch: {', '.join(services)} ready (logs: {run_dir / 'services.log'})")
 
@@ -414,18 +524,46 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             report.wall_s.collect = time.monotonic() - t0
             report.collect = CollectResult(trajectories=len(plans), steps=steps)
 
+            timeline.mark("collect")
+
             t0 = time.monotonic()
-            while ex.last_pair_t and time.monotonic() - ex.last_pair_t < 2.0 and not stop.is_set():
-                time.sleep(0.2)
-            ex.phase("learn")
-            say(f"phase 3/5 learn: registration done ({ex.pairs} pairs); waiting for the final model")
             # one pair per LiDAR revolution: per interval at most, fewer with a slower LiDAR
             per_step = min(1.0, cfg.sim.physics.control_period_s * cfg.sim.lidar.rate_hz)
+            # registration has caught up: every pair a trajectory can give (the first two
+            # sweeps after a reset give none) is in, or none has come for 2 s
+            all_pairs = int(steps * per_step) - 2 * len(plans)
+            while ex.last_pair_t and ex.pairs < all_pairs and time.monotonic() - ex.last_pair_t < 2.0 \
+                    and not stop.is_set():
+                time.sleep(0.05)
+            ex.phase("learn")
+            timeline.mark("catch_up")
+            say(f"phase 3/5 learn: registration done ({ex.pairs} pairs); waiting for the final model")
+
+            # Evaluate on an open floor: the references cross where the collection world
+            # has obstacles, and the controller uses the true state, not the LiDAR (no
+            # clouds are cast unless they are recorded or the controller reads them).
+            t_eval = time.monotonic()
+            ex.phase("evaluate", cfg.demo.evaluation_world)
+            ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
+            if not needs_clouds(cfg, args):
+                ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=False)))
+            model_path = run_dir / "model.safetensors"
+            choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
+            if cfg.sim.input.mode == "velocity":  # the controller's own nominal takes torques
+                choices["nominal"] = str(_velocity_nominal(cfg, run_dir))
+            models = {k: choices[k] for k in cfg.demo.models}
+            progress = lambda text: say("phase 4/5 evaluate: " + text)  # noqa: E731
+            # The models that need no learned one are driven while the learner trains.
+            early = EvaluationThread(ex, cfg, {k: v for k, v in models.items() if k != "learned"}, stop, report,
+                                     progress, lambda: timeline.mark("evaluate_without_learned"))
+            early.start()
             expected_pairs = int(0.9 * steps * per_step)
             final = _wait_final_model(ex, len(plans), expected_pairs, cfg.demo.learn_timeout_s, stop)
             if final is None:
+                early.finish()
                 raise DemoError("the learner published no model")
             report.wall_s.learn = time.monotonic() - t0
+            timeline.mark("final_model")
             report.model = ModelInfo(version=final.version, sha256=final.sha256, architecture=final.architecture,
                                      metrics=final.metrics, pushes=[w.version for w in ex.weights])
             learned_err, nominal_err = heldout_metres(final.metrics)
@@ -441,23 +579,15 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             else:
                 loss_text = f"; held-out observation loss {obs_loss:.4g}" if obs_loss is not None else ""
                 say(f"phase 3/5 learn: model v{final.version}, no held-out error in metres{loss_text}")
-            model_path = run_dir / "model.safetensors"
             model_path.write_bytes(final.blob.tobytes())
-
-            t0 = time.monotonic()
-            # Evaluate on an open floor: the references cross where the collection world
-            # has obstacles, and the controller uses the true state, not the LiDAR.
-            ex.phase("evaluate", cfg.demo.evaluation_world)
-            ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
-            time.sleep(0.5)
-            choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
-            if cfg.sim.input.mode == "velocity":  # the controller's own nominal takes torques
-                choices["nominal"] = str(_velocity_nominal(cfg, run_dir))
-            models = {k: choices[k] for k in cfg.demo.models}
-            evaluate_models(ex, cfg, models, stop, report, lambda s: say("phase 4/5 evaluate: " + s))
-            report.wall_s.evaluate = time.monotonic() - t0
+            early.finish()
+            if "learned" in models:
+                evaluate_models(ex, cfg, {"learned": models["learned"]}, stop, report, progress)
+                timeline.mark("evaluate_learned")
+            report.wall_s.evaluate = time.monotonic() - t_eval
             if args.scenario == "payload-change":
-                report.adaptation = payload_change(ex, cfg, bus, stop, say)
+                report.adaptation = payload_change(ex, cfg, bus, stop, say, needs_clouds(cfg, args))
+                timeline.mark("adaptation")
             ex.phase("report")
     except DemoError as exc:
         say(f"stopped: {exc}")
@@ -483,6 +613,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
         log.exception("identifiable quantities failed")
         report.identifiable = {"error": f"{type(exc).__name__}: {exc}"}
     report.wall_s.total = time.monotonic() - t_start
+    timeline.mark("report")
+    report.timing = timeline.segments
     checks(report)
     from dlfo.apps.report import write_report
 
@@ -496,8 +628,10 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     return 0 if report.passed else 1
 
 
-def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any) -> AdaptationResult:
-    """Track the lemniscate before a payload change, right after it, and on the new model."""
+def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any,
+                   clouds: bool = False) -> AdaptationResult:
+    """Track the lemniscate before a payload change, right after it, and on the new model
+    (LiDAR on while re-collecting; during the tracking only with ``clouds``)."""
     ref_obj, msg, period = _references(cfg)["lemniscate"]
     s0 = ref_obj.sample(0.0)
     start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
@@ -512,6 +646,7 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     n_before = len(ex.weights)
     ex.phase("collect", "adaptation")  # new training data: recorded whole
     ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.sim.world)))  # LiDAR needs structure
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=True)))
     time.sleep(0.5)
     collector = Collector(bus, cfg)
     plans = make_plans(cfg.model_copy(update={"seed": cfg.seed + 1000}))
@@ -526,7 +661,7 @@ def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Ev
     pushes = [w.version for w in ex.weights[n_before:]]
     ex.phase("evaluate", "adaptation")
     ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
-    time.sleep(0.5)
+    ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=clouds)))
     states, v = ex.episode(start, msg, steps, "latest")
     return AdaptationResult(before=before, after_change=after_change, pushes_after_change=pushes,
                             new_model=tracking_metrics(states, ref_obj, period, v))

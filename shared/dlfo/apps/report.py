@@ -63,9 +63,30 @@ class WallTimes(_Sparse):
     learn: float | None = None
     """Registration catching up and the final model [s]."""
     evaluate: float | None = None
-    """Stabilisation and tracking with every model [s]."""
+    """Stabilisation and tracking with every model [s]: the models that need no learned
+    one are driven while the learner trains its final model, so this overlaps ``learn``."""
     total: float | None = None
     """The whole run, report included [s]."""
+
+
+class TimingSegment(_Result):
+    """Where one stretch of the run's time went (``report.json`` ``timing``): the stretches
+    follow each other and end at the named event."""
+
+    name: str
+    """The event that ends the stretch: ``launch``, ``collect`` (the last trajectory
+    driven), ``catch_up`` (registration done), ``evaluate_without_learned`` (the models that
+    need no learned one), ``final_model``, ``evaluate_learned``, ``report``; the two in the
+    middle come in the order they happened."""
+    wall_s: float
+    """Length of the stretch [s]."""
+    cpu_s: dict[str, float] = Field(default_factory=dict)
+    """CPU time per process in the stretch [s] (user + system, with child processes:
+    the learner's training worker); ``demo`` is the demo process itself."""
+    sim_s: dict[str, float] = Field(default_factory=dict)
+    """The simulator's own wall time in the stretch [s]: ``physics``, ``lidar`` (casting),
+    ``publish``, ``wait_command`` (lockstep: waiting for the controller, the bus round trip
+    included), from its status (once a second, so a boundary is within about 1 s)."""
 
 
 class CollectResult(_Result):
@@ -198,6 +219,8 @@ class DemoReport(_Sparse):
     """Size of ``run.mcap`` (``mcap_mb``, ``driving_min``, ...) or ``error``."""
     identifiable: dict[str, Any] | None = None
     """M^-1 g and diag(M^-1 D) of the models (see :func:`dlfo.apps.demo.identifiable`) or ``error``."""
+    timing: list[TimingSegment] | None = None
+    """Where the run's time went, stretch by stretch (see :class:`TimingSegment`)."""
     failed_checks: list[str] | None = None
     passed: bool | None = None
 

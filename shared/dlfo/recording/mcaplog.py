@@ -34,6 +34,7 @@ stays recoverable the same way.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import struct
@@ -207,6 +208,13 @@ class RecordPolicy:
         }
 
 
+@functools.cache
+def _json_schema(cls: type[m.Message]) -> tuple[str, str, bytes]:
+    """(name, encoding, data) of ``cls``'s MCAP schema: its JSON schema, generated once
+    (pydantic takes milliseconds per call)."""
+    return f"dlfo.{cls.type_name()}", "jsonschema", json.dumps(cls.model_json_schema()).encode()
+
+
 class McapRecorder:
     """Thread-safe MCAP writer for bus samples (see module docstring).
 
@@ -367,8 +375,7 @@ class McapRecorder:
                        log_time: int, stamp_ns: int) -> None:
         meta = {"zenoh_encoding": encoding, "clock": self.clock.base}
         if cls is not None:
-            schema = (f"dlfo.{cls.type_name()}", "jsonschema", json.dumps(cls.model_json_schema()).encode())
-            cid = self.channel_id(key, codec.MIME, schema, meta)
+            cid = self.channel_id(key, codec.MIME, _json_schema(cls), meta)
         else:
             cid = self.channel_id(key, RAW_ENCODING, None, meta)
         publish = stamp_ns if self.clock.on_base(stamp_ns) else log_time

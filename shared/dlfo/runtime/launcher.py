@@ -26,6 +26,7 @@ launcher itself dies (``PR_SET_PDEATHSIG``).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -230,6 +231,28 @@ class Launcher:
             log.warning("%s", exc)
         except Exception as exc:  # noqa: BLE001 - a report, never a reason to stop supervising
             log.warning("could not check readiness: %s", exc)
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system) [s] of each running process, with its descendants (a
+        learner's worker), since it started: ``{name: seconds}`` for the router and every
+        service. A process that exited is left out."""
+        import psutil
+
+        out: dict[str, float] = {}
+        for child in ([self.router] if self.router is not None else []) + self.children:
+            if child.proc is None or child.proc.poll() is not None:
+                continue
+            try:
+                top = psutil.Process(child.proc.pid)
+                total = 0.0
+                for p in [top, *top.children(recursive=True)]:
+                    with contextlib.suppress(psutil.Error):
+                        t = p.cpu_times()
+                        total += t.user + t.system
+            except psutil.Error:
+                continue
+            out[child.name] = total
+        return out
 
     def _wait_router(self, timeout_s: float = 10.0) -> None:
         endpoints = self.profile.router.listen if self.profile.router else []

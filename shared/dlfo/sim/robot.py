@@ -13,6 +13,7 @@ held constant over one control period (zero-order hold) and saturated.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import mujoco
@@ -106,6 +107,9 @@ class SimRobot:
         self._rng = np.random.default_rng(seed)
         self._u_applied = np.zeros(2)
         self._gain = loop_inertia(self.params) / self.params.input.time_constant_s  # [N m s/rad]
+        self._lidar_on = True
+        #: Wall time spent casting LiDAR rays since construction [s] (``step`` and ``scan``).
+        self.lidar_s = 0.0
         self._load(make_world(world or self.params.world.name, self.params.world.seed))
 
     def _record_world(self, world: WorldSpec) -> None:
@@ -141,6 +145,21 @@ class SimRobot:
         """Load world ``name`` (layout ``seed``, default ``params.world.seed``) and reset there."""
         self._load(make_world(name, self.params.world.seed if seed is None else seed))
         return self.state()
+
+    def set_lidar(self, enabled: bool) -> None:
+        """Cast the LiDAR during ``step`` or not (a run that needs no clouds saves the
+        casting, several milliseconds per revolution). Off: ``pop_sweeps`` stays empty and a
+        sweep in progress is dropped; back on: the next sweep starts at the current time.
+        :meth:`scan` casts either way."""
+        if enabled and not self._lidar_on and self._sweep is not None:
+            self._sweep.restart(self.time)
+        self._lidar_on = bool(enabled)
+        self._sweeps = []
+
+    @property
+    def lidar_enabled(self) -> bool:
+        """Whether ``step`` casts the LiDAR (:meth:`set_lidar`)."""
+        return self._lidar_on
 
     def close(self) -> None:
         """Release the LiDAR helper thread."""
@@ -242,7 +261,8 @@ class SimRobot:
         while the robot drives straight.
         """
         m, d = self.model, self.data
-        if speed_target is None and self._sweep is None:
+        sweep = self._sweep if self._lidar_on else None
+        if speed_target is None and sweep is None:
             mujoco.mj_step(m, d, nstep=n_steps)
             return
         lim = self.params.input.torque_limit_nm
@@ -252,9 +272,11 @@ class SimRobot:
                 w = d.qvel[self._wheel_dof]
                 d.ctrl[self._act] = np.clip(self._gain * (speed_target - w) + b * w, -lim, lim)
             mujoco.mj_step(m, d)
-            if self._sweep is not None:
+            if sweep is not None:
+                t0 = time.perf_counter()
                 mujoco.mj_kinematics(m, d)  # mj_step leaves poses at the pre-step qpos
-                self._sweeps.extend(self._sweep.advance(d, float(d.time)))
+                self._sweeps.extend(sweep.advance(d, float(d.time)))
+                self.lidar_s += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ readout
     def state(self) -> SimState:
@@ -280,7 +302,10 @@ class SimRobot:
 
     def scan(self) -> LidarScan:
         """One LiDAR scan from the current pose, points in the sensor frame."""
-        return self._lidar.scan(self.data, self.time)
+        t0 = time.perf_counter()
+        scan = self._lidar.scan(self.data, self.time)
+        self.lidar_s += time.perf_counter() - t0
+        return scan
 
     def pop_sweeps(self) -> list[LidarScan]:
         """Motion-skewed revolutions completed since the last call (``lidar.motion_skew``).
@@ -302,8 +327,9 @@ class SimRobot:
 def rebuild_with_payload(robot: SimRobot, params: SimParams, mass_kg: float,
                          offset_m: tuple[float, float, float], seed: int) -> tuple[SimRobot, SimParams, SimState]:
     """A new robot carrying a payload of ``mass_kg`` [kg] at ``offset_m`` [m, body frame]
-    (none for mass 0), at the old robot's planar pose with zero twist (an experiment's
-    payload change); the old one is closed. Returns (robot, its parameters, its state)."""
+    (none for mass 0), at the old robot's planar pose with zero twist and the old one's
+    LiDAR setting (an experiment's payload change); the old one is closed. Returns (robot,
+    its parameters, its state)."""
     from dlfo.sim.params import PayloadParams
 
     payload = PayloadParams(mass_kg=mass_kg, offset_m=offset_m) if mass_kg > 0 else None
@@ -312,4 +338,5 @@ def rebuild_with_payload(robot: SimRobot, params: SimParams, mass_kg: float,
     pose = (float(st.p[0]), float(st.p[1]), float(st.yaw))
     robot.close()
     new = SimRobot(params, seed=seed)
+    new.set_lidar(robot.lidar_enabled)
     return new, params, new.reset(*pose)

@@ -259,13 +259,15 @@ class ControllerStatus(Message):
 
 
 class SimCommand(Message):
-    """An experiment command to the simulator (``sim/command``)."""
+    """An experiment command to the simulator (``sim/command``); ``set_lidar`` turns the
+    LiDAR on or off (``lidar``): an experiment that reads no clouds saves their casting."""
 
-    action: Literal["reset", "set_world", "set_payload", "pause", "resume"]
+    action: Literal["reset", "set_world", "set_payload", "pause", "resume", "set_lidar"]
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (x [m], y [m], yaw [rad])
     world: str = ""
     payload_mass_kg: float = 0.0
     payload_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lidar: bool = True
 
 
 class ControllerCommand(Message):

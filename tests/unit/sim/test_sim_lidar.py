@@ -205,3 +205,34 @@ def test_sweep_is_motion_skewed_while_turning() -> None:
     corrected_x = np.cos(ang) * pts[:, 0] - np.sin(ang) * pts[:, 1] + t[0, 3]
     assert np.abs(naive_x - WALL_TEST_FACE_X_M).max() > 0.1
     assert np.abs(corrected_x - WALL_TEST_FACE_X_M).max() < 0.03
+
+
+def test_lidar_off_leaves_the_physics_unchanged_and_casts_nothing() -> None:
+    on, off = skew_robot(), skew_robot()
+    off.set_lidar(False)
+    commands = [np.array([1.0, 1.4])] * 12 + [np.array([-0.6, 0.6])] * 8
+    for u in commands:
+        a, b = on.step(u), off.step(u)
+        np.testing.assert_array_equal(a.p, b.p)
+        np.testing.assert_array_equal(a.quat_wxyz, b.quat_wxyz)
+        np.testing.assert_array_equal(a.v, b.v)
+    assert len(on.pop_sweeps()) == len(commands)
+    assert off.pop_sweeps() == [] and off.lidar_s == 0.0 and on.lidar_s > 0.0
+    assert not off.lidar_enabled
+
+
+def test_lidar_back_on_starts_a_whole_sweep_at_the_current_time() -> None:
+    robot = skew_robot()
+    robot.step(np.zeros(2))
+    robot.set_lidar(False)
+    for _ in range(5):
+        robot.step(np.array([0.5, 0.5]))
+    robot.set_lidar(True)
+    assert robot.pop_sweeps() == []
+    t_on = robot.time
+    robot.step(np.array([0.5, 0.5]))
+    sweeps = robot.pop_sweeps()
+    assert len(sweeps) == 1
+    first_fired = sweeps[0].stamp_s + float(sweeps[0].time_offset_s.min())
+    assert first_fired >= t_on - 1e-9  # nothing of the time with the LiDAR off
+    assert sweeps[0].stamp_s == pytest.approx(robot.time)
