@@ -17,11 +17,16 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(ROS2_ENV) $(VENV)/bin/dlfo demo $(ARGS)
 
-# the layer contract (pyproject.toml [tool.importlinter]) and the linter first, then the suite
+# Tests in parallel: most wait on processes and the bus, so more workers than cores pay;
+# those marked `exclusive` run alone (tests/conftest.py).
+TEST_WORKERS ?= 4
+
+# the layer contract (pyproject.toml [tool.importlinter]) and the linter first, then the
+# suite, with its ten slowest tests
 test: $(STAMP)
 	$(VENV)/bin/lint-imports --no-cache
 	$(VENV)/bin/ruff check shared services tests deploy
-	$(ROS2_ENV) $(VENV)/bin/python -m pytest -q $(ARGS)
+	$(ROS2_ENV) $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --durations=10 $(ARGS)
 
 bench: $(STAMP)
 	for b in bus sim registration skew learner controller ros2; do $(VENV)/bin/dlfo bench $$b --json | tail -1; done

@@ -1,8 +1,17 @@
 """Shared fixtures: a real Zenoh router process on a free loopback port, and helpers to
-run ``dlfo`` commands as separate processes."""
+run ``dlfo`` commands as separate processes.
+
+Tests run in parallel (``pytest -n N``, pytest-xdist; ``make test`` does). Each test has its
+own router port and robot id. A test marked ``exclusive`` (CPU-bound training, closed
+loops whose figures suffer on a loaded machine) runs while no other test runs: every test
+holds a shared lock on a file of the run, an exclusive one an exclusive lock; a turnstile
+lets a waiting exclusive test in before tests that arrive after it.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import signal
 import subprocess
@@ -15,6 +24,32 @@ import pytest
 from dlfo.runtime.netutil import free_port, wait_endpoint, wait_until  # noqa: F401 - re-exported for tests
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def _run_lock(run_id: str, exclusive: bool):
+    """Hold this run's test lock: shared, or ``exclusive`` (see the module docstring)."""
+    base = Path(os.environ.get("TMPDIR", "/tmp")) / f"dlfo-tests-{run_id}"
+    with open(f"{base}.turnstile", "a+") as gate, open(f"{base}.lock", "a+") as lock:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    run_id = getattr(item.config, "workerinput", {}).get("testrunuid")
+    if run_id is None:  # not under pytest-xdist: one test at a time anyway
+        yield
+        return
+    with _run_lock(run_id, item.get_closest_marker("exclusive") is not None):
+        yield
 
 
 def wait_port(port: int, timeout_s: float = 10.0) -> None:
@@ -41,20 +76,31 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 
 @pytest.fixture
 def router():
-    """A `dlfo router` process; yields its endpoint."""
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen(
-        dlfo_argv("router", "--listen", endpoint),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    try:
-        wait_port(port)
-        yield endpoint
-    finally:
-        stop_process(proc)
+    """A `dlfo router` process; yields its endpoint. A port taken between the choice and
+    the router's bind (by a test running beside this one) gets another try."""
+    for attempt in range(3):
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        proc = subprocess.Popen(
+            dlfo_argv("router", "--listen", endpoint),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        try:
+            wait_port(port)
+            if proc.poll() is not None:  # it did not bind: someone else listens there
+                raise OSError(f"the router on port {port} exited with {proc.returncode}")
+        except (OSError, TimeoutError):
+            stop_process(proc)
+            if attempt == 2:
+                raise
+            continue
+        try:
+            yield endpoint
+        finally:
+            stop_process(proc)
+        return
 
 
 @pytest.fixture

@@ -68,6 +68,7 @@ def _pid_of(cfg, service: str, timeout_s: float = 30.0) -> int:
     return _wait_reporting(cfg, {service}, timeout_s)[service]
 
 
+@pytest.mark.exclusive
 @pytest.mark.timeout(400)
 def test_pipeline_flows_learns_and_survives_faults(tmp_path):
     robot = "e2e" + os.urandom(3).hex()

@@ -16,7 +16,7 @@ from dlfo.runtime.bus import Bus
 from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.exclusive]
 
 PIPELINE = ["sim.clock=lockstep", "lidar_ingest.lossless=true", "registration.lossless=true"]
 
