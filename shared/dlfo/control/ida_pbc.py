@@ -186,6 +186,11 @@ class IdaPbcController:
         self._k_yaw = self.params.integral_yaw_gain_per_s2
         self._gains: dict[str, ResolvedGains] = {}
         self._gains_version: str | None = None
+        # float lists of the last reference sample and model terms seen (fast path)
+        self._ref_seen: ReferenceSample | None = None
+        self._ref_lists: tuple = ()
+        self._terms_seen: ModelTerms | None = None
+        self._terms_lists: tuple = ()
         self.set_model(model)
         self.reset()
 
@@ -249,23 +254,45 @@ class IdaPbcController:
 
     def _compute_fast(self, t: float, p: np.ndarray, R: np.ndarray, zeta: np.ndarray,
                       reference: Reference) -> ControlResult:
-        """:meth:`compute_reference` on plain floats (3-vectors as 3-tuples, 3x3 matrices
-        as row-major 9-tuples; see :mod:`dlfo.control.scalar`); the same results to
-        rounding, and the same state (rate limiter, integral action)."""
-        p, R, zeta = (np.asarray(x, dtype=np.float64) for x in (p, R, zeta))
+        """:meth:`compute_reference` on plain floats (3-vectors as 3 floats, 3x3 matrices
+        as 9 floats in row-major order; see :mod:`dlfo.control.scalar`); the same results
+        to rounding, and the same state (rate limiter, integral action).
+
+        A reference sample or model terms object met again (a pose goal's sample, a
+        constant model's terms: both immutable) reuses its float lists from the last step.
+        """
+        if type(p) is not np.ndarray or p.dtype != np.float64:
+            p = np.asarray(p, dtype=np.float64)
+        if type(R) is not np.ndarray or R.dtype != np.float64:
+            R = np.asarray(R, dtype=np.float64)
+        if type(zeta) is not np.ndarray or zeta.dtype != np.float64:
+            zeta = np.asarray(zeta, dtype=np.float64)
         if p.shape != (3,) or R.shape != (3, 3) or zeta.shape != (6,):
             raise ControlInputError(
                 f"state must be p (3,), R (3, 3), zeta (6,); got {p.shape}, {R.shape}, {zeta.shape}")
-        pl, Rl, zl = p.tolist(), tuple(R.reshape(9).tolist()), zeta.tolist()
-        if not all(map(math.isfinite, pl + zl)) or not all(map(math.isfinite, Rl)):
+        pl, Rl, zl = p.tolist(), R.reshape(9).tolist(), zeta.tolist()
+        if not all(map(math.isfinite, pl + Rl + zl)):
             raise ControlInputError("state contains NaN or inf")
         t = float(t)
         ref = reference.sample(t)
         terms = self._model.terms(p, R, zeta)
         kind = self.potential_kind(reference)
         gains = self.gains_for(terms, kind)
-        rp = ref.p.tolist()
-        Rs = tuple(ref.R.reshape(9).tolist())
+        if ref is self._ref_seen:
+            rp, Rs, rv, rw, rdv, rdw = self._ref_lists
+        else:
+            rp, Rs, rv, rw, rdv, rdw = self._ref_lists = (
+                ref.p.tolist(), ref.R.reshape(9).tolist(), ref.v.tolist(), ref.omega.tolist(),
+                ref.dv.tolist(), ref.domega.tolist())
+            self._ref_seen = ref
+        M = terms.M
+        if terms is self._terms_seen:
+            dVp, dVR, g_rows, MT = self._terms_lists
+        else:
+            dVp, dVR, g_rows, MT = self._terms_lists = (
+                terms.dV_dp.tolist(), terms.dV_dR.reshape(9).tolist(),
+                terms.g.reshape(terms.g.size).tolist(), M.T)
+            self._terms_seen = terms
         p_e = (pl[0] - rp[0], pl[1] - rp[1], pl[2] - rp[2])
         R_e = sc.tmm(Rs, Rl)                                              # R*^T R
         if kind == "parking":
@@ -276,55 +303,56 @@ class IdaPbcController:
         else:
             V, dV_dpe, dV_dRe = sc.tracking_potential(p_e, R_e, Rs, gains.k_p, gains.k_psi,
                                                       gains.k_y)
-        # -- the wrench (see _wrench)
-        v, w = (zl[0], zl[1], zl[2]), (zl[3], zl[4], zl[5])
-        rv, rw = ref.v.tolist(), ref.omega.tolist()
-        zd_v, zd_w = sc.tmv(R_e, rv), sc.tmv(R_e, rw)                    # zeta_d
-        dz = [zl[0] - zd_v[0], zl[1] - zd_v[1], zl[2] - zd_v[2],
-              zl[3] - zd_w[0], zl[4] - zd_w[1], zl[5] - zd_w[2]]
+        # -- the wrench b (see _wrench), zeta_d = (R_e^T v*, R_e^T omega*)
+        v0, v1, v2, w0, w1, w2 = zl
+        zd_v, zd_w = sc.tmv(R_e, rv), sc.tmv(R_e, rw)
+        dz = [v0 - zd_v[0], v1 - zd_v[1], v2 - zd_v[2], w0 - zd_w[0], w1 - zd_w[1], w2 - zd_w[2]]
         if self._rate == "printed":
             dzeta_d = [0.0] * 6
         else:
-            a = sc.tmv(R_e, ref.dv.tolist())
-            c = sc.tmv(R_e, ref.domega.tolist())
-            if self._rate == "full":
-                w_e = (w[0] - zd_w[0], w[1] - zd_w[1], w[2] - zd_w[2])
-                x, y = sc.cross(w_e, zd_v), sc.cross(w_e, zd_w)
-                a = (a[0] - x[0], a[1] - x[1], a[2] - x[2])
-                c = (c[0] - y[0], c[1] - y[1], c[2] - y[2])
-            dzeta_d = [*a, *c]
-        M, D = terms.M, terms.D
-        mom, rate, Mdz = np.array((zl, dzeta_d, dz)).dot(M.T).tolist()    # M zeta, M dzeta_d, M dz
+            a0, a1, a2 = sc.tmv(R_e, rdv)
+            c0, c1, c2 = sc.tmv(R_e, rdw)
+            if self._rate == "full":                 # w_e = w - R_e^T omega*
+                w_e = (dz[3], dz[4], dz[5])
+                x0, x1, x2 = sc.cross(w_e, zd_v)
+                y0, y1, y2 = sc.cross(w_e, zd_w)
+                a0, a1, a2, c0, c1, c2 = a0 - x0, a1 - x1, a2 - x2, c0 - y0, c1 - y1, c2 - y2
+            dzeta_d = [a0, a1, a2, c0, c1, c2]
+        mom, rate, Mdz = np.array((zl, dzeta_d, dz)).dot(MT).tolist()     # M zeta, M dzeta_d, M dz
         if self._rate == "printed":
             rate = [*sc.mv(Rs, rv), 0.0, 0.0, 0.0]
-        Dz = D.dot(zeta).tolist()
-        mv_, mw = (mom[0], mom[1], mom[2]), (mom[3], mom[4], mom[5])
-        g1 = sc.cross(mv_, w)
-        g2a, g2b = sc.cross(mv_, v), sc.cross(mw, w)
-        gyro = (*g1, g2a[0] + g2b[0], g2a[1] + g2b[1], g2a[2] + g2b[2])
-        pm = (*sc.tmv(Rl, terms.dV_dp.tolist()),
-              *sc.body_torque(Rl, tuple(terms.dV_dR.reshape(9).tolist())))
-        e = (*sc.tmv(Rl, dV_dpe), *sc.body_torque(R_e, dV_dRe))         # potential wrench
+        Dz = terms.D.dot(zeta).tolist()
+        m0, m1, m2, m3, m4, m5 = mom
+        # gyroscopic wrench (p_v x w, p_v x v + p_w x w)
+        gyro = (m1 * w2 - m2 * w1, m2 * w0 - m0 * w2, m0 * w1 - m1 * w0,
+                m1 * v2 - m2 * v1 + m4 * w2 - m5 * w1, m2 * v0 - m0 * v2 + m5 * w0 - m3 * w2,
+                m0 * v1 - m1 * v0 + m3 * w1 - m4 * w0)
+        pm = (*sc.tmv(Rl, dVp), *sc.body_torque(Rl, dVR))               # model's potential
+        e = (*sc.tmv(Rl, dV_dpe), *sc.body_torque(R_e, dV_dRe))         # shaped potential
         Kv, Kw = gains.K_dv, gains.K_dw
-        b = [pm[i] - gyro[i] + Dz[i] + rate[i] - e[i] - (Kv if i < 3 else Kw) * dz[i]
-             for i in range(6)]
+        b = [pm[0] - gyro[0] + Dz[0] + rate[0] - e[0] - Kv * dz[0],
+             pm[1] - gyro[1] + Dz[1] + rate[1] - e[1] - Kv * dz[1],
+             pm[2] - gyro[2] + Dz[2] + rate[2] - e[2] - Kv * dz[2],
+             pm[3] - gyro[3] + Dz[3] + rate[3] - e[3] - Kw * dz[3],
+             pm[4] - gyro[4] + Dz[4] + rate[4] - e[4] - Kw * dz[4],
+             pm[5] - gyro[5] + Dz[5] + rate[5] - e[5] - Kw * dz[5]]
         yaw_err = math.atan2(R_e[3], R_e[0])
         dist = math.sqrt(p_e[0] * p_e[0] + p_e[1] * p_e[1] + p_e[2] * p_e[2])
         if (self._k_int > 0.0 or self._k_yaw > 0.0) and reference.kind == "pose":
-            z = self._integral_fast(t, dist, zl, terms.g, e, yaw_err, float(M[5, 5]))
+            z = self._integral_fast(t, dist, zl, g_rows, e, yaw_err, float(M[5, 5]))
             if z is not None:
                 b = [bi + zi for bi, zi in zip(b, z, strict=True)]
-        u_raw, u, residual = self._inputs_fast(terms.g, b, t)
-        H_d = V + 0.5 * sum(x * y for x, y in zip(dz, Mdz, strict=True))
-        rnorm = math.sqrt(sum(x * x for x in residual))
-        return ControlResult(
-            u=np.array(u), u_unsat=np.array(u_raw), saturated=u != u_raw,
-            position_error_m=dist, yaw_error_rad=yaw_err, wrench=np.array(b),
-            matching_residual=np.array(residual), matching_residual_norm=rnorm,
-            V_d=float(V), H_d=float(H_d), potential=kind, model_version=self._model.version,
-        )
+        u_raw, ua, u, residual = self._inputs_fast(terms.g, g_rows, b, t)
+        H_d = V + 0.5 * (dz[0] * Mdz[0] + dz[1] * Mdz[1] + dz[2] * Mdz[2] + dz[3] * Mdz[3]
+                         + dz[4] * Mdz[4] + dz[5] * Mdz[5])
+        rnorm = math.sqrt(sum([x * x for x in residual]))
+        # positional: the fields in ControlResult's order (u, u_unsat, saturated, position
+        # error, yaw error, wrench, matching residual and its norm, V_d, H_d, potential, version)
+        return ControlResult(ua, np.array(u_raw), u != u_raw, dist, yaw_err, np.array(b),
+                             np.array(residual), rnorm, float(V), float(H_d), kind,
+                             self._model.version)
 
-    def _integral_fast(self, t: float, dist: float, zeta: list[float], g: np.ndarray,
+    def _integral_fast(self, t: float, dist: float, zeta: list[float], gf: list[float],
                        e: tuple[float, ...], yaw_err: float, yaw_inertia: float
                        ) -> list[float] | None:
         """:meth:`_integral` on floats; None for no integral wrench (outside the radius)."""
@@ -337,35 +365,37 @@ class IdaPbcController:
         dt = t - self._t_int if self._t_int is not None else 0.0
         if 0.0 < dt <= 1.0 and abs(zeta[0]) <= prm.integral_max_speed_mps:
             frac = prm.integral_limit_fraction * prm.input_limit
-            rows = g.tolist()
-            reach = frac * sum(abs(x) for x in rows[0])
+            m = len(gf) // 6                             # g (6, m) row-major
+            reach = frac * sum([abs(x) for x in gf[:m]])
             z0 = float(self._z[0]) - self._k_int * dt * e[0]
             self._z[0] = min(max(z0, -reach), reach)
             if abs(zeta[5]) <= prm.integral_max_rate_radps:
-                reach = frac * sum(abs(x) for x in rows[5])
+                reach = frac * sum([abs(x) for x in gf[5 * m:]])
                 z5 = float(self._z[5]) - self._k_yaw * yaw_inertia * dt * yaw_err
                 self._z[5] = min(max(z5, -reach), reach)
         self._t_int = t
         return self._z.tolist()
 
-    def _inputs_fast(self, g: np.ndarray, b: list[float], t: float
-                     ) -> tuple[list[float], list[float], list[float]]:
-        """:meth:`_inputs` on floats: u = g^+ b (closed form for two inputs), saturation,
-        rate limit, and the residual (I - g g^+) b."""
-        if g.shape[1] == 2:
-            rows = g.tolist()
-            a = bb = c = r0 = r1 = 0.0
-            for (x, y), bi in zip(rows, b, strict=True):
-                a += x * x
-                bb += x * y
-                c += y * y
-                r0 += x * bi
-                r1 += y * bi
+    def _inputs_fast(self, g: np.ndarray, gf: list[float], b: list[float], t: float
+                     ) -> tuple[list[float], np.ndarray, list[float], list[float]]:
+        """:meth:`_inputs` on floats (``gf``: g (6, m) row-major as a list): u = g^+ b
+        (closed form for two inputs), saturation, rate limit, and the residual
+        (I - g g^+) b. Returns (u_raw, u as an array, u, residual)."""
+        if len(gf) == 12:
+            x0, y0, x1, y1, x2, y2, x3, y3, x4, y4, x5, y5 = gf
+            b0, b1, b2, b3, b4, b5 = b
+            a = x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + x4 * x4 + x5 * x5      # g^T g
+            bb = x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3 + x4 * y4 + x5 * y5
+            c = y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3 + y4 * y4 + y5 * y5
+            r0 = x0 * b0 + x1 * b1 + x2 * b2 + x3 * b3 + x4 * b4 + x5 * b5     # g^T b
+            r1 = y0 * b0 + y1 * b1 + y2 * b2 + y3 * b3 + y4 * b4 + y5 * b5
             det = a * c - bb * bb
             if det == 0.0:
                 raise np.linalg.LinAlgError("Singular matrix")
-            u_raw = [(c * r0 - bb * r1) / det, (a * r1 - bb * r0) / det]
-            residual = [bi - x * u_raw[0] - y * u_raw[1] for (x, y), bi in zip(rows, b, strict=True)]
+            u0, u1 = (c * r0 - bb * r1) / det, (a * r1 - bb * r0) / det
+            u_raw = [u0, u1]
+            residual = [b0 - x0 * u0 - y0 * u1, b1 - x1 * u0 - y1 * u1, b2 - x2 * u0 - y2 * u1,
+                        b3 - x3 * u0 - y3 * u1, b4 - x4 * u0 - y4 * u1, b5 - x5 * u0 - y5 * u1]
         else:
             ba = np.array(b)
             ua = np.linalg.solve(g.T @ g, g.T @ ba)
@@ -376,12 +406,13 @@ class IdaPbcController:
         if rate is not None and self._u_last is not None and self._t_last is not None \
                 and t >= self._t_last:             # time going backwards: a new run
             step = rate * (t - self._t_last)
-            last = self._u_last.tolist()
-            u = [min(max(x, lo - step), lo + step) for x, lo in zip(u, last, strict=True)]
+            u = [min(max(x, lo - step), lo + step)
+                 for x, lo in zip(u, self._u_last.tolist(), strict=True)]
         if not all(map(math.isfinite, u_raw)):
             raise ControlInputError("non-finite control: model terms are ill-conditioned")
-        self._u_last, self._t_last = np.array(u), t
-        return u_raw, u, residual
+        ua = np.array(u)
+        self._u_last, self._t_last = ua, t
+        return u_raw, ua, u, residual
 
     def compute_reference(self, t: float, p: np.ndarray, R: np.ndarray, zeta: np.ndarray,
                           reference: Reference) -> ControlResult:

@@ -90,14 +90,11 @@ def tr(A: Mat, B: Mat) -> float:
 def body_torque(R_e: Mat, G: Mat) -> Vec:
     """sum_i hat(r_ei)^T dV/dr_ei = sum_i g_i x r_ei (3,) [N m]: the J_1^T map of
     :func:`dlfo.control.potentials.body_torque`, r_ei the rows of R_e, g_i those of G."""
-    t0 = t1 = t2 = 0.0
-    for i in (0, 3, 6):
-        g0, g1, g2 = G[i], G[i + 1], G[i + 2]
-        r0, r1, r2 = R_e[i], R_e[i + 1], R_e[i + 2]
-        t0 += g1 * r2 - g2 * r1
-        t1 += g2 * r0 - g0 * r2
-        t2 += g0 * r1 - g1 * r0
-    return (t0, t1, t2)
+    g0, g1, g2, g3, g4, g5, g6, g7, g8 = G
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R_e
+    return (g1 * r2 - g2 * r1 + g4 * r5 - g5 * r4 + g7 * r8 - g8 * r7,
+            g2 * r0 - g0 * r2 + g5 * r3 - g3 * r5 + g8 * r6 - g6 * r8,
+            g0 * r1 - g1 * r0 + g3 * r4 - g4 * r3 + g6 * r7 - g7 * r6)
 
 
 def so3_exp(w: Vec) -> Mat:
@@ -162,8 +159,32 @@ def _quarter_turn(theta: Vec) -> Mat:
     return so3_exp((x / n * _HALF_PI, y / n * _HALF_PI, z / n * _HALF_PI))
 
 
+#: exp(+-e3 pi/2) and U exp(+-e3 pi/2), as the numpy selectors compute them.
+_QUARTER = {1.0: so3_exp((0.0, 0.0, _HALF_PI)), -1.0: so3_exp((0.0, 0.0, -_HALF_PI))}
+_U_QUARTER = {k: mm(U, v) for k, v in _QUARTER.items()}
+
+
+def _planar_sign(m00: float, m01: float, m10: float, m11: float) -> float:
+    """Sign of the e3 axis that ``unit(log(R))`` gives for R = [[m00, m01, 0], [m10, m11,
+    0], [0, 0, 1]] (a rotation about e3), through the branches of :func:`so3_log` and the
+    selectors' +e3 for a rotation vector without direction."""
+    k2 = m10 - m01
+    theta = math.atan2(0.5 * abs(k2), 0.5 * (m00 + m11 + 1.0 - 1.0))
+    if theta < SMALL_ANGLE_RAD:
+        z = 0.5 * (1.0 + theta * theta / 6.0) * k2
+    elif math.pi - theta > NEAR_PI_RAD:
+        z = (theta / (2.0 * math.sin(theta))) * k2
+    else:  # near pi the axis is +e3 unless the skew part reliably says -e3
+        return -1.0 if abs(k2) > 1e-14 and k2 < 0.0 else 1.0
+    return -1.0 if abs(z) >= SELECTOR_EPS_RAD and z < 0.0 else 1.0
+
+
 def parking_selectors(pe0: float, pe1: float, R_star: Mat) -> tuple[Mat, Mat, Mat, float]:
-    """(R(p_e), R_D1, R_D2, rho) as :func:`dlfo.control.potentials.parking_selectors`."""
+    """(R(p_e), R_D1, R_D2, rho) as :func:`dlfo.control.potentials.parking_selectors`.
+
+    For a reference attitude about e3 (every planar reference) the two logarithms are of
+    rotations about e3, whose axis sign is all the selectors need; otherwise the general
+    so3 maps run."""
     rho = math.hypot(pe0, pe1)
     if rho < BEARING_EPS_M:
         n0, n1 = R_star[0], R_star[3]
@@ -173,6 +194,22 @@ def parking_selectors(pe0: float, pe1: float, R_star: Mat) -> tuple[Mat, Mat, Ma
         n0, n1 = -pe0 / rho, -pe1 / rho
     # columns n, U n, e3 (n horizontal)
     R_pe = (n0, -n1, 0.0, n1, n0, 0.0, 0.0, 0.0, 1.0)
+    if R_star[2] == 0.0 and R_star[5] == 0.0 and R_star[6] == 0.0 and R_star[7] == 0.0 \
+            and R_star[8] == 1.0:
+        c, s = R_star[0], R_star[3]
+        # R*^T R_pe, then U^T (R*^T R_pe): rows (m10, m11), (-m00, -m01)
+        r1, r4 = R_star[1], R_star[4]
+        a00, a01 = c * n0 + s * n1, c * -n1 + s * n0
+        a10, a11 = r1 * n0 + r4 * n1, r1 * -n1 + r4 * n0
+        sign1 = _planar_sign(a10, a11, -a00, -a01)
+        R_D1 = _U_QUARTER[sign1]
+        d0, d1, d3, d4 = R_D1[0], R_D1[1], R_D1[3], R_D1[4]
+        # R*^T R_D1^T, then times R_pe
+        b00, b01 = c * d0 + s * d1, c * d3 + s * d4
+        b10, b11 = r1 * d0 + r4 * d1, r1 * d3 + r4 * d4
+        sign2 = _planar_sign(b00 * n0 + b01 * n1, b00 * -n1 + b01 * n0,
+                             b10 * n0 + b11 * n1, b10 * -n1 + b11 * n0)
+        return R_pe, R_D1, _QUARTER[sign2], rho
     theta1 = so3_log(mm(tmm(U, transpose(R_star)), R_pe))     # log(U^T R*^T R_pe)
     R_D1 = mm(U, _quarter_turn(theta1))
     theta2 = so3_log(mm(tmm(R_star, transpose(R_D1)), R_pe))  # log(R*^T R_D1^T R_pe)
@@ -194,33 +231,38 @@ def parking_potential(p_e: Vec, R: Mat, R_star: Mat, k_p: float, k_R1: float, k_
     VR2 = 0.5 * k_R1 * (3.0 - tr(B2, R_pe))
     VR3 = 0.5 * k_R2 * (3.0 - (P[0] + P[4] + P[8]))
     VB = VR1 * VR2 + VR3
-    # Q_i = dR(p_e)/dp_ei: [[q00, q01, 0], [q10, q11, 0], [0, 0, q22]]
+    # Q_i = dR(p_e)/dp_ei = [[q00, q01, 0], [q10, q11, 0], [0, 0, q22]] and
+    # tr(X Q) = X00 Q00 + X01 Q10 + X10 Q01 + X11 Q11 + X22 Q22 for X1, B2 and X3 = A^T
     r = max(rho, BEARING_EPS_M)
     r3 = r ** 3
+    ir = 1.0 / r
     X1 = mmt(R_D2, A)                    # R_D2 R^T R_D1^T
-    dVB = [0.0, 0.0]
-    for i, pei in enumerate((pe0, pe1)):
-        a = pei / r3
-        if i == 0:
-            q00, q10 = -1.0 / r + a * pe0, a * pe1
-            q01, q11 = a * -pe1, -1.0 / r + a * pe0
-        else:
-            q00, q10 = a * pe0, -1.0 / r + a * pe1
-            q01, q11 = 1.0 / r + a * -pe1, a * pe0
-        q22 = (1.0 / r - pei / (r * r)) if printed_gradient else 0.0
-        # tr(X Q) = X00 Q00 + X01 Q10 + X10 Q01 + X11 Q11 + X22 Q22; X3 = A^T
-        t1 = X1[0] * q00 + X1[1] * q10 + X1[3] * q01 + X1[4] * q11 + X1[8] * q22
-        t2 = B2[0] * q00 + B2[1] * q10 + B2[3] * q01 + B2[4] * q11 + B2[8] * q22
-        t3 = A[0] * q00 + A[3] * q10 + A[1] * q01 + A[4] * q11 + A[8] * q22
-        dVB[i] = VR2 * (-0.5 * t1) + VR1 * (-0.5 * k_R1 * t2) + (-0.5 * k_R2 * t3)
+    x0, x1, x3, x4, x8 = X1[0], X1[1], X1[3], X1[4], X1[8]
+    b0, b1, b3, b4, b8 = B2[0], B2[1], B2[3], B2[4], B2[8]
+    c0, c1, c3, c4, c8 = A[0], A[3], A[1], A[4], A[8]
+    f1, f2, f3 = -0.5 * VR2, -0.5 * k_R1 * VR1, -0.5 * k_R2
+    a = pe0 / r3                         # i = 0
+    q00, q10, q01, q11 = -ir + a * pe0, a * pe1, a * -pe1, -ir + a * pe0
+    q22 = (ir - pe0 / (r * r)) if printed_gradient else 0.0
+    dVB0 = (f1 * (x0 * q00 + x1 * q10 + x3 * q01 + x4 * q11 + x8 * q22)
+            + f2 * (b0 * q00 + b1 * q10 + b3 * q01 + b4 * q11 + b8 * q22)
+            + f3 * (c0 * q00 + c1 * q10 + c3 * q01 + c4 * q11 + c8 * q22))
+    a = pe1 / r3                         # i = 1
+    q00, q10, q01, q11 = a * pe0, -ir + a * pe1, ir + a * -pe1, a * pe0
+    q22 = (ir - pe1 / (r * r)) if printed_gradient else 0.0
+    dVB1 = (f1 * (x0 * q00 + x1 * q10 + x3 * q01 + x4 * q11 + x8 * q22)
+            + f2 * (b0 * q00 + b1 * q10 + b3 * q01 + b4 * q11 + b8 * q22)
+            + f3 * (c0 * q00 + c1 * q10 + c3 * q01 + c4 * q11 + c8 * q22))
     C = mm(B2, R_pe)                     # R*^T R_D1^T R(p_e)
-    CD = mm(C, R_D2)
-    a, b = -0.5 * VR2, -0.5 * k_R2
-    G = tuple(a * x + b * y for x, y in zip(CD, C, strict=True))
+    D0, D1, D2, D3, D4, D5, D6, D7, D8 = mm(C, R_D2)
+    C0, C1, C2, C3, C4, C5, C6, C7, C8 = C
+    a, b = -0.5 * VR2, -0.5 * k_R2       # G = a C R_D2 + b C
     V = 0.5 * k_p * (pe0 * pe0 + pe1 * pe1 + pe2 * pe2)
     d0, d1, d2 = k_p * pe0, k_p * pe1, k_p * pe2
     if fade_radius_m is None:
-        return V + VB, (d0 + dVB[0], d1 + dVB[1], d2), G  # type: ignore[return-value]
+        return V + VB, (d0 + dVB0, d1 + dVB1, d2), (
+            a * D0 + b * C0, a * D1 + b * C1, a * D2 + b * C2, a * D3 + b * C3, a * D4 + b * C4,
+            a * D5 + b * C5, a * D6 + b * C6, a * D7 + b * C7, a * D8 + b * C8)
     x = rho / fade_radius_m
     if x >= 1.0:
         s, ds = 1.0, 0.0
@@ -229,8 +271,10 @@ def parking_potential(p_e: Vec, R: Mat, R_star: Mat, k_p: float, k_R1: float, k_
     if s == 0.0:
         return V, (d0, d1, d2), ZERO3
     f = (ds / fade_radius_m) * VB / rho
-    return (V + s * VB, (d0 + s * dVB[0] + f * pe0, d1 + s * dVB[1] + f * pe1, d2),
-            tuple(s * g for g in G))  # type: ignore[return-value]
+    a, b = s * a, s * b
+    return (V + s * VB, (d0 + s * dVB0 + f * pe0, d1 + s * dVB1 + f * pe1, d2), (
+        a * D0 + b * C0, a * D1 + b * C1, a * D2 + b * C2, a * D3 + b * C3, a * D4 + b * C4,
+        a * D5 + b * C5, a * D6 + b * C6, a * D7 + b * C7, a * D8 + b * C8))
 
 
 def tracking_potential(p_e: Vec, R_e: Mat, R_star: Mat, k_p: float, k_psi: float, k_y: float

@@ -59,6 +59,7 @@ def _array(t) -> np.ndarray:
 ONE_BIAS = 40.0
 #: The constant 1 appended to a network input.
 _ONE = np.ones(1)
+_ONES6 = np.ones(6)
 
 
 def pack(layers: list[tuple[np.ndarray, np.ndarray]], one_at: int | None = None
@@ -294,7 +295,7 @@ class FastTerms:
         A = Linv.dot(Lam)                          # L^-1 Lam
         S = A.dot(A.T)                             # L^-1 D L^-T
         knee = self.knee
-        if abs(S).sum(axis=1).max() <= knee:       # Gershgorin: rho <= knee, D unchanged
+        if max(abs(S).dot(_ONES6).tolist()) <= knee:  # Gershgorin: rho <= knee, D unchanged
             return D
         rho = float(np.linalg.eigvalsh(S)[-1])
         if rho <= knee:
@@ -327,10 +328,9 @@ class FastTerms:
                 h = np.tanh(H.dot(h))
             g = last.dot(h).reshape(6, self.n_inputs)
         if self.potential is None:
-            dVdq = self.dVdq0
-        else:
-            dVdq = self.dVdq0 + _gradient(*self.potential, q)[:12]
-        return M, D, g, dVdq[:3].copy(), dVdq[3:].reshape(3, 3).copy()
+            return M, D, g, self.dVdq0[:3].copy(), np.zeros((3, 3))
+        dVdq = self.dVdq0 + _gradient(*self.potential, q)[:12]
+        return M, D, g, dVdq[:3], dVdq[3:].reshape(3, 3)
 
 
 def _gradient(hidden: list[np.ndarray], last: np.ndarray, x: np.ndarray) -> np.ndarray:
