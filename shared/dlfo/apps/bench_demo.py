@@ -1,8 +1,11 @@
 """``dlfo bench demo``: the whole demo N times (seeds 0..N-1), optionally under CPU load.
 
 Each run is its own ``dlfo demo`` process writing ``<bench dir>/seed-<i>/``; its
-``report.json`` gives the numbers. ``--load K`` runs K busy-loop processes beside the demos
-(started before the first run, killed after the last, also on Ctrl-C or an error).
+``report.json`` gives the numbers, including where the time went (per stretch of the run:
+wall time, CPU time of every process, the simulator's physics, LiDAR, publishing and
+waiting for commands), printed per run and averaged in the JSON line. ``--load K`` runs K
+busy-loop processes beside the demos (started before the first run, killed after the last,
+also on Ctrl-C or an error).
 ``run.mcap`` is deleted after each run unless ``--keep``. Further ``--set`` overrides go to
 every run. The last stdout line is one flat JSON object (:func:`aggregate`).
 """
@@ -122,6 +125,39 @@ def run_summary(report: DemoReport | dict | None) -> dict[str, Any]:
     }
 
 
+def timing_summary(reports: list[DemoReport | dict | None]) -> dict[str, float]:
+    """Where the runs' time went, as flat keys averaged over the runs that report it:
+    ``time_<stretch>_s`` (wall), ``cpu_<stretch>_<process>_s`` and ``sim_<stretch>_<stage>_s``
+    (see :class:`dlfo.apps.report.TimingSegment`)."""
+    sums: dict[str, list[float]] = {}
+    for report in reports:
+        try:
+            segments = as_report(report).timing if report is not None else None
+        except ValidationError:
+            segments = None
+        for seg in segments or []:
+            sums.setdefault(f"time_{seg.name}_s", []).append(seg.wall_s)
+            for name, v in seg.cpu_s.items():
+                sums.setdefault(f"cpu_{seg.name}_{name}_s", []).append(v)
+            for name, v in seg.sim_s.items():
+                sums.setdefault(f"sim_{seg.name}_{name}_s", []).append(v)
+    return {k: round(sum(v) / len(v), 3) for k, v in sums.items()}
+
+
+def timing_table(report: DemoReport | dict | None) -> str:
+    """One run's stretches as text: wall time, then the processes by CPU time."""
+    try:
+        segments = as_report(report).timing if report is not None else None
+    except ValidationError:
+        segments = None
+    lines = []
+    for seg in segments or []:
+        cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(seg.cpu_s.items(), key=lambda kv: -kv[1]) if v >= 0.05)
+        sim = ", ".join(f"{k} {v:.1f}" for k, v in seg.sim_s.items() if v >= 0.05)
+        lines.append(f"  {seg.name:26s} {seg.wall_s:6.1f} s  cpu [s]: {cpu}" + (f"  | sim [s]: {sim}" if sim else ""))
+    return "\n".join(lines)
+
+
 def aggregate(runs: list[dict[str, Any]], load: int) -> dict[str, Any]:
     """One flat dict over runs; each run ``{"seed", "report" (DemoReport, dict or None), "exit_code",
     "wall_s"}``. A missing report, or a non-zero exit code, fails the run."""
@@ -149,6 +185,7 @@ def aggregate(runs: list[dict[str, Any]], load: int) -> dict[str, Any]:
         "demo_wall_s_max": _max([s["wall_s"] for s in summaries]),
         "load": int(load),
         "failed_runs": ";".join(failed_parts),
+        **timing_summary([run.get("report") for run in runs]),
     }
 
 
@@ -230,6 +267,9 @@ def run_bench(runs: int = 3, load: int = 0, keep: bool = False, overrides: list[
             run = {"seed": seed, "report": report, "exit_code": code, "wall_s": wall}
             results.append(run)
             print(run_line(seed, run), flush=True)
+            table = timing_table(report)
+            if table:
+                print(table, flush=True)
     out = aggregate(results, load)
     out["output_dir"] = str(bench_dir)
     return out

@@ -185,3 +185,20 @@ def test_a_report_that_is_not_a_demo_report_fails() -> None:
     bad["tracking"]["circle"]["learned"] = {"rmse": 0.01}  # no rmse_pos_m, path, ...
     out = aggregate([{"seed": 0, "report": bad, "exit_code": 0}], load=0)
     assert out["runs_passed"] == 0 and out["failed_runs"] == "0:report_invalid"
+
+
+def test_timing_is_averaged_per_stretch_and_printed() -> None:
+    a, b = checked(passing_report()), checked(passing_report())
+    a["timing"] = [{"name": "collect", "wall_s": 20.0, "cpu_s": {"registration": 8.0, "sim_robot": 4.0},
+                    "sim_s": {"lidar": 3.0, "physics": 1.0}},
+                   {"name": "evaluate_learned", "wall_s": 10.0, "cpu_s": {"controller": 2.0}, "sim_s": {}}]
+    b["timing"] = [{"name": "collect", "wall_s": 30.0, "cpu_s": {"registration": 12.0}, "sim_s": {"lidar": 5.0}}]
+    out = aggregate([{"seed": 0, "report": a, "exit_code": 0}, {"seed": 1, "report": b, "exit_code": 0},
+                     {"seed": 2, "report": None, "exit_code": 1}], load=0)
+    assert out["time_collect_s"] == 25.0 and out["cpu_collect_registration_s"] == 10.0
+    assert out["cpu_collect_sim_robot_s"] == 4.0  # averaged over the runs that report it
+    assert out["sim_collect_lidar_s"] == 4.0 and out["time_evaluate_learned_s"] == 10.0
+    assert all(isinstance(v, (int, float, str)) for v in out.values())  # still one flat object
+    table = bench_demo.timing_table(a)
+    assert "collect" in table and "registration 8.0" in table and "lidar 3.0" in table
+    assert table.index("registration 8.0") < table.index("sim_robot 4.0")  # the biggest first
