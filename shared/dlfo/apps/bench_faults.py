@@ -26,7 +26,10 @@ be 0), ``trajectories_duplicated`` (must be 0), and the details of both scenario
 operator would, over and over: collect one trajectory (controller inactive), then track a
 circle with the controller (learned models are pushed and hot-swapped meanwhile). Last
 line: ``rss_growth_mb_max`` (largest resident-memory growth of one service in the steady
-state: after the warm-up and the learner's first training round), ``restarts``,
+state: after the warm-up and the learner's first training round),
+``rss_growth_after_full_mb`` (the same from the end of the learner's first round on a full
+data window, ``learner.max_trajectories`` trajectories; the tracking after each trajectory
+is sized so that the window fills in 40 % of the run), ``restarts``,
 ``journal_lost`` (journal samples the learner did not get, counted
 between two pauses of the simulator), ``cmd_deadline_miss_pct`` (controller command gaps
 longer than 1.5 control periods at the robot, while tracking) and ``models_pushed``.
@@ -615,8 +618,10 @@ def _quiet_snapshot(sim: Any, watch: Watch, services: list[str], settle_s: float
 
 
 def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period_s: float = 5.0,
-             track_s: float = 20.0, keep: bool = False, profile: str | None = None) -> dict[str, Any]:
-    """``dlfo bench soak``: see the module docstring."""
+             track_s: float | None = None, keep: bool = False, profile: str | None = None) -> dict[str, Any]:
+    """``dlfo bench soak``: see the module docstring. ``track_s`` (tracking after each
+    trajectory [s]) defaults to what fills the learner's data window in 40 % of the run
+    (3 to 20 s)."""
     from dlfo.apps.collect import CollectionError, Collector, make_plans
     from dlfo.runtime.launcher import Launcher, load_profile
 
@@ -635,6 +640,10 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     for spec in prof.services:
         spec.set = [s for s in spec.set if s.partition("=")[0] not in overrides]
     cfg = load_config(prof.config, _with_overrides(list(prof.set), overrides))
+    window = cfg.learner.max_trajectories
+    if track_s is None:  # one loop: a trajectory (its steps, a reset and the hand-over), then tracking
+        drive_s = cfg.collect.steps * cfg.sim.physics.control_period_s + 2.0
+        track_s = float(np.clip(0.4 * duration_s / window - drive_s, 3.0, 20.0))
     log_file = open(root / "launch.log", "w")
     launcher = Launcher(prof, cfg, out=log_file)
     runner = threading.Thread(target=launcher.run, name="launcher", daemon=True)
@@ -648,6 +657,7 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
     failed: list[str] = []  # trajectories the collector could not drive
 
     first_round = [float("inf")]  # when the learner had finished its first training round
+    window_full = [float("inf")]  # when it had finished a round on a full data window
     round_peaks: list[tuple[float, float]] = []  # the learner worker's peak in its last round
     learner_sampled: list[tuple[float, float]] = []  # the learner's tree as sampled, mid-round or not
 
@@ -660,6 +670,9 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
             # a round that found too little data trains nothing: the first one that trained
             if first_round[0] == float("inf") and int(info.get("rounds_trained", 0) or 0) >= 1:
                 first_round[0] = now
+            if window_full[0] == float("inf") and not info.get("training", True) \
+                    and int(info.get("last_round_seen_trajectories", 0) or 0) >= window:
+                window_full[0] = now
             if "worker_round_peak_mb" in info:
                 round_peaks.append((now, float(info["worker_round_peak_mb"])))
             for child in launcher.children:
@@ -757,11 +770,19 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         return {n + suffix: g for n, s in named.items() if (g := _growth(s, since)) is not None}
 
     growth, growth_shm = growths(rss, t_base), growths(shm_series, t_base)
+    full = window_full[0] < float("inf")
+    growth_full = growths(rss, window_full[0]) if full else {}
     peak_growth, sampled_growth = _growth(round_peaks, t_base), _growth(learner_sampled, t_base)
     growth_own = growths(own_series, t_base, ":own")
     growth_warm = growths(rss, t_warm) | growths(own_series, t_warm, ":own")
     out: dict[str, Any] = {
         "rss_growth_mb_max": max(growth.values(), default=0.0),
+        # from the end of the first round on a full data window (None: it never filled)
+        "rss_growth_after_full_mb": max(growth_full.values(), default=0.0) if full else None,
+        "rss_growth_after_full_by_service_mb": json.dumps(growth_full),
+        "window_trajectories": window,
+        "window_full_at_s": round(window_full[0] - t0, 1) if full else None,
+        "track_s": round(track_s, 1),
         "restarts": sum(c.restarts for c in launcher.children) + sum(1 for c in launcher.children if c.given_up),
         "journal_lost": sum(max(v, 0) for v in lost.values()),
         "cmd_deadline_miss_pct": round(100.0 * misses / max(gaps, 1), 3),
