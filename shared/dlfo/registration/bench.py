@@ -11,6 +11,9 @@ Measured per method and scan size (16x1024, 32x1024):
 - ``pair_ms``: preparation of the new scan + registration against the previous one, wall
   time; ``pair_cpu_ms`` the process CPU time of the same (all threads), which is less
   sensitive to other load on a shared machine (``load_avg_1min_*`` records that load);
+  ``prepare_ms`` and ``register_ms`` its two stages (voxel grid, normals and local shape of
+  the new scan; the back-end and the quality checks); the sweep's filter (``filter_ms``) and
+  the drawing of the correspondences (``corr_ms``, headline only) are timed apart from it;
 - transform error against the truth (translation [cm], rotation [deg]);
 - inlier ratio (registration fitness) and the number of flagged pairs.
 For the default method at 16x1024 also the correspondences (M per pair): the fraction within
@@ -91,6 +94,8 @@ def _bench_method(
         for k in (
             "pair_ms",
             "pair_cpu_ms",
+            "prepare_ms",
+            "register_ms",
             "filter_ms",
             "trans_cm",
             "rot_deg",
@@ -112,7 +117,9 @@ def _bench_method(
             t1 = time.perf_counter()
             previous = registrar.previous
             c1 = time.process_time()
-            result = registrar.push(body)
+            prepared = registrar.prepare(body)
+            t_prep = time.perf_counter()
+            result = registrar.push(prepared)
             t2, c2 = time.perf_counter(), time.process_time()
             if result is None or previous is None or registrar.previous is None:
                 continue
@@ -120,6 +127,8 @@ def _bench_method(
             e_t, e_r = transform_error(result.T_n_next, T_true)
             out["filter_ms"].append((t1 - t0) * 1e3)
             out["pair_ms"].append((t2 - t1) * 1e3)
+            out["prepare_ms"].append((t_prep - t1) * 1e3)
+            out["register_ms"].append((t2 - t_prep) * 1e3)
             out["pair_cpu_ms"].append((c2 - c1) * 1e3)
             out["trans_cm"].append(e_t * 100.0)
             out["rot_deg"].append(e_r)
@@ -223,6 +232,8 @@ def run_bench(
             res[f"{key}_pair_ms_p50"] = _pct(r["pair_ms"], 50)
             res[f"{key}_pair_ms_p99"] = _pct(r["pair_ms"], 99)
             res[f"{key}_pair_cpu_ms_p50"] = _pct(r["pair_cpu_ms"], 50)
+            res[f"{key}_prepare_ms_p50"] = _pct(r["prepare_ms"], 50)
+            res[f"{key}_register_ms_p50"] = _pct(r["register_ms"], 50)
             res[f"{key}_trans_err_cm_p95"] = _pct(r["trans_cm"], 95)
             res[f"{key}_rot_err_deg_p95"] = _pct(r["rot_deg"], 95)
             res[f"{key}_inlier_ratio"] = float(np.mean(r["fitness"]))
@@ -251,6 +262,8 @@ def _headline(r: dict[str, list[float]]) -> dict[str, float | int | str]:
         "pair_ms_p50": _pct(r["pair_ms"], 50),
         "pair_ms_p99": _pct(r["pair_ms"], 99),
         "pair_cpu_ms_p50": _pct(r["pair_cpu_ms"], 50),
+        "prepare_ms_p50": _pct(r["prepare_ms"], 50),
+        "register_ms_p50": _pct(r["register_ms"], 50),
         "filter_ms_p50": _pct(r["filter_ms"], 50),
         "corr_ms_p50": _pct(r["corr_ms"], 50),
         "trans_err_cm_p95": _pct(r["trans_cm"], 95),
