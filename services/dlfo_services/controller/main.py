@@ -74,6 +74,7 @@ non-finite command is never sent (zero instead, plus a diagnostic).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -87,7 +88,7 @@ from dlfo.control.guard import ModelGuard, TrackingMonitor, Verdict
 from dlfo.control.ida_pbc import IdaPbcController
 from dlfo.control.models import nominal_jackal_model
 from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal, Reference, WaypointTrajectory
-from dlfo.geometry import quat_to_matrix
+from dlfo.control.scalar import quat_to_rotation
 from dlfo.physics.terms import HamiltonianModelLike
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_periodic, run_service
@@ -216,7 +217,8 @@ class ControllerService:
         self.ref_t0_ns: int | None = None
         self._pending: LoadedModel | None = None
         self._lock = threading.Lock()
-        self._state: tuple[m.RobotState, float] | None = None
+        # the newest state, when it arrived (monotonic [s]), its R (3, 3) and zeta (6,)
+        self._state: tuple[m.RobotState, float, np.ndarray, np.ndarray] | None = None
         self.mode = cfg.sim.input.mode
         # -- the guard (see the module docstring)
         self.gp = self.cc.guard
@@ -342,12 +344,23 @@ class ControllerService:
             self.tracking.reset()
 
     def _on_state(self, msg: m.RobotState) -> None:
+        R = np.array(quat_to_rotation(msg.orientation.tolist())).reshape(3, 3)
+        zeta = np.concatenate((msg.linear_velocity, msg.angular_velocity))
         with self._lock:
-            self._state = (msg, time.monotonic())
-        self.guard.window.add_state(msg.stamp_ns / 1e9, msg.position, quat_to_matrix(msg.orientation),
-                                    np.concatenate([msg.linear_velocity, msg.angular_velocity]))
-        if self.cc.trigger == "state":
-            self.tick()
+            self._state = (msg, time.monotonic(), R, zeta)
+        record = [(msg.stamp_ns / 1e9, msg.position, R, zeta)]
+        try:
+            if self.cc.trigger == "state":
+                # the guard window takes the state once its command is out (before the
+                # command is noted): the command does not wait for the window's bookkeeping
+                self.tick(record)
+        finally:
+            self._record(record)
+
+    def _record(self, record: list | None) -> None:
+        """Add the state held in ``record`` (a one-element list, emptied) to the guard window."""
+        if record:
+            self.guard.window.add_state(*record.pop())
 
     # -- the guard ------------------------------------------------------------------------
     def _judge_candidate(self) -> None:
@@ -474,40 +487,45 @@ class ControllerService:
             self.bus.info.update(model_version=self.version)
             log.info("now using model %s", self.version)
 
-    def _zero(self, reason: str) -> None:
+    def _zero(self, reason: str, record: list | None = None) -> None:
         self.pub_cmd.put(m.WheelCommand(mode=self.mode, left=0.0, right=0.0, stop=True, model_version=self.version))
+        self._record(record)
         self.guard.window.note_command(np.zeros(2))
         self.bus.count(reason)
 
-    def tick(self) -> None:
+    def tick(self, record: list | None = None) -> None:
+        """One control step on the newest state: the command first, then the bookkeeping
+        (``record``: the state that triggered the step, for the guard window, see
+        :meth:`_on_state`), the status and the guard."""
         t_start = time.perf_counter()
         self._swap_if_pending()
         with self._lock:
             entry, ref = self._state, self.reference
         if entry is None or not self.active:
             return
-        state, received = entry
+        state, received, R, zeta = entry
         if time.monotonic() - received > self.cc.max_state_age_s:
-            self._zero("stale_state")
+            self._zero("stale_state", record)
             return
         if self.ref_t0_ns is None:
             self.ref_t0_ns = state.stamp_ns
         t = (state.stamp_ns - self.ref_t0_ns) / 1e9
-        zeta = np.concatenate([state.linear_velocity, state.angular_velocity])
         try:
-            res = self.law.compute(t, state.position, quat_to_matrix(state.orientation), zeta, ref)
+            res = self.law.compute(t, state.position, R, zeta, ref)
             u = res.u
+            ul = u.tolist()
         except Exception as exc:  # noqa: BLE001 - the robot must always get a command
             self.bus.diagnostic("control_error", repr(exc), level="error")
-            self._zero("control_error")
+            self._zero("control_error", record)
             return
-        if not np.all(np.isfinite(u)):
-            self.bus.diagnostic("nonfinite_command", f"law produced {u.tolist()}", level="error")
-            self._zero("nonfinite_command")
+        if not all(map(math.isfinite, ul)):
+            self.bus.diagnostic("nonfinite_command", f"law produced {ul}", level="error")
+            self._zero("nonfinite_command", record)
             return
         stamp = state.stamp_ns
-        self.pub_cmd.put(m.WheelCommand(stamp_ns=stamp, mode=self.mode, left=float(u[0]), right=float(u[1]),
+        self.pub_cmd.put(m.WheelCommand(stamp_ns=stamp, mode=self.mode, left=ul[0], right=ul[1],
                                         model_version=self.version))
+        self._record(record)
         self.guard.window.note_command(u)
         self.ticks += 1
         self.pub_status.put(m.ControllerStatus(

@@ -84,9 +84,10 @@ class PoseGoal:
         return self._sample
 
 
-def _curve_sample(pos: np.ndarray, d1: np.ndarray, d2: np.ndarray, d3: np.ndarray
-                  ) -> ReferenceSample:
-    """Reference sample of a forward-driven planar curve from (x, y) and its derivatives (2,)."""
+def _curve_sample(pos: tuple[float, float], d1: tuple[float, float], d2: tuple[float, float],
+                  d3: tuple[float, float]) -> ReferenceSample:
+    """Reference sample of a forward-driven planar curve from (x, y) and its first three
+    derivatives, each a pair of floats [m, m/s, m/s^2, m/s^3]."""
     xd, yd = d1
     s2 = xd * xd + yd * yd
     s = math.sqrt(s2)
@@ -97,9 +98,10 @@ def _curve_sample(pos: np.ndarray, d1: np.ndarray, d2: np.ndarray, d3: np.ndarra
     k = cross12 / s2
     dk = (xd * d3[1] - yd * d3[0]) / s2 - 2.0 * k * dot12 / s2
     yaw = math.atan2(yd, xd)
+    c, sn = math.cos(yaw), math.sin(yaw)
     return ReferenceSample(
-        p=np.array([pos[0], pos[1], 0.0]), R=rot_z(yaw), yaw=yaw,
-        v=np.array([s, 0.0, 0.0]), omega=np.array([0.0, 0.0, k]),
+        p=np.array([pos[0], pos[1], 0.0]), R=np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]),
+        yaw=yaw, v=np.array([s, 0.0, 0.0]), omega=np.array([0.0, 0.0, k]),
         dv=np.array([dot12 / s, 0.0, 0.0]), domega=np.array([0.0, 0.0, dk]),
     )
 
@@ -119,16 +121,17 @@ class CircleReference:
             raise ControlInputError("circle radius and period must be positive")
         self.radius_m, self.period_s = float(radius_m), float(period_s)
         self.center = np.asarray(center, dtype=float)
+        self._center = (float(self.center[0]), float(self.center[1]))
         self.phase_rad = float(phase_rad)
 
     def sample(self, t: float) -> ReferenceSample:
         w = 2.0 * math.pi / self.period_s
         a = self.phase_rad + w * t
         c, s, r = math.cos(a), math.sin(a), self.radius_m
-        return _curve_sample(
-            self.center + r * np.array([c, s]), r * w * np.array([-s, c]),
-            r * w**2 * np.array([-c, -s]), r * w**3 * np.array([s, -c]),
-        )
+        cx, cy = self._center
+        r1, r2, r3 = r * w, r * w**2, r * w**3
+        return _curve_sample((cx + r * c, cy + r * s), (r1 * -s, r1 * c), (r2 * -c, r2 * -s),
+                             (r3 * s, r3 * -c))
 
 
 class LemniscateReference:
@@ -146,18 +149,17 @@ class LemniscateReference:
             raise ControlInputError("lemniscate size and period must be positive")
         self.a_m, self.period_s = float(a_m), float(period_s)
         self.center = np.asarray(center, dtype=float)
+        self._center = (float(self.center[0]), float(self.center[1]))
 
     def sample(self, t: float) -> ReferenceSample:
         w = 2.0 * math.pi / self.period_s
         s = w * t
         a, hs = self.a_m, 0.5 * self.a_m  # y = (a/2) sin 2s
         sn, cs, s2, c2 = math.sin(s), math.cos(s), math.sin(2 * s), math.cos(2 * s)
-        return _curve_sample(
-            self.center + np.array([a * sn, hs * s2]),
-            np.array([a * w * cs, 2 * hs * w * c2]),
-            np.array([-a * w**2 * sn, -4 * hs * w**2 * s2]),
-            np.array([-a * w**3 * cs, -8 * hs * w**3 * c2]),
-        )
+        cx, cy = self._center
+        return _curve_sample((cx + a * sn, cy + hs * s2), (a * w * cs, 2 * hs * w * c2),
+                             (-a * w**2 * sn, -4 * hs * w**2 * s2),
+                             (-a * w**3 * cs, -8 * hs * w**3 * c2))
 
 
 class WaypointTrajectory:

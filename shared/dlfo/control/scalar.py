@@ -97,6 +97,20 @@ def body_torque(R_e: Mat, G: Mat) -> Vec:
             g0 * r1 - g1 * r0 + g3 * r4 - g4 * r3 + g6 * r7 - g7 * r6)
 
 
+def quat_to_rotation(q: list[float]) -> Mat:
+    """Rotation (row-major 9 floats, body to parent) of the quaternion q = (w, x, y, z) (4
+    floats), normalised here, as :func:`dlfo.geometry.quat_to_matrix`; NaN entries for a
+    zero or non-finite q (never raises)."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not 0.0 < n < math.inf:
+        return (math.nan,) * 9  # type: ignore[return-value]
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
 def so3_exp(w: Vec) -> Mat:
     """Rodrigues' formula, as :func:`dlfo.geometry.so3_exp`: rotation vector [rad] -> R."""
     x, y, z = w
