@@ -42,8 +42,9 @@ def _run_lock(run_id: str, exclusive: bool):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-@pytest.hookimpl(hookwrapper=True)
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
 def pytest_runtest_protocol(item, nextitem):
+    # outermost: the wait for the lock is not part of the test's time-out (pytest-timeout)
     run_id = getattr(item.config, "workerinput", {}).get("testrunuid")
     if run_id is None:  # not under pytest-xdist: one test at a time anyway
         yield
