@@ -163,7 +163,8 @@ class IdaPbcController:
     action at pose goals (both cleared by :meth:`reset`).
 
     :meth:`compute` evaluates the law on plain floats (:mod:`dlfo.control.scalar`, numpy
-    only for the 6x6 products), some 25 us a step besides the model's terms;
+    only for the 6x6 products), some 40 us a step besides the model's terms on a 2-core
+    machine (the numpy law: about 350 us);
     :meth:`compute_reference` is the same law written with numpy arrays, the reference the
     fast path is tested against. ``fast=False`` makes :meth:`compute` take the reference.
 
@@ -186,11 +187,9 @@ class IdaPbcController:
         self._k_yaw = self.params.integral_yaw_gain_per_s2
         self._gains: dict[str, ResolvedGains] = {}
         self._gains_version: str | None = None
-        # float lists of the last reference sample and model terms seen (fast path)
-        self._ref_seen: ReferenceSample | None = None
-        self._ref_lists: tuple = ()
-        self._terms_seen: ModelTerms | None = None
-        self._terms_lists: tuple = ()
+        # the last reference sample and model terms seen, with their float lists (fast path)
+        self._ref_seen: tuple[ReferenceSample | None, tuple] = (None, ())
+        self._terms_seen: tuple[ModelTerms | None, tuple] = (None, ())
         self.set_model(model)
         self.reset()
 
@@ -258,8 +257,8 @@ class IdaPbcController:
         as 9 floats in row-major order; see :mod:`dlfo.control.scalar`); the same results
         to rounding, and the same state (rate limiter, integral action).
 
-        A reference sample or model terms object met again (a pose goal's sample, a
-        constant model's terms: both immutable) reuses its float lists from the last step.
+        A reference sample or model terms object met again with read-only arrays (a pose
+        goal's sample, a constant model's terms) reuses its float lists from the last step.
         """
         if type(p) is not np.ndarray or p.dtype != np.float64:
             p = np.asarray(p, dtype=np.float64)
@@ -278,21 +277,26 @@ class IdaPbcController:
         terms = self._model.terms(p, R, zeta)
         kind = self.potential_kind(reference)
         gains = self.gains_for(terms, kind)
-        if ref is self._ref_seen:
-            rp, Rs, rv, rw, rdv, rdw = self._ref_lists
+        # (object, its lists) read and replaced as one attribute: safe between threads;
+        # kept only for objects whose arrays are read-only (they cannot change under us)
+        seen, lists = self._ref_seen
+        if ref is seen:
+            rp, Rs, rv, rw, rdv, rdw = lists
         else:
-            rp, Rs, rv, rw, rdv, rdw = self._ref_lists = (
-                ref.p.tolist(), ref.R.reshape(9).tolist(), ref.v.tolist(), ref.omega.tolist(),
-                ref.dv.tolist(), ref.domega.tolist())
-            self._ref_seen = ref
+            arrays = (ref.p, ref.R, ref.v, ref.omega, ref.dv, ref.domega)
+            rp, Rs, rv, rw, rdv, rdw = lists = tuple(a.reshape(a.size).tolist() for a in arrays)
+            if not any(a.flags.writeable for a in arrays):
+                self._ref_seen = (ref, lists)
         M = terms.M
-        if terms is self._terms_seen:
-            dVp, dVR, g_rows, MT = self._terms_lists
+        seen, lists = self._terms_seen
+        if terms is seen:
+            dVp, dVR, g_rows, MT = lists
         else:
-            dVp, dVR, g_rows, MT = self._terms_lists = (
-                terms.dV_dp.tolist(), terms.dV_dR.reshape(9).tolist(),
-                terms.g.reshape(terms.g.size).tolist(), M.T)
-            self._terms_seen = terms
+            arrays = (terms.dV_dp, terms.dV_dR, terms.g)
+            dVp, dVR, g_rows = (a.reshape(a.size).tolist() for a in arrays)
+            MT = M.T
+            if not any(a.flags.writeable for a in (M, *arrays)):
+                self._terms_seen = (terms, (dVp, dVR, g_rows, MT))
         p_e = (pl[0] - rp[0], pl[1] - rp[1], pl[2] - rp[2])
         R_e = sc.tmm(Rs, Rl)                                              # R*^T R
         if kind == "parking":

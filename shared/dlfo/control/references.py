@@ -75,12 +75,14 @@ class PoseGoal:
         vals = (x, y, yaw, z)
         if not all(math.isfinite(float(v)) for v in vals):
             raise ControlInputError(f"pose goal must be finite, got {vals}")
-        self._sample = ReferenceSample(
-            p=np.array([x, y, z], dtype=float), R=rot_z(float(yaw)), yaw=float(yaw),
-            v=_Z3.copy(), omega=_Z3.copy(), dv=_Z3.copy(), domega=_Z3.copy(),
-        )
+        arrays = [np.array([x, y, z], dtype=float), rot_z(float(yaw))] + [_Z3.copy() for _ in range(4)]
+        for a in arrays:
+            a.setflags(write=False)  # one sample for every t: nobody may change it
+        p, R, v, omega, dv, domega = arrays
+        self._sample = ReferenceSample(p=p, R=R, yaw=float(yaw), v=v, omega=omega, dv=dv, domega=domega)
 
     def sample(self, t: float) -> ReferenceSample:
+        """The goal pose with zero twist (the same read-only sample at every t)."""
         return self._sample
 
 

@@ -19,8 +19,9 @@ class HamiltonianAdapter:
     and returned as cached float64 arrays (copies), so ``terms`` costs microseconds. State-
     dependent terms are evaluated per call by :class:`dlfo.model.fast_terms.FastTerms`:
     float64 numpy in closed form from weights copied out once (dV/dq by the potential
-    MLP's vector-Jacobian product, the damping bound with the exact spectral radius), some
-    20 us a call. :meth:`reference_terms` is the torch path (``torch.no_grad``, dV by one
+    MLP's vector-Jacobian product, the damping bound with the exact spectral radius), about
+    25 us a call for state-dependent M and D networks on a 2-core machine (the torch path:
+    about 0.7 ms). :meth:`reference_terms` is the torch path (``torch.no_grad``, dV by one
     autograd call), which ``terms`` also takes with ``fast=False`` or for a model the numpy
     evaluator does not reproduce (a subclass, a network other than ``Linear, Tanh, ...,
     Linear``; ``fast_path`` then says False). Call :meth:`refresh` after the model's
