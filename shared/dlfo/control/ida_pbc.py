@@ -292,10 +292,10 @@ class IdaPbcController:
         if terms is seen:
             dVp, dVR, g_rows, MT = lists
         else:
-            arrays = (terms.dV_dp, terms.dV_dR, terms.g)
-            dVp, dVR, g_rows = (a.reshape(a.size).tolist() for a in arrays)
-            MT = M.T
-            if not any(a.flags.writeable for a in (M, *arrays)):
+            dVp, dVR, g = terms.dV_dp.tolist(), terms.dV_dR.reshape(9).tolist(), terms.g
+            g_rows, MT = g.reshape(g.size).tolist(), M.T
+            if not (M.flags.writeable or g.flags.writeable or terms.dV_dp.flags.writeable
+                    or terms.dV_dR.flags.writeable):
                 self._terms_seen = (terms, (dVp, dVR, g_rows, MT))
         p_e = (pl[0] - rp[0], pl[1] - rp[1], pl[2] - rp[2])
         R_e = sc.tmm(Rs, Rl)                                              # R*^T R

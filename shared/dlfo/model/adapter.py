@@ -83,7 +83,13 @@ class HamiltonianAdapter:
 
     def terms(self, p: np.ndarray, R: np.ndarray, zeta: np.ndarray) -> ModelTerms:
         """Terms at state (p (3,), R (3, 3), zeta (6,)), all float64 numpy."""
-        p, R, zeta = np.asarray(p, float), np.asarray(R, float), np.asarray(zeta, float)
+        f64 = np.float64
+        if type(p) is not np.ndarray or p.dtype != f64:
+            p = np.asarray(p, float)
+        if type(R) is not np.ndarray or R.dtype != f64:
+            R = np.asarray(R, float)
+        if type(zeta) is not np.ndarray or zeta.dtype != f64:
+            zeta = np.asarray(zeta, float)
         if p.shape != (3,) or R.shape != (3, 3) or zeta.shape != (6,):
             raise ValueError(f"expected p (3,), R (3, 3), zeta (6,); got {p.shape}, {R.shape}, "
                              f"{zeta.shape}")
