@@ -69,6 +69,12 @@ waiting for data), ``model_accepted``, ``model_refused``, ``reverted_from`` and
 
 Safety: a state older than ``controller.max_state_age_s`` gives a zero command; a
 non-finite command is never sent (zero instead, plus a diagnostic).
+
+Command path (``trigger=state``): between a state and its command the controller only
+converts the state (one rotation matrix, shared by the law and the guard window), runs
+the law (:meth:`dlfo.control.ida_pbc.IdaPbcController.compute`, tens of microseconds) and
+sends; the guard window takes the state, then the command, and the status and the guard
+follow.
 """
 
 from __future__ import annotations
