@@ -15,8 +15,8 @@ inputs. An interval whose input never arrived is masked, never zero-filled. The 
 window is held as the messages' wire encoding (about a third of their decoded size,
 :mod:`.window`); each round's part of it goes to the training worker as a file of
 encodings, and the worker decodes it and builds the data set, so the service never holds
-decoded data. Training's autograd memory is bounded by
-``learner.chunk_windows`` (the gradient is accumulated over chunks). The service
+decoded data. Training's memory is bounded by ``learner.memory_budget_mb`` (a round
+whose estimated pass exceeds it accumulates the gradient over chunks). The service
 announces readiness only once all of these subscriptions are declared, and drivers wait
 for it. After each round its status reports the worker's memory: ``worker_rss_mb`` at rest
 (once the round has released what it allocated) and ``worker_round_peak_mb``, the round's

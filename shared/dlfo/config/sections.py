@@ -141,8 +141,10 @@ class RegistrationSection(Section):
 class LearnerSection(FitSettings, Section):
     """The learner (online service and ``dlfo train``). Its fitting fields (``scheme``,
     ``window``, ``stride``, ``initial_state``, ``supervision``, ``residual``, ``penalty``,
-    ``penalty_scale_m``, ``g_l1``, ``iterations``, ``lr``, ``device``, ``dtype``) are those of
-    :class:`dlfo.model.params.FitSettings`; ``model_options`` is a
+    ``penalty_scale_m``, ``g_l1``, ``iterations``, ``lr``, ``memory_budget_mb``, ``device``,
+    ``dtype``) are those of :class:`dlfo.model.params.FitSettings`, which documents them
+    (``memory_budget_mb``: the memory [MiB] one training pass may take before each
+    iteration's gradient is accumulated over chunks); ``model_options`` is a
     :class:`dlfo.model.params.ModelOptions`."""
 
     #: Iterations of ``dlfo train`` and of the learner's full rounds.

@@ -29,6 +29,7 @@ from dlfo.model.data import TrajectorySet
 from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.loss import gain_l1, observation_loss, state_loss
+from dlfo.model.memory import ChunkPlan, network_units, plan_chunks
 from dlfo.model.odometry import odometry_states
 from dlfo.model.params import FitParams
 
@@ -71,6 +72,8 @@ class FitResult:
     wall_s: float = 0.0
     diverged: bool = False
     identifiable: dict[str, np.ndarray] = field(default_factory=dict)
+    chunks: int = 1  # pieces each iteration's gradient was accumulated over
+    memory_estimate_mb: float = 0.0  # estimated peak of one chunk's pass [MiB]
 
 
 class FitError(RuntimeError):
@@ -186,7 +189,7 @@ def make_batch(data: TrajectorySet, params: FitParams, device: torch.device | st
                dtype: torch.dtype | None = None) -> Batch:
     """Cut the data set into the batch of the chosen scheme, as tensors of ``dtype`` (None:
     as stored) on ``device`` (None: the CPU); see :meth:`TrajectorySet.to_torch`. Every
-    window at once: :func:`fit` cuts them chunk by chunk (:class:`Segments`)."""
+    window at once (:func:`fit` cuts them chunk by chunk when the batch is chunked)."""
     seg = make_segments(data, params, device, dtype)
     return seg.batch() if isinstance(seg, Segments) else seg
 
@@ -218,14 +221,60 @@ def _check_step_stability(model: nn.Module, dt: float, integrator: IntegratorPar
                             f"{RK4_STABILITY_LIMIT / h:.1f} 1/s at step {h} s")
 
 
+def plan_for(model: nn.Module, batch: Segments | Batch, params: FitParams, integrator: IntegratorParams,
+             dtype: torch.dtype = torch.float32) -> ChunkPlan:
+    """How :func:`fit` splits ``batch`` to keep one pass within ``params.memory_budget_mb``
+    (:func:`dlfo.model.memory.plan_chunks`, from the batch's shape and the model's networks)."""
+    steps = batch.window if isinstance(batch, Segments) else int(batch.u.shape[1])
+    points = int(batch.data.src.shape[-2] if isinstance(batch, Segments) else batch.src.shape[-2])
+    plane = batch.normals if isinstance(batch, Segments) else batch.normals is not None
+    return plan_chunks(batch.size, steps, points, params.memory_budget_mb,
+                       dtype_bytes=torch.finfo(dtype).bits // 8, network=network_units(model),
+                       plane=bool(plane) and params.supervision == "observation",
+                       method=integrator.method, substeps=integrator.substeps)
+
+
+def prepared_batch(batch: Segments | Batch, plan: ChunkPlan) -> Segments | Batch:
+    """What :func:`run_pass` iterates over: a batch trained in one pass is cut once (and
+    reused by every iteration); a chunked one keeps its windows cut chunk by chunk."""
+    if plan.chunks == 1 and isinstance(batch, Segments):
+        return batch.batch()
+    return batch
+
+
+def run_pass(model: nn.Module, batch: Segments | Batch, plan: ChunkPlan, dt: float, params: FitParams,
+             integrator: IntegratorParams) -> torch.Tensor:
+    """One training pass: the loss of the whole batch (detached) with its gradient
+    accumulated in the parameters' ``.grad``, over ``plan.chunks`` chunks. Stops at the
+    first non-finite chunk loss and returns it."""
+    total = batch.size
+    if plan.chunks == 1:
+        whole = batch.batch() if isinstance(batch, Segments) else batch
+        loss, _ = batch_loss(model, whole, dt, params, integrator)
+        if torch.isfinite(loss):
+            loss.backward()
+        return loss.detach()
+    loss = None
+    for chunk in batch.chunks(plan.windows_per_chunk):
+        part, _ = batch_loss(model, chunk, dt, params, integrator, chunk.size / total)
+        if not torch.isfinite(part):
+            return part.detach()
+        part.backward()  # frees this chunk's graph before the next one is built
+        loss = part.detach() if loss is None else loss + part.detach()
+    assert loss is not None
+    return loss
+
+
 def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
           integrator: IntegratorParams | None = None) -> FitResult:
     """Fit ``model`` to ``data`` in place (full batch, Adam, cosine decay); see the module doc.
 
-    Each iteration's gradient is the full batch's, accumulated over chunks of
-    ``params.chunk_windows`` segments: autograd memory stays that of one chunk as the data
-    grow, and the multiple-shooting windows of a chunk are cut from the trajectories when it
-    is reached (:class:`Segments`), so their overlapping copies are never all held at once.
+    Each iteration's gradient is the full batch's. When the estimated memory of one pass
+    over it (:func:`plan_for`) exceeds ``params.memory_budget_mb`` it is accumulated over
+    the fewest equal chunks that fit, and the multiple-shooting windows of a chunk are cut
+    from the trajectories when it is reached (:class:`Segments`), so their overlapping
+    copies are never all held at once; otherwise the windows are cut once and each
+    iteration is one pass. ``FitResult.chunks`` says which.
 
     The model is moved to ``params.device`` and cast to ``params.dtype``. On a non-finite
     loss or gradient the last finite parameters are restored and training stops with
@@ -238,23 +287,18 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
     dtype = torch.float64 if params.dtype == "float64" else torch.float32
     _check_step_stability(model, data.dt, integrator)
     model.to(device=device, dtype=dtype)
-    batch = make_segments(data, params, device, dtype)  # windows cut chunk by chunk, each iteration
+    segments = make_segments(data, params, device, dtype)
+    plan = plan_for(model, segments, params, integrator, dtype)
+    batch = prepared_batch(segments, plan)
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=params.iterations, eta_min=params.lr * params.lr_final_fraction)
-    result = FitResult()
+    result = FitResult(chunks=plan.chunks, memory_estimate_mb=plan.chunk_estimate_mb)
     last_good = {k: v.detach().clone() for k, v in model.state_dict().items()}
     t0 = time.perf_counter()
     for it in range(params.iterations):
         opt.zero_grad(set_to_none=True)
-        loss = torch.zeros((), dtype=dtype, device=device)
-        for chunk in batch.chunks(params.chunk_windows):
-            part, _ = batch_loss(model, chunk, data.dt, params, integrator, chunk.size / batch.size)
-            if not torch.isfinite(part):
-                loss = part.detach()
-                break
-            part.backward()  # frees this chunk's graph before the next one is built
-            loss = loss + part.detach()
+        loss = run_pass(model, batch, plan, data.dt, params, integrator)
         grads = [p.grad for p in model.parameters() if p.grad is not None]
         finite = torch.isfinite(loss) and all(torch.isfinite(g).all() for g in grads)
         if not finite:
@@ -266,7 +310,7 @@ def fit(model: nn.Module, data: TrajectorySet, params: FitParams | None = None,
             nn.utils.clip_grad_norm_(model.parameters(), params.grad_clip)
         opt.step()
         sched.step()
-        result.losses.append(float(loss.detach()))
+        result.losses.append(float(loss))
         result.iterations = it + 1
         if _converged(result.losses, params):
             break

@@ -95,9 +95,30 @@ def reproject_state(x: torch.Tensor, mode: str) -> torch.Tensor:
     return torch.cat((x[..., :3], R.flatten(-2), x[..., 12:]), -1)
 
 
+def _rk4_steps(func: _HeldInput, xs: torch.Tensor, h: float, n: int) -> torch.Tensor:
+    """``n`` steps of ``h`` of torchdiffeq's ``rk4`` (the 3/8 rule), written out: the same
+    arithmetic, without ``odeint``'s per-call set-up (its input checks, time grid and
+    wrappers cost as much as the vector field on small batches)."""
+    t = torch.zeros((), dtype=xs.dtype, device=xs.device)  # the field is autonomous
+    hs = torch.tensor(h, dtype=xs.dtype, device=xs.device)  # the step as odeint forms it
+    for _ in range(n):
+        k1 = func(t, xs)
+        k2 = func(t, xs + hs * k1 * _ONE_THIRD)
+        k3 = func(t, xs + hs * (k2 - k1 * _ONE_THIRD))
+        k4 = func(t, xs + hs * (k1 - k2 + k3))
+        xs = xs + (k1 + 3 * (k2 + k3) + k4) * hs * 0.125
+    return xs
+
+
+_ONE_THIRD = 1 / 3
+
+
 def _interval(func: _HeldInput, xs: torch.Tensor, dt: float, params: IntegratorParams,
               model: nn.Module) -> torch.Tensor:
     """Integrate the ODE state over one hold interval of length dt."""
+    direct = params.method == "rk4" and not params.adjoint
+    if direct and params.damping == "explicit":
+        return _rk4_steps(func, xs, dt / params.substeps, params.substeps)
     t = torch.tensor([0.0, dt], dtype=xs.dtype, device=xs.device)
     opts = {"step_size": dt / params.substeps} if params.method in FIXED_STEP_METHODS else None
     solve = odeint_adjoint if params.adjoint else odeint
@@ -113,7 +134,7 @@ def _interval(func: _HeldInput, xs: torch.Tensor, dt: float, params: IntegratorP
         kw["options"] = {"step_size": h}
     for _ in range(params.substeps):
         xs = model.damp_exact(xs, 0.5 * h, func.terms)
-        xs = solve(func, xs, t1, **kw)[-1]
+        xs = _rk4_steps(func, xs, h, 1) if direct else solve(func, xs, t1, **kw)[-1]
         xs = model.damp_exact(xs, 0.5 * h, func.terms)
     return xs
 

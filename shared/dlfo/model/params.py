@@ -87,15 +87,16 @@ class FitSettings(BaseModel):
         residual: ``point`` (paper) or ``plane`` (needs normals).
         g_l1: weight of ||g||_1 against the summed data loss.
         iterations, lr: Adam iterations and initial learning rate (cosine decay).
-        chunk_windows: windows (trajectories for ``rollout``) integrated per backward pass.
-            The gradient is still the whole batch's, accumulated over the chunks; only
-            the autograd memory is bounded, to that of one chunk, however much data there is.
-            Each further chunk adds a rollout's fixed per-operation cost: on 2 CPU cores, 64
-            trajectories of 100 steps (2,944 windows) train 1.55x slower per iteration in
-            chunks of 512 and 2x slower in chunks of 256, with 105 and 94 MB of training
-            memory instead of 260 MB. The default, 256, keeps the online learner's memory
-            nearly flat as its data window fills (a worker's training peak grew 4 MB from 5
-            to 30 trajectories, against 23 MB with 512); up to 256 windows nothing changes.
+        memory_budget_mb: memory [MiB] one training pass may take. When the estimate of
+            a pass over the whole batch (:func:`dlfo.model.memory.estimate_pass_mb`, from
+            windows x steps x correspondences, the state's RK stages and the model's
+            networks) exceeds it, each iteration's gradient is accumulated over the fewest
+            equal chunks whose estimate fits (:func:`dlfo.model.memory.plan_chunks`): the
+            same gradient, at a rollout's fixed per-operation cost per further chunk.
+            Otherwise the batch is trained in one pass. The default, 1024, is sized for a
+            2-core robot computer with 8 GB: the paper's data set (32 trajectories of 250
+            steps, 3,872 windows, about 0.2 GB) and the online learner's full window (64
+            trajectories of 100 steps) train in one pass; lower it on a smaller machine.
         device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         dtype: ``float32`` or ``float64``.
     """
@@ -112,7 +113,7 @@ class FitSettings(BaseModel):
     g_l1: float = Field(default=1e-3, ge=0)
     iterations: int = Field(default=200, ge=1)
     lr: float = Field(default=0.03, gt=0)
-    chunk_windows: int = Field(default=256, ge=1)
+    memory_budget_mb: float = Field(default=1024.0, gt=0)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     dtype: Literal["float32", "float64"] = "float32"
 

@@ -10,7 +10,7 @@ import torch
 
 from dlfo.model.blackbox import BlackBoxODE
 from dlfo.model.data import TrajectorySet
-from dlfo.model.fitting import FitError, FitParams, fit, make_batch, make_segments
+from dlfo.model.fitting import FitError, FitParams, fit, make_batch, make_segments, plan_for
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
 from dlfo.model.nominal import make_nominal
@@ -179,24 +179,62 @@ def test_training_runs_for_structured_and_state_dependent_models(options, integr
 @pytest.mark.parametrize(("scheme", "gain"), [("multiple_shooting", "constant"), ("multiple_shooting", "state"),
                                               ("rollout", "state")])
 def test_chunked_gradient_is_the_full_batch_gradient(scheme: str, gain: str) -> None:
-    """Accumulating the gradient over chunks of the batch (bounded memory) takes the very
-    steps of one full-batch pass: same losses, same parameters (float64)."""
-    data = make_dataset(n_traj=4, n_steps=30, n_points=10, seed=7)
+    """A memory budget too small for one pass accumulates the gradient over chunks of the
+    batch and takes the very steps of one full-batch pass: same losses, same parameters
+    (float64)."""
+    data = make_dataset(n_traj=5, n_steps=30, n_points=10, seed=7)
     settings = dict(scheme=scheme, window=6, stride=3, iterations=4, dtype="float64", device="cpu", g_l1=0.1)
     full_batch = make_batch(data, FitParams(**settings))
-    chunk = 5 if scheme == "multiple_shooting" else 3
-    assert len(full_batch.chunks(chunk)) >= 2 and full_batch.size % chunk != 0  # uneven pieces
+    per_chunk = 8 if scheme == "multiple_shooting" else 2
+    probe = PortHamiltonianSE3(make_nominal(), ModelOptions(gain=gain), dtype=torch.float64)
+    budget = _budget_for(probe, full_batch, FitParams(**settings), per_chunk)
+    plan = plan_for(probe, full_batch, FitParams(**settings, memory_budget_mb=budget), IntegratorParams(),
+                    torch.float64)
+    assert plan.chunks >= 2 and full_batch.size % plan.windows_per_chunk != 0  # uneven pieces
     results = []
-    for chunk_windows in (10**6, chunk):
+    for budget_mb in (1e6, budget):
         torch.manual_seed(3)
         model = PortHamiltonianSE3(make_nominal(), ModelOptions(gain=gain), dtype=torch.float64)
-        res = fit(model, data, FitParams(**settings, chunk_windows=chunk_windows))
-        results.append((res.losses, [p.detach().clone() for p in model.parameters()]))
-    (loss_a, params_a), (loss_b, params_b) = results
+        res = fit(model, data, FitParams(**settings, memory_budget_mb=budget_mb))
+        results.append((res.losses, [p.detach().clone() for p in model.parameters()], res.chunks))
+    (loss_a, params_a, chunks_a), (loss_b, params_b, chunks_b) = results
+    assert (chunks_a, chunks_b) == (1, plan.chunks)
     assert len(loss_a) == 4 and np.allclose(loss_a, loss_b, rtol=1e-10, atol=0.0)
     assert loss_a[-1] != loss_a[0]  # the parameters moved
     for a, b in zip(params_a, params_b, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
+
+
+def _budget_for(model, batch, params: FitParams, windows: int) -> float:
+    """A budget under which :func:`plan_for` cuts chunks of ``windows`` windows."""
+    from dlfo.model.memory import CHUNKED_SLACK, FIXED_MB
+
+    whole = plan_for(model, batch, params, IntegratorParams(), torch.float64).estimate_mb
+    per_window = (whole - FIXED_MB) / batch.size
+    return FIXED_MB + CHUNKED_SLACK * per_window * (windows + 0.5)
+
+
+def test_one_pass_gradient_matches_the_chunked_gradient_of_one_iteration() -> None:
+    """One iteration's loss and gradient, one pass against 5 chunks (float64, tight)."""
+    from dlfo.model.fitting import prepared_batch, run_pass
+    from dlfo.model.memory import ChunkPlan
+
+    data = make_dataset(n_traj=3, n_steps=40, n_points=12, seed=4)
+    params = FitParams(window=8, stride=2, dtype="float64", device="cpu", g_l1=0.05)
+    seg = make_segments(data, params, dtype=torch.float64)
+    model = PortHamiltonianSE3(make_nominal(), ModelOptions(damping="state"), dtype=torch.float64)
+    out = []
+    for n in (1, 5):
+        size = -(-seg.size // n)
+        plan = ChunkPlan(seg.size, -(-seg.size // size), size, 0.0, 0.0, 0.0)
+        model.zero_grad(set_to_none=True)
+        loss = run_pass(model, prepared_batch(seg, plan), plan, data.dt, params, IntegratorParams())
+        out.append((float(loss), [p.grad.clone() for p in model.parameters() if p.grad is not None]))
+    (la, ga), (lb, gb) = out
+    assert la == pytest.approx(lb, rel=1e-12)
+    assert len(ga) == len(gb) > 0
+    for a, b in zip(ga, gb, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
 
 
 def test_windows_cut_chunk_by_chunk_are_the_whole_batch() -> None:
