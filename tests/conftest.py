@@ -25,6 +25,13 @@ from dlfo.runtime.netutil import free_port, wait_endpoint, wait_until  # noqa: F
 
 REPO = Path(__file__).resolve().parents[1]
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Tests in parallel on a small machine: one thread for each one's numerical libraries
+    # (torch, OpenMP in open3d), inherited by the services it starts. Two tests with two
+    # threads each on two cores make torch up to 20x slower, not 2x.
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+
 
 @contextlib.contextmanager
 def _run_lock(run_id: str, exclusive: bool):

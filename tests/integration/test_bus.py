@@ -104,6 +104,7 @@ def test_liveliness_token_disappears_when_a_service_is_killed(bus_cfg, bus_sets)
         proc.wait(5)
 
 
+@pytest.mark.exclusive  # a rate measured against the wall clock
 def test_status_reports_sample_counts_as_rates(bus_cfg):
     got = []
     with Bus(bus_cfg.bus, "rates", status=False) as bus:

@@ -124,6 +124,7 @@ class Watch:
         return np.array([np.linalg.norm(s.position[:2] - ref.sample((s.stamp_ns - t0) / 1e9).p[:2]) for s in run])
 
 
+@pytest.mark.exclusive  # the guard's reaction time is bounded
 @pytest.mark.timeout(240)
 def test_guard_takes_a_good_model_refuses_a_wrong_one_and_reverts_one_taken_while_idle(bus_cfg, bus_sets):
     good, wrong, wrong_idle = _weights(1), _weights(2, negate_gain=True), _weights(3, negate_gain=True)

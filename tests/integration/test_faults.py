@@ -12,7 +12,8 @@ import pytest
 
 from dlfo.apps.bench_faults import link_cut, router_restart
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+# recovery times are bounded: measured alone
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240), pytest.mark.exclusive]
 
 #: Longest time the system may take to drive again once the router is back [s]: the
 #: clients retry every 4 s at most, then TLS, declarations and one control period.

@@ -60,6 +60,7 @@ def test_crashed_service_is_restarted_with_backoff(tmp_path):
     assert not [p for p in grandchildren if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
 
 
+@pytest.mark.exclusive  # a bound on the wall time
 def test_sigterm_stops_everything_within_5_s(tmp_path):
     pidfile = tmp_path / "pids"
     services = [

@@ -16,7 +16,7 @@ from dlfo.runtime.bus import Bus
 from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.exclusive]
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 PIPELINE = ["sim.clock=lockstep", "lidar_ingest.lossless=true", "registration.lossless=true"]
 
@@ -48,7 +48,6 @@ def test_model_learned_from_clouds_beats_nominal_10x_and_matches_state_supervisi
     assert ts.info["pairs_used"] >= 0.9 * ts.info["intervals"]  # registration kept up (lossless)
     train_set, test_set = ts.split(2)
     torch.manual_seed(0)
-    torch.set_num_threads(2)
     learned = PortHamiltonianSE3(make_nominal(robot="sim"))
     res = fit(learned, train_set, FitParams(iterations=150))  # correspondences only
     supervised = PortHamiltonianSE3(make_nominal(robot="sim"))

@@ -149,6 +149,8 @@ class LearnerSection(FitSettings, Section):
 
     #: Iterations of ``dlfo train`` and of the learner's full rounds.
     iterations: int = Field(default=150, ge=1)
+    #: torch threads for training; at most ``OMP_NUM_THREADS`` when that is set (a machine
+    #: shared with other numerical jobs, where two threads each make torch slower, not faster).
     threads: int = Field(default=2, ge=1)
     #: Nominal model the residuals start from: the simulated robot or the paper's Jackal.
     nominal_robot: Literal["sim", "jackal"] = "sim"

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,6 +84,16 @@ def data_config(cfg: DlfoConfig, trajectories: TrajectorySet) -> DlfoConfig:
     return cfg.model_copy(update={"sim": sim})
 
 
+def torch_threads(configured: int) -> int:
+    """``learner.threads``, capped by the ``OMP_NUM_THREADS`` environment variable when it
+    is set to a positive number."""
+    try:
+        cap = int(os.environ.get("OMP_NUM_THREADS", "0"))
+    except ValueError:
+        cap = 0
+    return min(configured, cap) if cap > 0 else configured
+
+
 def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None,
                     iterations: int | None = None, held_out: int | None = None) -> TrainOutcome:
     """Train on all but the held-out trajectories and evaluate against the nominal model
@@ -92,7 +103,7 @@ def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any 
     from dlfo.model import fit
 
     cfg = data_config(cfg, trajectories)
-    torch.set_num_threads(cfg.learner.threads)
+    torch.set_num_threads(torch_threads(cfg.learner.threads))
     torch.manual_seed(cfg.seed)
     held = held_out if held_out is not None else cfg.learner.held_out
     if trajectories.u.shape[0] > held:
