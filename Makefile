@@ -26,7 +26,7 @@ TEST_WORKERS ?= 4
 test: $(STAMP)
 	$(VENV)/bin/lint-imports --no-cache
 	$(VENV)/bin/ruff check shared services tests deploy
-	$(ROS2_ENV) $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --durations=10 $(ARGS)
+	$(ROS2_ENV) $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=10 $(ARGS)
 
 bench: $(STAMP)
 	for b in bus sim registration skew learner controller ros2; do $(VENV)/bin/dlfo bench $$b --json | tail -1; done

@@ -1,11 +1,13 @@
 """Shared fixtures: a real Zenoh router process on a free loopback port, and helpers to
 run ``dlfo`` commands as separate processes.
 
-Tests run in parallel (``pytest -n N``, pytest-xdist; ``make test`` does). Each test has its
-own router port and robot id. A test marked ``exclusive`` (CPU-bound training, closed
-loops whose figures suffer on a loaded machine) runs while no other test runs: every test
-holds a shared lock on a file of the run, an exclusive one an exclusive lock; a turnstile
-lets a waiting exclusive test in before tests that arrive after it.
+Tests run in parallel (``pytest -n N --dist loadgroup``, pytest-xdist; ``make test`` does).
+Each test has its own router port and robot id; the tests of a module that share one
+launched system (:func:`module_bus_sets`) are one ``xdist_group``, run by one worker. A
+test marked ``exclusive`` (wall-clock bounds and rates, recovery times) runs while no other
+test runs: every test holds a shared lock on a file of the run, an exclusive one an
+exclusive lock; a turnstile lets a waiting exclusive test in before tests that arrive after
+it.
 """
 
 from __future__ import annotations
@@ -82,10 +84,11 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
             proc.wait(5)
 
 
-@pytest.fixture
-def router():
-    """A `dlfo router` process; yields its endpoint. A port taken between the choice and
-    the router's bind (by a test running beside this one) gets another try."""
+@contextlib.contextmanager
+def router_process():
+    """A `dlfo router` process on a free loopback port; yields its endpoint. A port taken
+    between the choice and the router's bind (by a test running beside this one) gets
+    another try."""
     for attempt in range(3):
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
@@ -111,11 +114,31 @@ def router():
         return
 
 
+def robot_sets(endpoint: str) -> list[str]:
+    """`--set` overrides that put a process on the router at ``endpoint``, with a unique robot id."""
+    robot = "t" + uuid.uuid4().hex[:8]
+    return [f"bus.connect=[{endpoint}]", f"bus.robot_id={robot}", "bus.status_period_s=0.2"]
+
+
+@pytest.fixture
+def router():
+    """A `dlfo router` process (:func:`router_process`); yields its endpoint."""
+    with router_process() as endpoint:
+        yield endpoint
+
+
 @pytest.fixture
 def bus_sets(router):
     """`--set` overrides that put a process on the test router, with a unique robot id."""
-    robot = "t" + uuid.uuid4().hex[:8]
-    return [f"bus.connect=[{router}]", f"bus.robot_id={robot}", "bus.status_period_s=0.2"]
+    return robot_sets(router)
+
+
+@pytest.fixture(scope="module")
+def module_bus_sets():
+    """:func:`bus_sets` shared by the tests of one module: for a system launched once that
+    several tests only drive and observe."""
+    with router_process() as endpoint:
+        yield robot_sets(endpoint)
 
 
 @pytest.fixture

@@ -19,7 +19,8 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 from tests.conftest import dlfo_argv, set_args, stop_process, wait_for
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# one worker runs the module, so that its tests share one launched loop (make test: --dist loadgroup)
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.xdist_group("controller_service")]
 
 STARTS = [(-5, -5, 60), (-5, 5, 45), (5, -5, -120), (5, -5, 120), (6, 0, 90)]
 DT = 0.05
@@ -49,6 +50,17 @@ class Experiment:
         self.sim = bus.publisher(topics.SIM_COMMAND)
         self.ref = bus.publisher(topics.REFERENCE)
 
+    def wait_running(self, timeout_s: float = 30.0):
+        """The closed loop runs: a state arrives (a loop left paused by an earlier test
+        publishes one when reset)."""
+        if not self.states.empty():
+            return
+        try:
+            wait_for(lambda: not self.states.empty(), 3.0, what="closed loop running")
+        except TimeoutError:
+            self.sim.put(m.SimCommand(action="reset", pose=(0.0, 0.0, 0.0)))
+            wait_for(lambda: not self.states.empty(), timeout_s, what="closed loop running")
+
     def run(self, start, reference: m.ReferenceTrajectory, steps: int):
         """Pause, place the robot, set the reference, resume; return the next `steps` states."""
         self.sim.put(m.SimCommand(action="pause"))
@@ -66,6 +78,20 @@ class Experiment:
         return out
 
 
+@pytest.fixture(scope="module")
+def nominal_loop(module_bus_sets):
+    """One lockstep simulator and nominal-model controller for the tests that only drive
+    references and observe (each places the robot itself); yields the bus config."""
+    from dlfo.config import load_config
+
+    sim, ctl = _procs(module_bus_sets, "controller.model=nominal")
+    try:
+        yield load_config(None, module_bus_sets)
+    finally:
+        stop_process(ctl)
+        stop_process(sim)
+
+
 def _xy_yaw(states):
     xy = np.array([s.position[:2] for s in states])
     yaw = np.array([yaw_of_matrix(quat_to_matrix(s.orientation)) for s in states])
@@ -73,24 +99,19 @@ def _xy_yaw(states):
 
 
 @pytest.mark.timeout(240)
-def test_pose_stabilisation_from_the_five_reference_starts(bus_cfg, bus_sets):
-    sim, ctl = _procs(bus_sets, "controller.model=nominal")
+def test_pose_stabilisation_from_the_five_reference_starts(nominal_loop):
     results = []
-    try:
-        with Bus(bus_cfg.bus, "experiment") as bus:
-            ex = Experiment(bus)
-            wait_for(lambda: not ex.states.empty(), 30, what="closed loop running")
-            goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
-            for x, y, yaw in STARTS:
-                states = ex.run((x, y, np.deg2rad(yaw)), goal, steps=int(30 / DT))
-                xy, yaws = _xy_yaw(states)
-                dist = np.linalg.norm(xy, axis=1)
-                near = np.argmax(dist < 0.5)
-                rebound = float(np.max(dist[near:] - np.minimum.accumulate(dist[near:])))
-                results.append((dist[-1], abs(np.rad2deg(yaws[-1])), rebound))
-    finally:
-        stop_process(ctl)
-        stop_process(sim)
+    with Bus(nominal_loop.bus, "experiment") as bus:
+        ex = Experiment(bus)
+        ex.wait_running()
+        goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
+        for x, y, yaw in STARTS:
+            states = ex.run((x, y, np.deg2rad(yaw)), goal, steps=int(30 / DT))
+            xy, yaws = _xy_yaw(states)
+            dist = np.linalg.norm(xy, axis=1)
+            near = np.argmax(dist < 0.5)
+            rebound = float(np.max(dist[near:] - np.minimum.accumulate(dist[near:])))
+            results.append((dist[-1], abs(np.rad2deg(yaws[-1])), rebound))
     for (x, y, yaw), (d, e_yaw, rebound) in zip(STARTS, results, strict=False):
         assert d < 0.01, f"start {(x, y, yaw)}: {d * 100:.2f} cm from the goal after 30 s"
         assert e_yaw < 2.0, f"start {(x, y, yaw)}: {e_yaw:.2f} deg yaw error"
@@ -99,7 +120,7 @@ def test_pose_stabilisation_from_the_five_reference_starts(bus_cfg, bus_sets):
 
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("kind", ["circle", "lemniscate"])
-def test_tracking_rmse_after_the_first_period(bus_cfg, bus_sets, kind):
+def test_tracking_rmse_after_the_first_period(nominal_loop, kind):
     if kind == "circle":
         ref_obj, params, period = (CircleReference(radius_m=2.0, period_s=20.0),
                                    {"radius_m": 2.0, "period_s": 20.0}, 20.0)
@@ -107,16 +128,11 @@ def test_tracking_rmse_after_the_first_period(bus_cfg, bus_sets, kind):
         ref_obj, params, period = LemniscateReference(a_m=2.0, period_s=30.0), {"a_m": 2.0, "period_s": 30.0}, 30.0
     s0 = ref_obj.sample(0.0)
     start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
-    sim, ctl = _procs(bus_sets, "controller.model=nominal")
-    try:
-        with Bus(bus_cfg.bus, "experiment") as bus:
-            ex = Experiment(bus)
-            wait_for(lambda: not ex.states.empty(), 30, what="closed loop running")
-            msg = m.ReferenceTrajectory(kind=kind, samples=np.zeros((0, 4)), params=params)
-            states = ex.run(start, msg, steps=int(2 * period / DT))
-    finally:
-        stop_process(ctl)
-        stop_process(sim)
+    with Bus(nominal_loop.bus, "experiment") as bus:
+        ex = Experiment(bus)
+        ex.wait_running()
+        msg = m.ReferenceTrajectory(kind=kind, samples=np.zeros((0, 4)), params=params)
+        states = ex.run(start, msg, steps=int(2 * period / DT))
     t0 = states[0].stamp_ns
     errs = []
     for s in states:
