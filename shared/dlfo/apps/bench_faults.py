@@ -658,6 +658,9 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
 
     first_round = [float("inf")]  # when the learner had finished its first training round
     window_full = [float("inf")]  # when it had finished a round on a full data window
+    # (learner rounds ended, when the window-th trajectory was driven): a round that starts
+    # after that holds a full window, also when the learner leaves a few trajectories out
+    filled_at_round: list[int] = []
     round_peaks: list[tuple[float, float]] = []  # the learner worker's peak in its last round
     learner_sampled: list[tuple[float, float]] = []  # the learner's tree as sampled, mid-round or not
 
@@ -670,8 +673,10 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
             # a round that found too little data trains nothing: the first one that trained
             if first_round[0] == float("inf") and int(info.get("rounds_trained", 0) or 0) >= 1:
                 first_round[0] = now
-            if window_full[0] == float("inf") and not info.get("training", True) \
-                    and int(info.get("last_round_seen_trajectories", 0) or 0) >= window:
+            rounds = int(info.get("rounds", 0) or 0)
+            if window_full[0] == float("inf") and not info.get("training", True) and (
+                    int(info.get("last_round_seen_trajectories", 0) or 0) >= window
+                    or (filled_at_round and rounds >= filled_at_round[0] + 2)):
                 window_full[0] = now
             if "worker_round_peak_mb" in info:
                 round_peaks.append((now, float(info["worker_round_peak_mb"])))
@@ -726,6 +731,10 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                 ctl.put(m.ControllerCommand(action="deactivate"))
                 windows.append((t_on + 0.5, time.monotonic()))
                 k += 1
+                if k == window:
+                    with watch.lock:
+                        st = watch.status.get("learner")
+                        filled_at_round.append(int(st.info.get("rounds", 0) or 0) if st is not None else 0)
             time.sleep(2.0)
             if snap_a is None:  # a run shorter than its warm-up: count from the start
                 snap_a, events_a = {s: {} for s in ("sim_robot", "registration", "learner")}, 0
