@@ -120,15 +120,19 @@ class SimService:
         return np.clip(self.last_cmd.as_array(), -self.limit, self.limit)
 
     # -- experiment commands -----------------------------------------------------------
-    def _apply_control(self) -> None:
+    def _apply_control(self) -> bool:
+        """Apply the queued experiment commands; True when one moved the robot (a reset or
+        a world switch), whose state is then published at once."""
+        moved = False
         while True:
             try:
                 c = self.control.get_nowait()
             except queue.Empty:
-                return
+                return moved
             try:
                 if c.action == "reset":
                     self.state = self.robot.reset(*c.pose)
+                    moved = True
                     self.last_cmd = None
                     # A reset takes one control period of the service clock, so every
                     # published state has a unique, increasing stamp.
@@ -137,6 +141,7 @@ class SimService:
                 elif c.action == "set_world":
                     self.robot.set_world(c.world)
                     self.state = self.robot.reset(*c.pose)
+                    moved = True
                     self.clock_s += self.dt
                     self.last_stamp = self._stamp()
                 elif c.action == "set_payload":
@@ -194,7 +199,10 @@ class SimService:
         self.pub_clock.put(m.Tick(stamp_ns=stamp, sim_time_s=self.clock_s, step=int(round(self.clock_s / self.dt))))
 
     def step(self, cmd: m.WheelCommand | None) -> None:
-        self._apply_control()
+        if self._apply_control() and self.paused:
+            # a command that came with a reset of the paused robot: the reset's state still
+            # goes out (it is what a driver waits for), the command is dropped
+            self.publish()
         if self.paused:
             return
         u = self._input(cmd)
