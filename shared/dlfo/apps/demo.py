@@ -79,6 +79,8 @@ from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.apps.demo")
 
+#: Waits of the hand-over when the controller did not acknowledge it [s].
+HANDOVER_FALLBACK_S = 0.4
 #: A reset state within this of the requested position is the robot placed [m] (the
 #: robot settles on its wheels first).
 PLACED_TOL_M = 0.05
@@ -233,7 +235,15 @@ class Experiment:
         self.sim.put(st(m.SimCommand(action="pause")))
         placed = self._placed(start)
         self.ctl.put(st(m.ControllerCommand(action="activate")))
-        self._answered(placed)
+        if not self._answered(placed, reference.kind):
+            # no answer with this reference (the controller was busy, e.g. verifying a
+            # pushed model, and its activation tick found the state too old): hand the
+            # reference over again and give it time
+            self.ctl.put(st(m.ControllerCommand(action="deactivate")))
+            self.ref.put(st(reference.model_copy()))
+            time.sleep(HANDOVER_FALLBACK_S)
+            self.ctl.put(st(m.ControllerCommand(action="activate")))
+            time.sleep(HANDOVER_FALLBACK_S)
         self.drain()
         self.episode_versions = []
         self.sim.put(st(m.SimCommand(action="resume")))
@@ -264,15 +274,18 @@ class Experiment:
                 return s
         raise DemoError(f"the simulator did not report the robot at {start} within {timeout_s:.0f} s")
 
-    def _answered(self, placed: m.RobotState, timeout_s: float = 2.0) -> None:
-        """Wait until the controller has answered ``placed`` (its tick on activation). A
-        state that aged past ``controller.max_state_age_s`` meanwhile gets a stop instead
-        and no status: the first state after ``resume`` starts the loop then."""
+    def _answered(self, placed: m.RobotState, kind: str, timeout_s: float = 2.0) -> bool:
+        """Whether the controller answered ``placed`` (its tick on activation) following a
+        reference of ``kind``: the reference was in before it started (consecutive
+        episodes of the demo alternate kinds, or repeat the same pose goal). False after
+        ``timeout_s``, also when that tick found the state older than
+        ``controller.max_state_age_s`` (a stop, no status)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if any(c.stamp_ns == placed.stamp_ns for c in self.ctl_status[-4:]):
-                return
+            if any(c.stamp_ns == placed.stamp_ns and c.reference_kind == kind for c in self.ctl_status[-4:]):
+                return True
             time.sleep(0.002)
+        return False
 
 
 def _xy_yaw(states: list[m.RobotState]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
