@@ -99,6 +99,12 @@ class SimService:
                 cmd = self.commands.get_nowait()
         except queue.Empty:
             pass
+        if cmd is not None and self.sc.clock == "lockstep" and 0 < cmd.stamp_ns < self.last_stamp:
+            # lockstep: a command answering a state older than the newest one sent (an
+            # answer to the same state came already, e.g. one sent while paused) would
+            # drive the next interval with the previous state's input: dropped
+            self.bus.count("stale_commands")
+            return None
         return cmd
 
     def _input(self, cmd: m.WheelCommand | None) -> np.ndarray:

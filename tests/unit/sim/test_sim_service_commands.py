@@ -53,3 +53,26 @@ def test_a_reset_of_the_paused_robot_is_published_although_a_command_came_with_i
         assert len(_states(bus)) == before + 1
     finally:
         svc.robot.close()
+
+
+def test_lockstep_drops_a_second_answer_to_an_older_state():
+    bus = FakeBus()
+    svc = SimService(bus, load_config(None, ["sim.clock=lockstep", "sim.world=empty"]))
+    try:
+        svc.step(m.WheelCommand(left=0.0, right=0.0))
+        s0 = _states(bus)[-1]
+        assert s0.stamp_ns > 0
+        svc.commands.put(m.WheelCommand(stamp_ns=s0.stamp_ns, left=1.0, right=1.0))
+        svc.step(svc._take_command(0.01))
+        s1 = _states(bus)[-1]
+        assert s1.stamp_ns > s0.stamp_ns
+        svc.commands.put(m.WheelCommand(stamp_ns=s0.stamp_ns, left=5.0, right=-5.0))  # late, for s0
+        assert svc._take_command(0.01) is None
+        fresh = m.WheelCommand(stamp_ns=s1.stamp_ns, left=1.0, right=1.0)
+        svc.commands.put(fresh)
+        assert svc._take_command(0.01) is fresh
+        unstamped = m.WheelCommand(left=0.5, right=0.5)  # a driver that stamps nothing is not judged
+        svc.commands.put(unstamped)
+        assert svc._take_command(0.01) is unstamped
+    finally:
+        svc.robot.close()
