@@ -67,6 +67,8 @@ class SimService:
         #: Where the service's time goes [s, wall], in its status ``info.stage_s``: physics,
         #: LiDAR casting, publishing, and (lockstep) waiting for the next command.
         self.stage_s = dict.fromkeys(("physics", "lidar", "publish", "wait_command"), 0.0)
+        # the status reads it as it is: its keys never change, so no copy per step
+        bus.info["stage_s"] = self.stage_s
         bus.subscribe(topics.CMD_WHEELS, self._on_command)
         bus.subscribe(topics.SIM_COMMAND, self.control.put)
         x, y, yaw = self.sc.start_pose
@@ -237,7 +239,6 @@ class SimService:
         cast = robot.lidar_s - lidar0  # an instantaneous scan is cast while publishing
         self.stage_s["lidar"] += cast
         self.stage_s["publish"] += time.perf_counter() - t1 - cast
-        self.bus.info["stage_s"] = {k: round(v, 3) for k, v in self.stage_s.items()}
 
     # -- loops ----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
