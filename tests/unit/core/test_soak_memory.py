@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from dlfo.apps.bench_faults import _growth, _rss_mb, _worker_at_rest
@@ -38,13 +37,21 @@ def test_growth_counts_from_the_first_sample_of_the_steady_state_to_the_median_o
     assert _growth([(0.0, 1.0)], 0.0) is None
 
 
-def _touch(mb: int) -> np.ndarray:
-    return np.ones(mb << 20, np.uint8)  # every page written
+def _touch_and_unmap(mb: int) -> None:
+    """Map ``mb`` MiB of private anonymous memory, write every page, unmap it. Straight
+    through mmap(2), so that what malloc keeps or reuses (the process may have tuned it, as
+    the ROS 2 bridge does, or hold freed heap from earlier work) cannot hide the peak."""
+    size = mb << 20
+    buf = mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE)
+    try:
+        for off in range(0, size, mmap.PAGESIZE):
+            buf[off] = 1
+    finally:
+        buf.close()
 
 
 def test_the_peak_resets_to_the_current_resident_size():
-    a = _touch(64)
-    del a  # a large array is unmapped at once: the resident size drops, its peak does not
+    _touch_and_unmap(64)  # the resident size drops again, its peak does not
     before = status_mb()
     assert before["VmHWM"] - before["VmRSS"] >= 60.0
     assert reset_peak()
@@ -55,8 +62,7 @@ def test_the_peak_resets_to_the_current_resident_size():
 
 def test_the_worker_reports_its_memory_at_rest_and_its_round_peak():
     reset_peak()
-    a = _touch(48)
-    del a
+    _touch_and_unmap(48)
     mem = round_memory()
     assert mem["pid"] == os.getpid()
     assert mem["peak_mb"] - mem["rss_mb"] >= 44.0  # the round's peak, well above what is left
