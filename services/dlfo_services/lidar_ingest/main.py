@@ -17,6 +17,10 @@ extrinsic the message carries, or the configured one (the filter stage of
 :mod:`dlfo.registration.pipeline`, shared with offline registration). A ROS 2 cloud is
 stamped by the pipeline's rule: its header stamp when > 0, else its log time. A cloud
 that is empty, too small after filtering, or malformed gives a diagnostic and is skipped.
+
+Registration grids the scan again, coarser (``registration.params.voxel_size_m``, 0.25 m
+against this stage's 0.1 m): that grid is where normals and ICP work, while the points
+published here, at the finer grid, are the ones correspondences are drawn from.
 """
 
 from __future__ import annotations

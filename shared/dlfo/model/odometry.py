@@ -4,6 +4,10 @@ Each correspondence pair satisfies y_{n+1} = T_{n+1}^-1 T_n y_n, so a robust rig
 y_{n+1} ~ A_n y_n gives the relative pose Delta T_n = T_n^-1 T_{n+1} = A_n^-1. The twist at
 t_n is the central difference of the se(3) logs of the neighbouring relative poses; these
 twists start the multiple-shooting windows of the trainer.
+
+Live odometry (:mod:`dlfo.registration.odometry`) gives each step its own interval's twist
+(one-sided: the next scan is not there yet); here the whole trajectory is known, and the
+central difference puts the twist at the sample instead of the interval's midpoint.
 """
 
 from __future__ import annotations
@@ -79,11 +83,15 @@ def odometry_states(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | N
     from the pairs (:func:`relative_poses`). Poses are chained from x0's pose (identity if
     None); twists from :func:`twists_from_relative_poses`.
     """
-    R, p = relative_poses(src, tgt, mask)
-    if motion is not None:
-        known = torch.isfinite(motion).flatten(-2).all(-1)  # (D, N)
-        R = torch.where(known[..., None, None], motion[..., :3, :3].to(R.dtype), R)
-        p = torch.where(known[..., None], motion[..., :3, 3].to(p.dtype), p)
+    known = None if motion is None else torch.isfinite(motion).flatten(-2).all(-1)  # (D, N)
+    if known is not None and bool(known.all()):
+        # every interval has the registration's motion: nothing to fit from the pairs
+        R, p = motion[..., :3, :3].to(src.dtype), motion[..., :3, 3].to(src.dtype)
+    else:
+        R, p = relative_poses(src, tgt, mask)
+        if known is not None:
+            R = torch.where(known[..., None, None], motion[..., :3, :3].to(R.dtype), R)
+            p = torch.where(known[..., None], motion[..., :3, 3].to(p.dtype), p)
     batch = src.shape[:-3]
     if x0 is None:
         R0 = torch.eye(3, dtype=src.dtype, device=src.device).expand(*batch, 3, 3)

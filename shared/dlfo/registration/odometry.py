@@ -11,7 +11,9 @@ The twist of a step is the constant body twist that carries body(n) onto body(n+
 and expressed in the body frame, the state convention of the DLFO model (paper Sec. 3). Under
 constant body twist the body frame's own velocity is that same twist throughout the step, so
 it is exact for arcs; otherwise it is the step's average, best attributed to the midpoint
-``(t_n + t_{n+1}) / 2``.
+``(t_n + t_{n+1}) / 2``. It is causal (the next scan is not there yet); training, which
+has the whole trajectory, takes the central difference at the samples instead
+(:mod:`dlfo.model.odometry`).
 """
 
 from __future__ import annotations

@@ -141,7 +141,10 @@ def prepare_scan(points_body: np.ndarray, params: RegistrationParams | None = No
     import open3d as o3d
 
     p = params if params is not None else RegistrationParams()
-    pts = drop_nonfinite(as_points(points_body)).astype(np.float64)
+    pts = as_points(points_body)
+    # a filtered scan (lidar_ingest, :class:`~dlfo.registration.pipeline.ScanFilter`) is
+    # finite already: checked here, copied only when it is not
+    pts = pts if np.isfinite(pts).all() else drop_nonfinite(pts).astype(np.float64)
     require_points(pts, p.min_points, "prepare")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     down = pcd.voxel_down_sample(p.voxel_size_m)
