@@ -177,3 +177,21 @@ def test_shared_memory_pool_size_is_the_configured_one(bus_cfg, bus_sets, pool_m
     assert any(via_shm for via_shm, _ in got) is shm_expected
     for i, (_, data) in enumerate(got):
         assert data == np.random.default_rng(i).bytes(1_500_000)
+
+
+def test_a_subscriber_with_bytes_gets_each_message_with_the_bytes_it_was_decoded_from(bus_cfg):
+    from dlfo.wire import codec
+
+    got: list[tuple[m.WheelCommand, bytes]] = []
+    with Bus(bus_cfg.bus, "learner") as sub_bus, Bus(bus_cfg.bus, "controller") as pub_bus:
+        sub_bus.subscribe(topics.CMD_WHEELS, lambda msg, data: got.append((msg, data)), with_bytes=True)
+        pub = pub_bus.publisher(topics.CMD_WHEELS)
+        time.sleep(0.3)
+        sent = [m.WheelCommand(stamp_ns=1000 + i, left=0.5 * i, right=-0.25 * i) for i in range(5)]
+        for msg in sent:
+            pub.put(msg)
+        wait_for(lambda: len(got) >= 5, 10, what="five commands")
+    for (msg, data), original in zip(got, sent, strict=True):
+        assert isinstance(data, bytes)
+        assert (msg.left, msg.right, msg.stamp_ns) == (original.left, original.right, original.stamp_ns)
+        assert codec.decode(data, m.WheelCommand) == msg  # the very bytes, not another message's

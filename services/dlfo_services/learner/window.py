@@ -1,4 +1,5 @@
-"""The learner's data window: the messages it trains on, held as their wire encoding.
+"""The learner's data window: the messages it trains on, held as their wire encoding (the
+bytes they came in from the bus).
 
 The service keeps the window (:class:`OnlineDataset`) and, for each round, hands the part a
 round uses (:class:`EncodedSnapshot`) to its training worker as a file of encodings. The
@@ -47,9 +48,11 @@ class EncodedStream:
     def __len__(self) -> int:
         return len(self.stamps)
 
-    def append(self, msg: m.Message) -> None:
+    def append(self, msg: m.Message, encoded: bytes | None = None) -> None:
+        """Keep ``msg``: ``encoded``, the bytes it was decoded from (as received from the
+        bus), or else its encoding."""
         self.stamps.append(msg.stamp_ns)
-        self.payloads.append(codec.encode(msg))
+        self.payloads.append(codec.encode(msg) if encoded is None else encoded)
 
     def newest(self) -> int | None:
         """The stamp of the message that arrived last [ns]."""
@@ -142,22 +145,22 @@ class OnlineDataset:
         self._event_ids: set[tuple[str, int, int]] = set()
         self.lock = threading.Lock()
 
-    def add_pair(self, p: m.Correspondences) -> None:
+    def add_pair(self, p: m.Correspondences, encoded: bytes | None = None) -> None:
         with self.lock:
-            self.streams["pairs"].append(p)
+            self.streams["pairs"].append(p, encoded)
             last = self.events[-1] if self.events else None
             if last is None or last.event == "start" or p.scan_stamps_ns[0] <= last.stamp_ns:
                 # inside a trajectory (or no trajectory marks at all, as on a real robot)
                 self.new_intervals += 1
                 self.last_pair_t = time.monotonic()
 
-    def add_command(self, c: m.WheelCommand) -> None:
+    def add_command(self, c: m.WheelCommand, encoded: bytes | None = None) -> None:
         with self.lock:
-            self.streams["commands"].append(c)
+            self.streams["commands"].append(c, encoded)
 
-    def add_applied(self, a: m.AppliedInput) -> None:
+    def add_applied(self, a: m.AppliedInput, encoded: bytes | None = None) -> None:
         with self.lock:
-            self.streams["applied"].append(a)
+            self.streams["applied"].append(a, encoded)
 
     def add_event(self, e: m.TrajectoryEvent) -> None:
         with self.lock:
@@ -166,9 +169,9 @@ class OnlineDataset:
                 self._event_ids.add(ident)
                 self.events.append(e)
 
-    def add_truth(self, s: m.RobotState) -> None:
+    def add_truth(self, s: m.RobotState, encoded: bytes | None = None) -> None:
         with self.lock:
-            self.streams["truth"].append(s)
+            self.streams["truth"].append(s, encoded)
 
     def ends(self) -> int:
         with self.lock:

@@ -186,18 +186,22 @@ class TypedSubscriber(Generic[M]):
 
     Sensor topics keep only the newest sample (a one-slot ring drained by a worker thread),
     so a slow consumer always processes the latest cloud; other classes deliver every
-    sample in order on Zenoh's callback thread.
+    sample in order on Zenoh's callback thread. With ``with_bytes`` the callback also gets
+    the bytes the message was decoded from (``callback(msg, data)``), for a consumer that
+    keeps messages as they came instead of encoding them again.
     """
 
     def __init__(
         self,
         bus: Bus,
         topic: Topic,
-        callback: Callable[[M], None],
+        callback: Callable[..., None],
         robot_id: str,
         newest_only: bool | None = None,
+        with_bytes: bool = False,
     ) -> None:
         self.topic = topic
+        self.with_bytes = with_bytes
         self.key = topic.key(robot_id)
         self.received = 0
         self.rejected = 0
@@ -236,15 +240,19 @@ class TypedSubscriber(Generic[M]):
             del sample
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        data = payload_bytes(sample.payload)
         try:
-            msg = codec.decode(payload_bytes(sample.payload), self.topic.message)
+            msg = codec.decode(data, self.topic.message)
         except codec.DecodeError as exc:
             self.rejected += 1
             self._bus.report_bad_sample(str(sample.key_expr), "decode_error", str(exc))
             return
         self.received += 1
         try:
-            self._callback(msg)
+            if self.with_bytes:
+                self._callback(msg, data)
+            else:
+                self._callback(msg)
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop delivery
             self.rejected += 1
             log.exception("handler for %s failed", self.key)
@@ -311,12 +319,15 @@ class Bus:
     def subscribe(
         self,
         topic: Topic,
-        callback: Callable[[Any], None],
+        callback: Callable[..., None],
         *,
         robot_id: str | None = None,
         newest_only: bool | None = None,
+        with_bytes: bool = False,
     ) -> TypedSubscriber:
-        sub = TypedSubscriber(self, topic, callback, robot_id or self.robot_id, newest_only)
+        """Deliver ``topic``'s decoded messages to ``callback`` (see :class:`TypedSubscriber`;
+        ``with_bytes``: ``callback(msg, data)`` with the bytes it was decoded from)."""
+        sub = TypedSubscriber(self, topic, callback, robot_id or self.robot_id, newest_only, with_bytes)
         self._entities.append(sub)
         return sub
 

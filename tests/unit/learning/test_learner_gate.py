@@ -165,3 +165,19 @@ def test_the_worker_builds_the_round_from_the_snapshot_file(tmp_path):
     refused = prepare(cfg, tmp_path / "snap.bin", strict)
     assert refused.ts is None and [d[0] for d in refused.diagnostics] == ["not_enough_data"]
     assert "3 of 3 complete trajectories" in refused.diagnostics[0][1] and "4 needed" in refused.diagnostics[0][1]
+
+
+def test_the_window_keeps_the_bytes_a_message_came_in():
+    """Given the bytes a message was decoded from, the window keeps those (no second
+    encoding); without them it encodes the message itself."""
+    from dlfo.wire import messages as m
+    from dlfo_services.learner.window import OnlineDataset
+
+    data = OnlineDataset(max_trajectories=2)
+    msg = m.WheelCommand(stamp_ns=5, left=0.25, right=-0.5)
+    received = codec.encode(msg)
+    data.add_command(msg, received)
+    data.add_command(msg)
+    kept = data.streams["commands"].payloads
+    assert kept[0] is received
+    assert kept[1] is not received and kept[1] == received
