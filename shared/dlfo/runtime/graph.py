@@ -8,7 +8,8 @@ reads. Everything that decides who may do what is derived from it:
   identity may publish only what its service publishes and read only what it reads;
 - the PKI identities (:data:`dlfo.runtime.pki.DEFAULT_SERVICES` holds one per role);
 - the checks of ``tests/unit/core/test_service_graph.py``: every topic has a publisher,
-  every topic a role names exists.
+  every topic a role names exists, and what each service's code subscribes to and
+  publishes is what its row says.
 
 Every service also publishes its own ``status/<name>`` and ``diagnostics``, and declares
 the liveliness tokens ``alive/<name>`` and ``ready/<name>`` (:class:`dlfo.runtime.bus.Bus`); the

@@ -133,3 +133,44 @@ def test_markdown_table_lists_every_topic():
     for name in topics.ALL_TOPICS:
         assert f"`{name}`" in text
     assert "`status/<service>`" in text
+
+
+def _bus_calls(service: str) -> tuple[set[str], set[str]]:
+    """The topics a service's code subscribes to and publishes, by their ``topics.NAME``
+    constants as the first argument of ``.subscribe(`` / ``.publisher(`` (a topic chosen at run
+    time, e.g. from the config, is not seen here). A service's benchmark is left out: it runs
+    as a tool of its own, beside the service."""
+    subscribed: set[str] = set()
+    published: set[str] = set()
+    for path in (REPO / "services" / "dlfo_services" / service).rglob("*.py"):
+        if path.stem.startswith("bench"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.args):
+                continue
+            arg = node.args[0]
+            if not (isinstance(arg, ast.Attribute) and isinstance(arg.value, ast.Name) and arg.value.id == "topics"):
+                continue
+            name = getattr(topics, arg.attr).name
+            if node.func.attr == "subscribe":
+                subscribed.add(name)
+            elif node.func.attr == "publisher":
+                published.add(name)
+    return subscribed, published
+
+
+SERVICES_ON_THE_BUS = ("sim_robot", "ros2_bridge", "lidar_ingest", "registration", "controller", "learner")
+
+
+@pytest.mark.parametrize("service", SERVICES_ON_THE_BUS)
+def test_what_a_service_subscribes_to_and_publishes_is_what_the_graph_says(service):
+    """The graph is checked against the services' own code: a subscription or publisher the
+    graph does not list would be refused by the routers' access control."""
+    subscribed, published = _bus_calls(service)
+    role = graph.role(service)
+    assert published, f"no publisher found in {service}'s code"
+    assert {x for x in subscribed if not role.reads_name(x)} == set(), f"{service} reads topics its graph row lacks"
+    unlisted = {x for x in published if not role.publishes_name(x)}
+    assert unlisted == set(), f"{service} publishes topics its graph row lacks"
+    declared = {x.name for x in role.publishes}
+    assert declared - published == set(), f"{service}'s graph row lists topics its code never publishes"
