@@ -150,7 +150,9 @@ def _run_icp(
             else reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=kernel))
         )
         res = reg.registration_icp(
-            src, tgt, max_corr, T, estimation, reg.ICPConvergenceCriteria(max_iteration=iters)
+            src, tgt, max_corr, T, estimation,
+            reg.ICPConvergenceCriteria(relative_fitness=p.icp_relative_tolerance,
+                                       relative_rmse=p.icp_relative_tolerance, max_iteration=iters),
         )
         T, fitness = np.asarray(res.transformation).copy(), float(res.fitness)
     return T, fitness

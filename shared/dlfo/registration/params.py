@@ -50,6 +50,12 @@ class RegistrationParams(BaseModel):
         default=0.02, gt=0.0, description="Tukey width of the refinement stage; None = no stage"
     )
     icp_fine_max_iterations: int = Field(default=8, ge=1)
+    icp_relative_tolerance: float = Field(
+        default=1e-5, ge=0.0,
+        description="an ICP stage stops once fitness and inlier RMSE change by less than this "
+        "fraction in an iteration (open3d's relative_fitness / relative_rmse; its default 1e-6 "
+        "ran every stage to its iteration cap for no gain in accuracy on the registration bench)",
+    )
     icp_max_source_points: int = Field(
         default=1500, ge=10, description="planar source voxels used by ICP (strided subset)"
     )
