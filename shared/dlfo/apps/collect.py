@@ -12,7 +12,8 @@ starts each trajectory from wherever the robot stands, caps the commanded speed,
 stops (zero command) as soon as the state stream goes quiet for
 ``collect.state_timeout_s``.
 
-Defaults are a quick data set; ``--paper`` gives the paper's (N, D, dt) = (250, 32, 0.05).
+Defaults are a quick data set; ``--paper`` gives the paper's (N, D, dt) = (250, 32, 0.05)
+(the ``collect`` part of the ``paper`` preset, :mod:`dlfo.config.presets`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dlfo.config import DlfoConfig, dump_config
+from dlfo.config.presets import with_preset
 from dlfo.recording.mcaplog import open_recorder
 from dlfo.runtime.bus import Bus, payload_bytes
 from dlfo.runtime.service import setup_logging
@@ -35,8 +37,6 @@ from dlfo.wire import messages as m
 from dlfo.wire import topics
 
 log = logging.getLogger("dlfo.apps.collect")
-
-PAPER_SHAPE = {"trajectories": 32, "steps": 250, "dt_s": 0.05}
 
 
 class CollectionError(RuntimeError):
@@ -186,7 +186,7 @@ def collect(cfg: DlfoConfig, output: str | Path, stop: threading.Event | None = 
 def cli_collect(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     setup_logging("collect")
     if args.paper:
-        cfg = cfg.model_copy(update={"collect": cfg.collect.model_copy(update=PAPER_SHAPE)})
+        cfg = with_preset(cfg, "paper", only=["collect"])
     output = args.output or "out/collect.mcap"
     summary = collect(cfg, output)
     print(f"wrote {summary['steps']} steps of {summary['trajectories']} trajectories "

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from dlfo.apps import REPO_ROOT
-from dlfo.apps.collect import PAPER_SHAPE, Collector, make_plans
+from dlfo.apps.collect import Collector, make_plans
 from dlfo.apps.report import (
     AdaptationResult,
     Check,
@@ -68,6 +68,7 @@ from dlfo.apps.report import (
     as_report,
 )
 from dlfo.config import DlfoConfig, dump_config, validate_tree
+from dlfo.config.presets import apply_overlay, preset_overlay
 from dlfo.config.sections import DemoSection
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from dlfo.runtime.bus import Bus
@@ -116,9 +117,7 @@ def demo_config(cfg: DlfoConfig, args: argparse.Namespace, endpoint: str, run_di
         # The sliding window forgets the robot as it was once the new data fill it.
         tree["learner"]["max_trajectories"] = tree["collect"]["trajectories"]
     if getattr(args, "paper", False):
-        tree["collect"].update(PAPER_SHAPE)
-        tree["learner"].update(iterations=400, online_iterations=400, correspondences=40)
-        tree["registration"]["correspondences"] = 40
+        apply_overlay(tree, preset_overlay("paper"))
     if getattr(args, "robot", "sim") == "ros2":
         from dlfo_services.ros2_bridge.standin import demo_tree
 

@@ -316,7 +316,9 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             raise _train_error(f"{path}: no such file")
     out = args.output or "out/train"
     if args.paper:
-        cfg = cfg.model_copy(update={"learner": cfg.learner.model_copy(update={"iterations": 400})})
+        from dlfo.config.presets import with_preset
+
+        cfg = with_preset(cfg, "paper", only=["learner.iterations"])
     if cfg.learner.ros2_cloud_topic:
         rec, cfg = _read_ros2_bag(cfg, args.mcap)
     else:
