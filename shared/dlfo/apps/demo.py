@@ -8,9 +8,10 @@
    controller verifies and takes each push live (reported by model version);
 3. ``learn``: once registration has caught up, the demo waits for the learner's model
    trained on all trajectories;
-4. ``evaluate``: with the same gains, pose stabilisation from the five reference starts
-   and circle and lemniscate tracking, each with the nominal, the learned and (where the
-   simulator knows it) the true-parameter model;
+4. ``evaluate``: with the same gains, pose stabilisation from each start and tracking of
+   each reference of ``demo.evaluation`` (by default five starts, a circle and a
+   lemniscate; see :func:`plan_evaluation`), each with the nominal, the learned and
+   (where the simulator knows it) the true-parameter model;
 5. ``report``: ``out/<run>/report.json`` (every metric, the config, versions, seeds, the
    identifiable quantities M^-1 g and M^-1 D of the learned, nominal and true model, the
    checks), ``report.md`` with plots, and ``run.mcap`` (see below).
@@ -24,9 +25,9 @@ the evaluation on an open floor, no raw sweeps and every 20th filtered scan
 experiment commands, phases) is stamped in simulation time, the clock of the whole run.
 
 The checks (limits in the ``demo`` section, see :func:`evaluate_checks`): the learned
-model's tracking RMSE at most ``check_learned_over_nominal_max`` of the nominal's on both
-references, learned-model stabilisation within ``check_stabilization_dist_m`` and
-``check_stabilization_yaw_deg`` from all five starts, the published model's held-out 2 s
+model's tracking RMSE at most ``check_learned_over_nominal_max`` of the nominal's on every
+reference, learned-model stabilisation within ``check_stabilization_dist_m`` and
+``check_stabilization_yaw_deg`` from every start, the published model's held-out 2 s
 open-loop error (metres, from true states) at most ``check_heldout_pos_err_m``, and no
 phase stopped with an error. ``dlfo demo`` exits 0 when all pass, 1 otherwise.
 
@@ -43,6 +44,7 @@ import platform
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
@@ -69,7 +71,7 @@ from dlfo.apps.report import (
 )
 from dlfo.config import DlfoConfig, dump_config, validate_tree
 from dlfo.config.presets import apply_overlay, preset_overlay
-from dlfo.config.sections import DemoSection
+from dlfo.config.sections import DemoSection, EvaluationSection, TrackedReferenceSection
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, load_profile
@@ -85,7 +87,11 @@ HANDOVER_FALLBACK_S = 0.4
 #: A reset state within this of the requested position is the robot placed [m] (the
 #: robot settles on its wheels first).
 PLACED_TOL_M = 0.05
-STARTS_DEG = [(-5.0, -5.0, 60.0), (-5.0, 5.0, 45.0), (5.0, -5.0, -120.0), (5.0, -5.0, 120.0), (6.0, 0.0, 90.0)]
+#: The default evaluation's stabilisation starts (x [m], y [m], yaw [deg]), as
+#: ``demo.evaluation.stabilization.starts`` holds them unless configured.
+STARTS_DEG = list(EvaluationSection().stabilization.starts)
+#: The default evaluation's tracked references, by name (``demo.evaluation.tracking``).
+REFERENCE_NAMES = list(EvaluationSection().tracking)
 SERVICES = ["recorder", "sim_robot", "lidar_ingest", "registration", "learner", "controller"]
 #: ``--robot ros2``: the stand-in Jackal (a ROS 2 node, not on the bus) behind the ROS 2 bridge.
 ROS2_SERVICES = [s if s != "sim_robot" else "ros2_bridge" for s in SERVICES]
@@ -309,10 +315,11 @@ def stabilization_metrics(states: list[m.RobotState], start: tuple[float, float,
                             model_version=model_version)
 
 
-def tracking_metrics(states: list[m.RobotState], ref_obj: Any, period: float, model_version: str) -> TrackingResult:
-    """Tracking errors of ``states`` against ``ref_obj`` after the first ``period`` [s]."""
+def tracking_metrics(states: list[m.RobotState], ref_obj: Any, settle_s: float, model_version: str) -> TrackingResult:
+    """Tracking errors of ``states`` against ``ref_obj`` from ``settle_s`` [s] on (by
+    default the reference's first period)."""
     t, xy, yaw = _xy_yaw(states)
-    keep = t >= period
+    keep = t >= settle_s
     ref = [ref_obj.sample(float(ti)) for ti in t]
     ref_xy = np.array([r.p[:2] for r in ref])
     ref_yaw = np.array([r.yaw for r in ref])
@@ -332,16 +339,77 @@ def _path_samples(ref_obj: Any, period: float, step_s: float = 0.25) -> np.ndarr
     return np.asarray(rows)
 
 
-def _references(cfg: DlfoConfig) -> dict[str, tuple[Any, m.ReferenceTrajectory, float]]:
-    from dlfo.control.references import CircleReference, LemniscateReference
+#: The goal of every stabilisation run: the origin pose.
+POSE_GOAL = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
 
-    circle, lemniscate = CircleReference(radius_m=2.0, period_s=20.0), LemniscateReference(a_m=2.0, period_s=30.0)
-    return {
-        "circle": (circle, m.ReferenceTrajectory(kind="circle", samples=_path_samples(circle, 20.0),
-                                                 params={"radius_m": 2.0, "period_s": 20.0}), 20.0),
-        "lemniscate": (lemniscate, m.ReferenceTrajectory(kind="lemniscate", samples=_path_samples(lemniscate, 30.0),
-                                                         params={"a_m": 2.0, "period_s": 30.0}), 30.0),
-    }
+
+@dataclass(frozen=True)
+class StabilisationPlan:
+    """One stabilisation run: placed at ``start_deg`` (x [m], y [m], yaw [deg]), driven to
+    the origin for ``steps`` control periods."""
+
+    start_deg: tuple[float, float, float]
+    steps: int
+
+    @property
+    def start(self) -> tuple[float, float, float]:
+        """The start as the simulator takes it (x [m], y [m], yaw [rad])."""
+        x, y, yaw = self.start_deg
+        return (x, y, float(np.radians(yaw)))
+
+
+@dataclass(frozen=True)
+class TrackingPlan:
+    """One tracking run: the reference ``ref`` (sent as ``message``), from its pose at
+    time 0 (``start``: x [m], y [m], yaw [rad]) for ``steps`` control periods, errors
+    counted after ``settle_s`` [s]."""
+
+    name: str
+    ref: Any
+    message: m.ReferenceTrajectory
+    start: tuple[float, float, float]
+    steps: int
+    settle_s: float
+
+
+@dataclass(frozen=True)
+class EvaluationPlan:
+    """The experiments of the evaluation (``demo.evaluation``), run with each model."""
+
+    stabilization: list[StabilisationPlan]
+    tracking: dict[str, TrackingPlan]
+    adaptation: str
+    """The name of the reference tracked around a payload change."""
+
+
+def _reference_message(rc: TrackedReferenceSection, ref: Any) -> m.ReferenceTrajectory:
+    """``rc`` as the controller takes it on ``reference/trajectory`` (its parameters, and
+    one period of samples, the path Foxglove draws)."""
+    params = {"radius_m": rc.radius_m} if rc.kind == "circle" else {"a_m": rc.a_m}
+    params["period_s"] = rc.period_s
+    if tuple(rc.center) != (0.0, 0.0):  # the controller's default centre is the origin
+        params.update(cx=float(rc.center[0]), cy=float(rc.center[1]))
+    return m.ReferenceTrajectory(kind=rc.kind, samples=_path_samples(ref, rc.period_s), params=params)
+
+
+def plan_evaluation(cfg: DlfoConfig) -> EvaluationPlan:
+    """The evaluation's experiments from ``demo.evaluation``: each stabilisation start and
+    each tracked reference (built by ``reference_from_config``, as the controller builds
+    its own), with their lengths in control periods of ``sim.physics``."""
+    from dlfo.config.factories import reference_from_config
+
+    ev = cfg.demo.evaluation
+    dt = cfg.sim.physics.control_period_s
+    stab = [StabilisationPlan(start_deg=tuple(start), steps=int(ev.stabilization.duration_s / dt))
+            for start in ev.stabilization.starts]
+    tracking = {}
+    for name, rc in ev.tracking.items():
+        ref = reference_from_config(rc)
+        s0 = ref.sample(0.0)
+        tracking[name] = TrackingPlan(name=name, ref=ref, message=_reference_message(rc, ref),
+                                      start=(float(s0.p[0]), float(s0.p[1]), float(s0.yaw)),
+                                      steps=int(rc.effective_duration_s / dt), settle_s=rc.effective_settle_s)
+    return EvaluationPlan(stabilization=stab, tracking=tracking, adaptation=ev.adaptation_name)
 
 
 def needs_clouds(cfg: DlfoConfig, args: argparse.Namespace) -> bool:
@@ -415,30 +483,27 @@ def evaluate_models(ex: Experiment, cfg: DlfoConfig, models: dict[str, str], sto
     Fills ``report.stabilization`` and ``report.tracking`` as each model finishes, so a
     run that stops part-way still reports what it measured.
     """
-    dt = cfg.sim.physics.control_period_s
-    goal = m.ReferenceTrajectory(kind="pose", samples=[[0.0, 0.0, 0.0, 0.0]])
+    plan = plan_evaluation(cfg)
     if report.stabilization is None:
         report.stabilization = {}
     if report.tracking is None:
         report.tracking = {}
     for label, model in models.items():
         runs = []
-        for x, y, yaw in STARTS_DEG:
+        for run in plan.stabilization:
             if stop.is_set():
                 return
-            states, version = ex.episode((x, y, np.radians(yaw)), goal, int(30.0 / dt), model)
-            runs.append(stabilization_metrics(states, (x, y, yaw), version))
-            progress(f"stabilisation {label} from {(x, y, yaw)}: {runs[-1].final_dist_m * 100:.1f} cm")
+            states, version = ex.episode(run.start, POSE_GOAL, run.steps, model)
+            runs.append(stabilization_metrics(states, run.start_deg, version))
+            progress(f"stabilisation {label} from {run.start_deg}: {runs[-1].final_dist_m * 100:.1f} cm")
         report.stabilization[label] = StabilisationResult(runs=runs)
-        for kind, (ref_obj, msg, period) in _references(cfg).items():
+        for name, tp in plan.tracking.items():
             if stop.is_set():
                 return
-            s0 = ref_obj.sample(0.0)
-            states, version = ex.episode((float(s0.p[0]), float(s0.p[1]), float(s0.yaw)), msg,
-                                         int(2 * period / dt), model)
-            res = tracking_metrics(states, ref_obj, period, version)
-            report.tracking.setdefault(kind, {})[label] = res
-            progress(f"{kind} {label}: RMSE {res.rmse_pos_m * 100:.1f} cm")
+            states, version = ex.episode(tp.start, tp.message, tp.steps, model)
+            res = tracking_metrics(states, tp.ref, tp.settle_s, version)
+            report.tracking.setdefault(name, {})[label] = res
+            progress(f"{name} {label}: RMSE {res.rmse_pos_m * 100:.1f} cm")
 
 
 def _versions() -> dict[str, str]:
@@ -642,12 +707,12 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
 
 def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any,
                    clouds: bool = False) -> AdaptationResult:
-    """Track the lemniscate before a payload change, right after it, and on the new model
-    (LiDAR on while re-collecting; during the tracking only with ``clouds``)."""
-    ref_obj, msg, period = _references(cfg)["lemniscate"]
-    s0 = ref_obj.sample(0.0)
-    start = (float(s0.p[0]), float(s0.p[1]), float(s0.yaw))
-    steps = int(2 * period / cfg.sim.physics.control_period_s)
+    """Track a reference (``demo.evaluation.adaptation_reference``, the lemniscate by
+    default) before a payload change, right after it, and on the new model (LiDAR on while
+    re-collecting; during the tracking only with ``clouds``)."""
+    plan = plan_evaluation(cfg)
+    tp = plan.tracking[plan.adaptation]
+    ref_obj, msg, start, steps, period = tp.ref, tp.message, tp.start, tp.steps, tp.settle_s
     states, v = ex.episode(start, msg, steps, "latest")
     before = tracking_metrics(states, ref_obj, period, v)
     ex.sim.put(ex.stamped(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12))))
@@ -710,6 +775,16 @@ def heldout_metres(metrics: dict[str, Any]) -> tuple[float | None, float | None]
     return learned, nominal
 
 
+def scenario_of(report: DemoReport) -> tuple[list[str], int]:
+    """The names of the tracked references and the number of stabilisation starts of the
+    run that wrote ``report`` (its ``config.demo.evaluation``; the defaults where the
+    report has none)."""
+    ev = (((report.config or {}).get("demo") or {}).get("evaluation")) or {}
+    names = list(ev.get("tracking") or REFERENCE_NAMES)
+    starts = (ev.get("stabilization") or {}).get("starts") or STARTS_DEG
+    return names, len(starts)
+
+
 def _check(value: float | str | None, limit: float | None, passed: bool | None, reason: str | None = None) -> Check:
     return Check(value=value, limit=limit, passed=passed, reason=reason)
 
@@ -725,6 +800,7 @@ def evaluate_checks(report: DemoReport | dict) -> CheckResults:
     """
     report = as_report(report)
     demo_cfg = (report.config or {}).get("demo") or {}
+    names, n_starts = scenario_of(report)
     lim = {k: float(demo_cfg.get(k, v)) for k, v in CHECK_LIMITS.items()}
     models = demo_cfg.get("models", ["nominal", "learned", "oracle"])
     out: dict[str, Check] = {}
@@ -733,7 +809,7 @@ def evaluate_checks(report: DemoReport | dict) -> CheckResults:
 
     tr = report.tracking or {}
     ratio_lim = lim["check_learned_over_nominal_max"]
-    for kind in ("circle", "lemniscate"):
+    for kind in names:
         name = f"{kind}_learned_over_nominal"
         if not {"nominal", "learned"} <= set(models):
             out[name] = _check(None, ratio_lim, None, "not evaluated: demo.models needs nominal and learned")
@@ -759,9 +835,9 @@ def evaluate_checks(report: DemoReport | dict) -> CheckResults:
             out[name] = _check(None, limit, None, "not evaluated: demo.models has no learned model")
             continue
         vals = [abs(v) for v in (_number(getattr(r, key)) for r in runs) if v is not None]
-        if len(vals) < len(STARTS_DEG):
+        if len(vals) < n_starts:
             out[name] = _check(max(vals, default=None), limit, False,
-                               f"{len(vals)} of {len(STARTS_DEG)} learned stabilisation runs in the report")
+                               f"{len(vals)} of {n_starts} learned stabilisation runs in the report")
             continue
         worst = max(vals) if all(np.isfinite(vals)) else float("nan")
         ok = bool(worst <= limit)
@@ -839,7 +915,7 @@ def print_table(report: DemoReport | dict) -> None:
         where = f" {ri['namespace']} over {ri['rmw']}" if ri.get("robot") == "ros2" else ""
         print(f"robot interface: {ri.get('interface')}{where} ({ri.get('input_mode')} input)")
     print(f"{'metric':44s} {'nominal':>10s} {'learned':>10s} {'oracle':>10s}")
-    for kind in ("circle", "lemniscate"):
+    for kind in scenario_of(report)[0]:
         row = (report.tracking or {}).get(kind, {})
         vals = [row[k].rmse_pos_m if k in row else None for k in ("nominal", "learned", "oracle")]
         print(f"{kind + ' position RMSE [cm]':44s} " + _cells(vals))

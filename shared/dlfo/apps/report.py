@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, field_validator, model_serializer
 
+from dlfo.config.sections import StabilizationSection
+
 log = logging.getLogger(__name__)
 
 COLORS = {"nominal": "tab:red", "learned": "tab:blue", "oracle": "tab:green"}
@@ -127,7 +129,7 @@ class LearningResult(_Result):
 
 
 class StabilisationRun(_Result):
-    """One pose stabilisation to the origin, 30 s from one start."""
+    """One pose stabilisation to the origin from one start (``demo.evaluation.stabilization``)."""
 
     start: list[float]
     """(x [m], y [m], yaw [deg]) of the start."""
@@ -142,13 +144,13 @@ class StabilisationRun(_Result):
 
 
 class StabilisationResult(_Result):
-    """Pose stabilisation of one model from each start (``STARTS_DEG`` order)."""
+    """Pose stabilisation of one model from each start (``demo.evaluation.stabilization.starts`` order)."""
 
     runs: list[StabilisationRun]
 
 
 class TrackingResult(_Result):
-    """One model tracking one reference for two periods; errors over the second period."""
+    """One model tracking one reference (by default for two periods, errors over the second)."""
 
     rmse_pos_m: float
     rmse_yaw_rad: float
@@ -211,7 +213,7 @@ class DemoReport(_Sparse):
     stabilization: dict[str, StabilisationResult] | None = None
     """Per model label (``nominal``, ``learned``, ``oracle``)."""
     tracking: dict[str, dict[str, TrackingResult]] | None = None
-    """Per reference (``circle``, ``lemniscate``), then per model label."""
+    """Per reference (``demo.evaluation.tracking``: ``circle``, ``lemniscate``), then per model label."""
     adaptation: AdaptationResult | None = None
     error: str | None = None
     """Why the run stopped early; None when it completed."""
@@ -237,6 +239,13 @@ class DemoReport(_Sparse):
 def as_report(report: DemoReport | dict) -> DemoReport:
     """A :class:`DemoReport` from a report or a ``report.json`` dict."""
     return report if isinstance(report, DemoReport) else DemoReport.model_validate(report)
+
+
+def _stabilization_s(report: DemoReport) -> float:
+    """How long each stabilisation run of the report's run lasted [s]."""
+    ev = (((report.config or {}).get("demo") or {}).get("evaluation")) or {}
+    default = StabilizationSection.model_fields["duration_s"].default
+    return float((ev.get("stabilization") or {}).get("duration_s", default))
 
 
 def plot_tracking(run_dir: Path, report: DemoReport) -> list[str]:
@@ -272,10 +281,10 @@ def plot_tracking(run_dir: Path, report: DemoReport) -> list[str]:
             d = [100 * r.final_dist_m for r in st[label].runs]
             ax.bar(np.arange(len(d)) + i * width, d, width, color=COLORS.get(label), label=label)
         ax.set_yscale("log")
-        ax.set_xticks(np.arange(5) + width, [str(tuple(int(v) for v in r.start)) for r in st[labels[0]].runs],
-                      fontsize=7)
+        first = st[labels[0]].runs
+        ax.set_xticks(np.arange(len(first)) + width, [str(tuple(int(v) for v in r.start)) for r in first], fontsize=7)
         ax.set_ylabel("final distance [cm]")
-        ax.set_title("pose stabilisation after 30 s")
+        ax.set_title(f"pose stabilisation after {_stabilization_s(report):g} s")
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(run_dir / "stabilization.png", dpi=110)
@@ -372,7 +381,7 @@ def markdown(report: DemoReport, plots: list[str]) -> str:
     for kind, rows in (report.tracking or {}).items():
         cells = [f"{100 * rows[k].rmse_pos_m:.2f} cm" if k in rows else "-" for k in ("nominal", "learned", "oracle")]
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
-    lines += ["", "## Pose stabilisation (after 30 s)", "",
+    lines += ["", f"## Pose stabilisation (after {_stabilization_s(report):g} s)", "",
               "| start (x, y, yaw deg) | model | final distance | final yaw | t < 5 cm | t < 2 cm |",
               "| --- | --- | --- | --- | --- | --- |"]
     for label, st in (report.stabilization or {}).items():

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dlfo.control.params import GuardParams, IdaPbcParams
 from dlfo.model.params import FitSettings, ModelOptions
@@ -230,6 +230,89 @@ class ControllerSection(Section):
     guard: GuardParams = Field(default_factory=GuardParams)
 
 
+#: A finite number (no inf, no nan).
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class StabilizationSection(Section):
+    """Pose stabilisation in the demo's evaluation: the robot is placed at each start at
+    rest and the controller brings it to the origin pose (0 m, 0 m, 0 deg)."""
+
+    #: Start poses (x [m], y [m], yaw [deg]), driven and reported in this order.
+    starts: list[tuple[Finite, Finite, Finite]] = Field(
+        default_factory=lambda: [(-5.0, -5.0, 60.0), (-5.0, 5.0, 45.0), (5.0, -5.0, -120.0), (5.0, -5.0, 120.0),
+                                 (6.0, 0.0, 90.0)], min_length=1)
+    #: How long each run lasts [s]; the final distance and yaw are taken at its end.
+    duration_s: float = Field(default=30.0, gt=0, allow_inf_nan=False)
+
+
+class TrackedReferenceSection(ReferenceSection):
+    """A reference tracked in the demo's evaluation: the controller's reference
+    (:class:`ReferenceSection`, built by ``dlfo.config.factories.reference_from_config``),
+    a circle (``radius_m``, ``period_s``, ``center``) or a lemniscate (``a_m``,
+    ``period_s``, ``center``), and how long it is driven. The robot starts at rest on the
+    reference's pose at time 0."""
+
+    kind: Literal["circle", "lemniscate"]
+    #: How long the reference is driven [s]; None: two periods.
+    duration_s: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    #: The tracking errors count from this time on [s] (the robot joins the reference
+    #: first); None: one period.
+    settle_s: float | None = Field(default=None, ge=0, allow_inf_nan=False)
+
+    @property
+    def effective_duration_s(self) -> float:
+        return self.duration_s if self.duration_s is not None else 2.0 * self.period_s
+
+    @property
+    def effective_settle_s(self) -> float:
+        return self.settle_s if self.settle_s is not None else self.period_s
+
+    @model_validator(mode="after")
+    def _settle_before_end(self) -> TrackedReferenceSection:
+        if self.effective_settle_s >= self.effective_duration_s:
+            raise ValueError(f"settle_s ({self.effective_settle_s:g} s) must be shorter than duration_s "
+                             f"({self.effective_duration_s:g} s): no tracking error would count")
+        return self
+
+
+#: Name of a tracked reference: it labels the report's rows, plots and checks.
+ExperimentName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
+
+
+class EvaluationSection(Section):
+    """What the demo evaluates each model on (``demo.evaluation``): pose stabilisation
+    from every start, then tracking of every reference. The defaults are the demo's
+    scenario: five starts, 30 s each, a circle (2 m, 20 s) and a lemniscate (2 m, 30 s),
+    each driven for two periods, errors over the second."""
+
+    stabilization: StabilizationSection = Field(default_factory=StabilizationSection)
+    #: Tracked references by name (``report.json`` ``tracking.<name>``, the check
+    #: ``<name>_learned_over_nominal``). A config that sets this mapping replaces the
+    #: default references, so each entry needs its ``kind``.
+    tracking: dict[ExperimentName, TrackedReferenceSection] = Field(
+        default_factory=lambda: {
+            "circle": TrackedReferenceSection(kind="circle", radius_m=2.0, period_s=20.0),
+            "lemniscate": TrackedReferenceSection(kind="lemniscate", a_m=2.0, period_s=30.0),
+        }, min_length=1)
+    #: The reference tracked around the payload change of ``--scenario payload-change``
+    #: (a name in ``tracking``); empty: ``lemniscate`` when tracked, else the first.
+    adaptation_reference: str = ""
+
+    @property
+    def adaptation_name(self) -> str:
+        if self.adaptation_reference:
+            return self.adaptation_reference
+        return "lemniscate" if "lemniscate" in self.tracking else next(iter(self.tracking))
+
+    @model_validator(mode="after")
+    def _adaptation_tracked(self) -> EvaluationSection:
+        if self.adaptation_reference and self.adaptation_reference not in self.tracking:
+            raise ValueError(f"adaptation_reference {self.adaptation_reference!r} is not a tracked reference "
+                             f"(tracking: {', '.join(self.tracking)})")
+        return self
+
+
 class DemoSection(Section):
     """The end-to-end demo."""
 
@@ -242,6 +325,8 @@ class DemoSection(Section):
     evaluation_world: str = "empty"
     #: Longest wait for the learner's model trained on all trajectories [s].
     learn_timeout_s: float = Field(default=300.0, gt=0)
+    #: The experiments of the evaluation: stabilisation starts and tracked references.
+    evaluation: EvaluationSection = Field(default_factory=EvaluationSection)
     # -- success checks (``dlfo demo`` exits 1 when one fails; recorded in report.json) --
     #: Largest learned/nominal tracking position RMSE ratio, on each reference.
     check_learned_over_nominal_max: float = Field(default=0.25, gt=0)
