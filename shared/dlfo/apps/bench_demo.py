@@ -95,7 +95,7 @@ def _no_summary(reason: str) -> dict[str, Any]:
 def run_summary(report: DemoReport | dict | None) -> dict[str, Any]:
     """The numbers of one demo report (or its ``report.json`` dict) the bench aggregates
     (None where absent); a report that is not a demo report fails as ``report_invalid``."""
-    from dlfo.apps.demo import evaluate_checks, heldout_metres
+    from dlfo.apps.demo import evaluate_checks, heldout_metres, scenario_of
 
     if report is None:
         return _no_summary("report_missing")
@@ -104,7 +104,7 @@ def run_summary(report: DemoReport | dict | None) -> dict[str, Any]:
     except ValidationError:
         return _no_summary("report_invalid")
     ratios = []
-    for kind in ("circle", "lemniscate"):
+    for kind in scenario_of(report)[0]:
         rows = (report.tracking or {}).get(kind) or {}
         if "learned" in rows and "nominal" in rows:
             ratios.append(rows["learned"].rmse_pos_m / max(rows["nominal"].rmse_pos_m, 1e-9))

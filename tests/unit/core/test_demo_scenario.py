@@ -100,3 +100,9 @@ def test_the_checks_follow_the_run_s_scenario(capsys: pytest.CaptureFixture[str]
 def test_a_report_without_a_scenario_is_checked_on_the_default_one() -> None:
     out = evaluate_checks(passing_report())  # config.demo has no evaluation: circle and lemniscate
     assert {"circle_learned_over_nominal", "lemniscate_learned_over_nominal"} <= set(out.checks)
+
+
+def test_the_bench_reads_the_run_s_references() -> None:
+    from dlfo.apps.bench_demo import run_summary
+
+    assert run_summary(_custom_report())["learned_over_nominal"] == pytest.approx(0.05)
