@@ -94,11 +94,17 @@ def _singular_states():
 def test_no_nan_at_singular_states(variant, potential):
     goal = PoseGoal(0.0, 0.0, 0.5)
     c = IdaPbcController(NOM, IdaPbcParams(variant=variant, potential=potential))
+    lim = c.params.input_limit
     for p, R in _singular_states():
         for zeta in (np.zeros(6), np.array([0.3, 0, 0, 0, 0, -0.2])):
             r = c.compute(0.0, p, R, zeta, goal)
             assert np.all(np.isfinite(r.u)) and np.all(np.isfinite(r.u_unsat))
-            assert np.all(np.abs(r.u) <= 20.0) and math.isfinite(r.H_d) and math.isfinite(r.V_d)
+            assert math.isfinite(r.H_d) and math.isfinite(r.V_d)
+            # no rate limit: u is the raw law, each input clipped on its own at the limit
+            # (held where |u_raw| <= lim, the limit with the raw sign where it is above)
+            inside = np.abs(r.u_unsat) <= lim
+            np.testing.assert_array_equal(r.u[inside], r.u_unsat[inside])
+            np.testing.assert_array_equal(r.u[~inside], np.sign(r.u_unsat[~inside]) * lim)
 
 
 def test_corrected_law_is_continuous_through_the_goal():
