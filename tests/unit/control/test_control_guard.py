@@ -101,10 +101,16 @@ def test_window_holds_a_command_for_one_interval_without_a_new_one():
 def test_window_keeps_the_driving_through_a_long_stop():
     guard = _guard()
     p, R, _ = _drive(guard, nominal_jackal_model(), 80)
-    for k in range(400):  # 20 s standing still
+    before = guard.score(nominal_jackal_model())
+    for k in range(400):  # 20 s standing still: 7 windows of 3 s
         guard.window.add_state(80 * DT + k * DT, p, R, np.zeros(6))
         guard.window.note_command([0.0, 0.0])
-    assert guard.score(nominal_jackal_model()).error_m is not None
+    after = guard.score(nominal_jackal_model())
+    # the rollouts over the driving are all still there, and the plant's own model
+    # predicts them to rounding, as before the stop
+    assert before.error_m is not None and before.rollouts >= guard.params.min_rollouts
+    assert after.rollouts == before.rollouts and after.moving >= guard.params.min_moving_samples
+    assert after.error_m is not None and after.error_m < 1e-6
 
 
 # -- takeover -----------------------------------------------------------------------------
