@@ -183,7 +183,9 @@ def test_weights_push_swaps_without_a_missed_tick_and_corrupt_pushes_are_refused
         stop_process(sim)
     versions = [c.model_version for c in cmds]
     i = versions.index("v5")
-    assert set(versions[:i]) == {"nominal"} or set(versions[:i]) <= {"nominal", "jackal-torque"}
+    # controller.model=latest starts on the nominal model and drives on it until the push,
+    # then on the push only (the tampered, garbage and older pushes never drive)
+    assert set(versions[:i]) == {"nominal"} and set(versions[i:]) == {"v5"}, sorted(set(versions))
     # one command per simulator step across the swap: commands the controller sent one
     # after the other (consecutive sequence numbers) are one step apart, none missing
     window = cmds[i - 20 : i + 20]

@@ -64,6 +64,12 @@ def _wait_reporting(cfg, services: set[str], timeout_s: float = 30.0) -> dict[st
     return found
 
 
+def _controller_info(cfg) -> dict | None:
+    """The controller's status ``info`` (None: it missed this status window)."""
+    _alive, status = collect_status(cfg, 1.2)
+    return next((s.info for k, s in status.items() if k.split("/", 1)[1] == "controller"), None)
+
+
 def _pid_of(cfg, service: str, timeout_s: float = 30.0) -> int:
     return _wait_reporting(cfg, {service}, timeout_s)[service]
 
@@ -130,7 +136,15 @@ def test_pipeline_flows_learns_and_survives_faults(tmp_path):
             n = len(cmds)
             os.kill(learner_pid, signal.SIGKILL)
             wait_for(lambda: len(cmds) > n + 60, 30, what="commands after the learner died")
-            assert {c.model_version for c in cmds[n + 20:]} <= {version} | {s.model_version for s in ctl_status[-5:]}
+            # the commands are driven by what the learner pushed (a revert would show the
+            # fallback, "nominal" or an older push, and a model_reverted diagnostic)
+            pushed = {f"v{w.version}" for w in weights}
+            driving = {c.model_version for c in cmds[n + 20:]}
+            assert version in pushed and driving <= pushed, (version, driving, sorted(pushed))
+            reverts = [d.detail for d in diags if d.code == "model_reverted"]
+            assert not reverts, reverts
+            info = wait_for(lambda: _controller_info(cfg), 15, what="controller status")
+            assert info["reverted_from"] == "" and info["model_version"] in pushed, info
 
             # -- fault: a corrupted weights message is refused
             blob = np.frombuffer(b"\x00" * 512, np.uint8)
