@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from dlfo.config import DlfoConfig, load_config
+from dlfo.physics.params import JACKAL_LEFT_WHEEL_JOINTS, JACKAL_RIGHT_WHEEL_JOINTS
 from dlfo.runtime.service import die_with_parent, install_stop_handlers, setup_logging
 from dlfo.wire import messages as m
 from dlfo.wire import ros2
@@ -66,8 +67,7 @@ from dlfo.wire.ros2 import shutdown_node
 
 log = logging.getLogger("dlfo.standin")
 
-WHEEL_JOINTS = ("front_left_wheel_joint", "rear_left_wheel_joint", "front_right_wheel_joint",
-                "rear_right_wheel_joint")
+WHEEL_JOINTS = JACKAL_LEFT_WHEEL_JOINTS + JACKAL_RIGHT_WHEEL_JOINTS
 LIDAR_FRAME = "lidar3d_0_laser"
 BASE_FRAME = "base_link"
 #: Seconds between repeats of the first state while a lockstep stand-in waits for a driver.

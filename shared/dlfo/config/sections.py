@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.params import GuardParams, IdaPbcParams
 from dlfo.model.params import FitSettings, ModelOptions
-from dlfo.physics.params import JACKAL_WHEEL_RADIUS_M
+from dlfo.physics.params import JACKAL_LEFT_WHEEL_JOINTS, JACKAL_RIGHT_WHEEL_JOINTS, JACKAL_WHEEL_RADIUS_M
 from dlfo.registration.params import CorrespondenceParams, RegistrationParams
 from dlfo.sim.params import InputParams, LidarParams, PhysicsParams, RobotParams
 
@@ -362,8 +362,8 @@ class Ros2BridgeSection(Section):
     odom_topic: str = Field(default="platform/odom/filtered", min_length=1)
     estop_topic: str = Field(default="platform/emergency_stop", min_length=1)
     #: Wheel joints averaged into the left and right wheel speed, matched by name.
-    left_joints: list[str] = Field(default_factory=lambda: ["front_left_wheel_joint", "rear_left_wheel_joint"])
-    right_joints: list[str] = Field(default_factory=lambda: ["front_right_wheel_joint", "rear_right_wheel_joint"])
+    left_joints: list[str] = Field(default_factory=lambda: list(JACKAL_LEFT_WHEEL_JOINTS))
+    right_joints: list[str] = Field(default_factory=lambda: list(JACKAL_RIGHT_WHEEL_JOINTS))
     #: Take the LiDAR extrinsic from ``tf_static_topic`` (``base_frame`` -> the cloud's frame)
     #: when it is published and tf2_msgs is installed; otherwise (said at WARN, in the status's
     #: ``extrinsic_source`` and as a ``tf_static_unavailable`` diagnostic)

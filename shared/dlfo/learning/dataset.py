@@ -43,6 +43,13 @@ import numpy as np
 from dlfo.config import DlfoConfig
 from dlfo.geometry import quat_to_matrix, se3_exp, se3_log
 from dlfo.model.data import TrajectorySet
+from dlfo.physics.params import (
+    JACKAL_LEFT_WHEEL_JOINTS,
+    JACKAL_RIGHT_WHEEL_JOINTS,
+    JACKAL_TRACK_M,
+    JACKAL_WHEEL_RADIUS_M,
+    wheels_of_twist,
+)
 from dlfo.wire import codec
 from dlfo.wire import messages as m
 
@@ -124,8 +131,8 @@ class BagTopics:
     command: str
     command_field: str = "data"
     joint_states: str = ""
-    left_joints: tuple[str, ...] = ("front_left_wheel_joint", "rear_left_wheel_joint")
-    right_joints: tuple[str, ...] = ("front_right_wheel_joint", "rear_right_wheel_joint")
+    left_joints: tuple[str, ...] = JACKAL_LEFT_WHEEL_JOINTS
+    right_joints: tuple[str, ...] = JACKAL_RIGHT_WHEEL_JOINTS
     base_frame: str = "base_link"
 
 
@@ -155,7 +162,7 @@ def read_ros2_mcap(paths: Iterable[str | Path], *, cloud_topic: str, command_top
                    command_field: str = "data", extrinsic: np.ndarray | None = None,
                    command_mode: str = "torque", joint_states_topic: str = "",
                    left_joints: Iterable[str] | None = None, right_joints: Iterable[str] | None = None,
-                   wheel_radius_m: float = 0.098, track_m: float = 0.31,
+                   wheel_radius_m: float = JACKAL_WHEEL_RADIUS_M, track_m: float = JACKAL_TRACK_M,
                    base_frame: str = "base_link", point_time: object = None) -> Recording:
     """A :class:`Recording` from a ROS 2 bag (MCAP): PointCloud2 sweeps and wheel commands.
 
@@ -289,7 +296,7 @@ def _command_values(ros: object, cmd_type: str, field_name: str, left: tuple[str
         v, w = float(tw.linear.x), float(tw.angular.z)
         if not (np.isfinite(v) and np.isfinite(w)):
             raise BagError(f"{topic}: twist is not finite")
-        return (v - w * b / 2) / r, (v + w * b / 2) / r
+        return wheels_of_twist(v, w, r, b)
     if cmd_type == "sensor_msgs/msg/JointState":
         return _wheels(ros, field_name, left, right, topic)
     if not hasattr(ros, field_name):

@@ -32,6 +32,25 @@ JACKAL_CONSTRAINT_DAMPING_NSPM = 320.0
 JACKAL_TILT_DAMPING_NMS = 1.0
 #: Standard gravity [m/s^2].
 GRAVITY_M_S2 = 9.81
+#: A Clearpath Jackal's wheel joints (ROS 2 joint_states names), front then rear, per side.
+JACKAL_LEFT_WHEEL_JOINTS = ("front_left_wheel_joint", "rear_left_wheel_joint")
+JACKAL_RIGHT_WHEEL_JOINTS = ("front_right_wheel_joint", "rear_right_wheel_joint")
+
+
+def twist_of_wheels(omega_left: float, omega_right: float, wheel_radius_m: float,
+                    track_m: float) -> tuple[float, float]:
+    """Differential drive, no slip: wheel speeds [rad/s] -> body twist (v_x [m/s], omega_z
+    [rad/s]) = (r (w_R + w_L) / 2, r (w_R - w_L) / b), r the wheel radius, b the track [m]."""
+    r, b = wheel_radius_m, track_m
+    return r * (omega_right + omega_left) / 2.0, r * (omega_right - omega_left) / b
+
+
+def wheels_of_twist(v_x: float, omega_z: float, wheel_radius_m: float,
+                    track_m: float) -> tuple[float, float]:
+    """Inverse of :func:`twist_of_wheels`: body twist (v_x [m/s], omega_z [rad/s]) -> wheel
+    speeds (left, right) = ((v - omega b / 2) / r, (v + omega b / 2) / r) [rad/s]."""
+    r, b = wheel_radius_m, track_m
+    return (v_x - omega_z * b / 2.0) / r, (v_x + omega_z * b / 2.0) / r
 
 
 @dataclass(frozen=True)
@@ -48,10 +67,8 @@ class DiffDriveGeometry:
 
     def wheel_to_body(self, omega_left: float, omega_right: float) -> tuple[float, float]:
         """Wheel speeds [rad/s] -> body twist (v_x [m/s], omega_z [rad/s]) under no slip."""
-        r, w = self.wheel_radius_m, self.track_m
-        return r * (omega_left + omega_right) / 2.0, r * (omega_right - omega_left) / w
+        return twist_of_wheels(omega_left, omega_right, self.wheel_radius_m, self.track_m)
 
     def body_to_wheel(self, v_x: float, omega_z: float) -> tuple[float, float]:
         """Body twist (v_x [m/s], omega_z [rad/s]) -> wheel speeds (left, right) [rad/s]."""
-        r, w = self.wheel_radius_m, self.track_m
-        return (v_x - omega_z * w / 2.0) / r, (v_x + omega_z * w / 2.0) / r
+        return wheels_of_twist(v_x, omega_z, self.wheel_radius_m, self.track_m)

@@ -33,6 +33,12 @@ import numpy as np
 from pydantic import ValidationError
 
 from dlfo.geometry import make_transform, quat_to_matrix
+from dlfo.physics.params import (
+    JACKAL_LEFT_WHEEL_JOINTS,
+    JACKAL_RIGHT_WHEEL_JOINTS,
+    twist_of_wheels,
+    wheels_of_twist,
+)
 from dlfo.wire import codec
 from dlfo.wire import messages as m
 
@@ -497,8 +503,8 @@ def pointcloud2_from_cdr(raw: bytes | memoryview, *, topic: str = "PointCloud2")
 # -- JointState ------------------------------------------------------------------------------
 
 #: A Jackal's wheel joints (Clearpath's ROS 2 description).
-JACKAL_LEFT_JOINTS = ("front_left_wheel_joint", "rear_left_wheel_joint")
-JACKAL_RIGHT_JOINTS = ("front_right_wheel_joint", "rear_right_wheel_joint")
+JACKAL_LEFT_JOINTS = JACKAL_LEFT_WHEEL_JOINTS
+JACKAL_RIGHT_JOINTS = JACKAL_RIGHT_WHEEL_JOINTS
 
 
 def wheel_values(names: Sequence[str], values: Sequence[float], left: Sequence[str], right: Sequence[str], *,
@@ -637,12 +643,12 @@ class TwistShaper:
         return self.wheel_radius_m * self.radius_multiplier
 
     def twist_of_wheels(self, left: float, right: float) -> tuple[float, float]:
-        r, b = self.radius_m, self.separation_m
-        return r * (right + left) / 2.0, r * (right - left) / b
+        """Wheel speeds [rad/s] -> (v [m/s], omega [rad/s]) with the effective r and b."""
+        return twist_of_wheels(left, right, self.radius_m, self.separation_m)
 
     def wheels_of_twist(self, v: float, omega: float) -> tuple[float, float]:
-        r, b = self.radius_m, self.separation_m
-        return (v - omega * b / 2.0) / r, (v + omega * b / 2.0) / r
+        """(v [m/s], omega [rad/s]) -> wheel speeds (left, right) [rad/s]."""
+        return wheels_of_twist(v, omega, self.radius_m, self.separation_m)
 
     def saturate(self, v: float, omega: float) -> tuple[float, float]:
         lim = self.limits
