@@ -19,8 +19,8 @@ an input is never guessed, reused past its interval or filled with zeros.
 Where the trajectories come from:
 
 - ``collect/events`` (``dlfo collect``): each start event carries x0 and the length;
-- otherwise contiguous runs of scans (gaps over 2.5 dt split them), x0 = rest at the
-  identity pose, as for a real robot that starts each run standing still.
+- otherwise contiguous runs of scans (gaps over ``RUN_GAP_PERIODS`` = 2.5 dt split them),
+  x0 = rest at the identity pose, as for a real robot that starts each run standing still.
 
 Where the correspondences come from: recorded ``registration/pairs``; or, for a
 recording of raw clouds only (``lidar/points``, or ROS 2 ``sensor_msgs/msg/PointCloud2``
@@ -323,9 +323,31 @@ def _commands(raw: list[tuple[int, float, float, bool]], measured: list[tuple[in
     return out
 
 
+#: A pause between consecutive scans longer than this many periods splits a run of scans
+#: into two (it is not one interval, and no trajectory spans it).
+RUN_GAP_PERIODS = 2.5
+
+
+def splits_run(gap_s: float | np.ndarray, dt: float) -> bool | np.ndarray:
+    """Does a pause of ``gap_s`` [s] (a float or an array) between consecutive scans split
+    a run of scans taken every ``dt`` [s]? (More than :data:`RUN_GAP_PERIODS` periods.)"""
+    return gap_s > RUN_GAP_PERIODS * dt
+
+
+def _runs(stamps_ns: list[int], dt: float) -> list[list[int]]:
+    """Sorted scan stamps [ns] cut into runs at the pauses that :func:`splits_run`."""
+    runs: list[list[int]] = []
+    for st in stamps_ns:
+        if runs and not splits_run((st - runs[-1][-1]) / 1e9, dt):
+            runs[-1].append(st)
+        else:
+            runs.append([st])
+    return runs
+
+
 def bag_dt(rec: Recording) -> float | None:
     """The LiDAR period of a recording [s]: the median interval between clouds within runs
-    (pauses of more than 2.5 periods are not intervals)."""
+    (pauses that :func:`splits_run` at the first estimate are not intervals)."""
     stamps = np.array(sorted(c.stamp_ns for c in rec.clouds), dtype=np.int64)
     if stamps.size < 3:
         return None
@@ -334,24 +356,17 @@ def bag_dt(rec: Recording) -> float | None:
     if gaps.size == 0:
         return None
     first = float(np.median(gaps))
-    return float(np.median(gaps[gaps < 2.5 * first]))
+    return float(np.median(gaps[~splits_run(gaps, first)]))
 
 
 def split_continuous(rec: Recording, *, dt: float, steps: int, min_trajectories: int) -> int:
-    """Cut a recording without trajectory marks whose runs of scans (pauses of more than
-    2.5 dt split them) are fewer than ``min_trajectories`` into trajectories of ``steps``
+    """Cut a recording without trajectory marks whose runs of scans (split at the pauses
+    that :func:`splits_run`) are fewer than ``min_trajectories`` into trajectories of ``steps``
     intervals, as ``collect/events`` start marks (x0 unknown: rest). Returns how many
     trajectories it made (0: the recording has marks or enough runs, nothing changed)."""
     if rec.events:
         return 0
-    stamps = sorted({c.stamp_ns for c in rec.clouds})
-    runs: list[list[int]] = []
-    for st in stamps:
-        if runs and (st - runs[-1][-1]) / 1e9 <= 2.5 * dt:
-            runs[-1].append(st)
-        else:
-            runs.append([st])
-    runs = [r for r in runs if len(r) > 2]
+    runs = [r for r in _runs(sorted({c.stamp_ns for c in rec.clouds}), dt) if len(r) > 2]
     if len(runs) >= min_trajectories:
         return 0
     events = []
@@ -405,17 +420,7 @@ def _segments(rec: Recording, dt: float) -> list[tuple[int, int, np.ndarray]]:
         return out
     stamps = sorted({p.scan_stamps_ns[0] for p in rec.pairs} | {p.scan_stamps_ns[1] for p in rec.pairs})
     stamps = stamps or [c.stamp_ns for c in rec.clouds]
-    out, run = [], [stamps[0]] if stamps else []
-    for s in stamps[1:]:
-        if (s - run[-1]) / 1e9 > 2.5 * dt:
-            if len(run) > 2:
-                out.append((run[0], len(run) - 1, rest_state()))
-            run = [s]
-        else:
-            run.append(s)
-    if len(run) > 2:
-        out.append((run[0], len(run) - 1, rest_state()))
-    return out
+    return [(run[0], len(run) - 1, rest_state()) for run in _runs(stamps, dt) if len(run) > 2]
 
 
 def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, steps: int | None = None,
