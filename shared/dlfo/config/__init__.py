@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from dlfo.config.sections import (
     CollectSection,
@@ -75,6 +75,17 @@ class DlfoConfig(Section):
     demo: DemoSection = Field(default_factory=DemoSection)
     ros2_bridge: Ros2BridgeSection = Field(default_factory=Ros2BridgeSection)
     view: ViewSection = Field(default_factory=ViewSection)
+
+    @model_validator(mode="after")
+    def _same_correspondences(self) -> DlfoConfig:
+        """The learner reads M correspondences per interval from the pairs registration
+        sends: both keys must say the same M."""
+        learner, registration = self.learner.correspondences, self.registration.correspondences
+        if learner != registration:
+            raise ValueError(f"learner.correspondences={learner} differs from registration.correspondences="
+                             f"{registration}: the learner takes the M correspondences of each pair "
+                             f"registration sends, so set both to the same value")
+        return self
 
 
 class ConfigError(ValueError):
@@ -135,6 +146,8 @@ def validate_tree(tree: dict[str, Any]) -> DlfoConfig:
             loc = ".".join(str(p) for p in err["loc"])
             if err["type"] == "extra_forbidden":
                 lines.append(f"unknown key '{loc}'")
+            elif not loc:  # a rule across sections: its text names the keys
+                lines.append(str(err.get("ctx", {}).get("error", err["msg"])))
             else:
                 lines.append(f"'{loc}': {err['msg']} (got {err.get('input')!r:.60})")
         raise ConfigError("invalid configuration: " + "; ".join(lines)) from None

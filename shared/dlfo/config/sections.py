@@ -157,7 +157,8 @@ class LearnerSection(FitSettings, Section):
     nominal_damping: Literal["physical", "paper"] = "physical"
     #: Structure of the learned residuals.
     model_options: ModelOptions = Field(default_factory=ModelOptions)
-    #: M, correspondences per interval (must match ``registration.correspondences``).
+    #: M, correspondences per interval (must match ``registration.correspondences``: a
+    #: configuration where they differ is refused).
     correspondences: int = Field(default=40, ge=1)
     #: Trajectories held out for evaluation (the last ones). The online learner publishes
     #: only models evaluated on at least two.

@@ -63,6 +63,22 @@ def test_the_learner_section_is_the_model_core_s_parameter_models():
         n: getattr(cfg.learner, n) for n in FitSettings.model_fields if n != "iterations"}
 
 
+def test_learner_and_registration_correspondences_must_agree(tmp_path):
+    same = load_config(None, ["learner.correspondences=25", "registration.correspondences=25"])
+    assert same.learner.correspondences == same.registration.correspondences == 25
+    for sets in (["learner.correspondences=25"], ["registration.correspondences=60"]):
+        with pytest.raises(ConfigError) as exc:
+            load_config(None, sets)
+        text = str(exc.value)
+        assert "learner.correspondences=" in text and "registration.correspondences=" in text, text
+        assert "25" in text or "60" in text
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({"learner": {"correspondences": 30}}))
+    with pytest.raises(ConfigError, match=r"learner\.correspondences=30 differs from registration"
+                                          r"\.correspondences=40"):
+        load_config(path)
+
+
 def test_bad_file_is_named(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("seed: [unclosed")
