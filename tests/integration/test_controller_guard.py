@@ -61,7 +61,7 @@ def _weights(version: int, negate_gain: bool = False) -> m.ModelWeights:
     assert check_stability(model, 0.05).ok
     blob = save_weights(model)
     return m.ModelWeights(version=version, sha256=hashlib.sha256(blob).hexdigest(), architecture=fingerprint(model),
-                          metrics={"heldout_score": 0.0}, blob=np.frombuffer(blob, np.uint8))
+                          metrics={"heldout_obs_loss": 0.0}, blob=np.frombuffer(blob, np.uint8))
 
 
 class Watch:

@@ -37,7 +37,7 @@ architecture fingerprint, metrics and the data window) only when it is finite an
 trajectories, and beats both the nominal model and the published model on those same
 trajectories. Held-out figures name their unit: ``heldout_pos_err_m`` (metres, open-loop
 position error, only from complete true states) or ``heldout_obs_loss`` (the observation
-loss, no unit).
+loss, no unit); every metric and status field is named in :mod:`dlfo.learning.metrics`.
 
 Every published model is also written to ``learner.checkpoint_dir`` (``latest.safetensors``
 and ``latest.json``); after a restart the learner verifies and reloads it, publishes it
@@ -63,6 +63,8 @@ from typing import Any
 import numpy as np
 
 from dlfo.config import DlfoConfig
+from dlfo.learning import metrics as names
+from dlfo.learning.rounds import RoundRequest, RoundResult
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_service
 from dlfo.wire import messages as m
@@ -100,7 +102,8 @@ class Learner:
         bus.subscribe(topics.CMD_WHEELS, self.data.add_command)
         bus.subscribe(topics.STATE_TRUTH, self.data.add_truth)
         self.rounds_trained = 0  # rounds that trained a candidate (a round can find too little data)
-        self.bus.info.update(rounds=0, rounds_trained=0, training=False, model_version=0)
+        self.bus.info.update({names.ROUNDS: 0, names.ROUNDS_TRAINED: 0, names.TRAINING: False,
+                              names.MODEL_VERSION: 0})
         self._resume()
 
     # -- the worker process ------------------------------------------------------------
@@ -150,12 +153,14 @@ class Learner:
             architecture = self._call(threading.Event(), worker.verify_checkpoint, blob, sha)
             self.version, self.architecture = int(meta["version"]), architecture
             self.start_blob = self.published_blob = blob
+            metrics = names.check_published(meta.get("metrics", {}))
             log.info("resumed from checkpoint v%d", self.version)
-            self._publish(blob, sha, meta.get("metrics", {}), tuple(meta.get("data_window_ns", (0, 0))))
+            self._publish(blob, sha, metrics, tuple(meta.get("data_window_ns", (0, 0))))
         except Exception as exc:  # noqa: BLE001 - a bad checkpoint is reported, the learner starts fresh
-            self.bus.diagnostic("checkpoint_unreadable", f"{blob_path}: {exc}", level="error")
+            self.version, self.architecture, self.start_blob, self.published_blob = 0, "", None, None
+            self.bus.diagnostic(names.DIAG_CHECKPOINT_UNREADABLE, f"{blob_path}: {exc}", level="error")
 
-    def _save(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int]) -> None:
+    def _save(self, blob: bytes, sha: str, metrics: dict[str, float], window: tuple[int, int]) -> None:
         self.ckpt.mkdir(parents=True, exist_ok=True)
         tmp = self.ckpt / "latest.safetensors.tmp"
         tmp.write_bytes(blob)
@@ -165,11 +170,14 @@ class Learner:
                                         "metrics": metrics, "data_window_ns": list(window)}))
         meta_tmp.replace(self.ckpt / "latest.json")
 
-    def _publish(self, blob: bytes, sha: str, metrics: dict, window: tuple[int, int]) -> None:
-        flat = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and np.isfinite(v)}
+    def _publish(self, blob: bytes, sha: str, metrics: dict[str, float], window: tuple[int, int]) -> None:
+        """Push a model; ``metrics`` by their names (:func:`~dlfo.learning.metrics.check_published`),
+        the finite ones published."""
+        flat = {k: float(v) for k, v in metrics.items() if math.isfinite(v)}
         self.pub.put(m.ModelWeights(version=self.version, sha256=sha, architecture=self.architecture, metrics=flat,
                                     data_window_ns=window, blob=np.frombuffer(blob, np.uint8)))
-        self.bus.info.update(model_version=self.version, **{f"metric_{k}": v for k, v in flat.items()})
+        self.bus.info.update({names.MODEL_VERSION: self.version,
+                              **{names.status_field(k): v for k, v in flat.items()}})
         log.info("published model v%d %s", self.version, flat)
 
     # -- training rounds ----------------------------------------------------------------
@@ -194,7 +202,8 @@ class Learner:
         published. The worker decodes the snapshot and builds the data set
         (:func:`~dlfo_services.learner.worker.prepare`)."""
         full = decision.full
-        self.bus.info.update(last_round_full=False, last_round_trajectories=0, last_round_pairs=0)
+        self.bus.info.update({names.LAST_ROUND_FULL: False, names.LAST_ROUND_TRAJECTORIES: 0,
+                              names.LAST_ROUND_PAIRS: 0})
         self.bus.count("messages_pruned", self.data.prune())  # nothing to decode that no trajectory uses
         self.ckpt.mkdir(parents=True, exist_ok=True)
         fd, name = tempfile.mkstemp(prefix=".round-", suffix=".bin", dir=self.ckpt)
@@ -205,49 +214,57 @@ class Learner:
             snap.write(path)
             del snap
             dump = self.ckpt / "datasets" / f"round_{self.rounds + 1:03d}.npz" if self.lc.dump_datasets else None
-            req = {"config": self.cfg.model_dump(mode="json"), "snapshot": str(path), "policy": self.policy,
-                   "dump": str(dump) if dump else None,
-                   "start_blob": self.start_blob, "published_blob": self.published_blob,
-                   "iterations": decision.iterations, "held_out": self.lc.held_out, "plot_dir": str(self.ckpt)}
-            self.bus.info.update(training=True)
-            res = self._call(stop, worker.train_round, req)
+            req = RoundRequest(config=self.cfg.model_dump(mode="json"), snapshot=str(path),
+                               min_trajectories=self.policy.min_trajectories, dump=str(dump) if dump else None,
+                               start_blob=self.start_blob, published_blob=self.published_blob,
+                               iterations=decision.iterations, held_out=self.lc.held_out,
+                               plot_dir=str(self.ckpt)).to_wire()
+            self.bus.info.update({names.TRAINING: True})
+            text = self._call(stop, worker.train_round, req)
             del req
         finally:
             path.unlink(missing_ok=True)
-        if res is None:
+        if text is None:
             return False
         # The pool's queue feeder thread keeps the last object it pickled until it sends
         # the next: a small call lets go of this round's request now.
         self._call(stop, worker.release_memory)
-        for code, detail, level in res["diagnostics"]:
-            self.bus.diagnostic(code, detail, level=level)
-        self.bus.info.update(**res["info"])
-        mem = res.get("memory", {})
-        if all(math.isfinite(mem.get(k, math.nan)) for k in ("rss_mb", "peak_mb")):
+        return self._take(RoundResult.from_wire(text), full)
+
+    def _take(self, res: RoundResult, full: bool) -> bool:
+        """Report a round's result and publish its candidate if the gate accepted it;
+        returns True when a new model was published."""
+        for d in res.diagnostics:
+            self.bus.diagnostic(d.code, d.detail, level=d.level)
+        if res.seen is not None:
+            self.bus.info.update(res.seen.status())
+        mem = res.memory
+        if mem is not None and mem.rss_mb is not None and mem.peak_mb is not None:
             # the worker at rest (between rounds) and at this round's peak [MiB]
-            self.bus.info.update(worker_pid=int(mem["pid"]), worker_rss_mb=round(mem["rss_mb"], 1),
-                                 worker_round_peak_mb=round(mem["peak_mb"], 1))
-        if not res["trained"]:
+            self.bus.info.update({names.WORKER_PID: mem.pid, names.WORKER_RSS_MB: round(mem.rss_mb, 1),
+                                  names.WORKER_ROUND_PEAK_MB: round(mem.peak_mb, 1)})
+        cand = res.candidate
+        if cand is None:
             return False
         self.rounds_trained += 1
-        self.bus.info.update(rounds_trained=self.rounds_trained)
-        if res["info"].get("last_round_left_out"):
-            log.info("round leaves out %d trajectories whose pairs have not all arrived",
-                     res["info"]["last_round_left_out"])
-        self.bus.info.update(last_round_trajectories=res["trajectories"], last_round_pairs=res["pairs"],
-                             last_round_full=full, last_round_unit=res["unit"])
-        if res["usable_for_warm_start"] and res["accept"]:
-            self.start_blob = res["blob"]
-        if not res["accept"]:
-            msg = f"candidate on {res['trajectories']} trajectories not published: " + "; ".join(res["reasons"])
-            self.bus.diagnostic("model_not_published", msg, level="info")
+        self.bus.info.update({names.ROUNDS_TRAINED: self.rounds_trained})
+        if res.seen is not None and res.seen.left_out:
+            log.info("round leaves out %d trajectories whose pairs have not all arrived", res.seen.left_out)
+        trajectories = cand.metrics.trajectories
+        self.bus.info.update({names.LAST_ROUND_TRAJECTORIES: trajectories, names.LAST_ROUND_PAIRS: cand.pairs,
+                              names.LAST_ROUND_FULL: full, names.LAST_ROUND_UNIT: cand.metrics.heldout.unit})
+        if cand.usable_for_warm_start and cand.accept:
+            self.start_blob = cand.blob
+        if not cand.accept:
+            msg = f"candidate on {trajectories} trajectories not published: " + "; ".join(cand.reasons)
+            self.bus.diagnostic(names.DIAG_MODEL_NOT_PUBLISHED, msg, level="info")
             return False
+        metrics = cand.metrics.published()
         self.version += 1
-        self.architecture = res["architecture"]
-        self.published_blob = res["blob"]
-        window = tuple(res["window"])
-        self._save(res["blob"], res["sha256"], res["metrics"], window)
-        self._publish(res["blob"], res["sha256"], res["metrics"], window)
+        self.architecture = cand.architecture
+        self.published_blob = cand.blob
+        self._save(cand.blob, cand.sha256, metrics, cand.window)
+        self._publish(cand.blob, cand.sha256, metrics, cand.window)
         return True
 
     def _prune_loop(self, stop: threading.Event, period_s: float = 5.0) -> None:
@@ -278,11 +295,12 @@ class Learner:
                         log.info("training round abandoned: stopping (%s)", type(exc).__name__)
                         break
                     log.exception("training round failed")
-                    self.bus.diagnostic("training_error", repr(exc), level="error")
+                    self.bus.diagnostic(names.DIAG_TRAINING_ERROR, repr(exc), level="error")
                 worker.release_memory()  # the round's data set copy and request, here too
                 self.round_state = end_round(self.round_state)
                 # reported once the round (and any push from it) is complete
-                self.bus.info.update(last_round_s=time.monotonic() - t0, rounds=self.rounds, training=False)
+                self.bus.info.update({names.LAST_ROUND_S: time.monotonic() - t0, names.ROUNDS: self.rounds,
+                                      names.TRAINING: False})
         finally:
             self.close()
 

@@ -70,6 +70,7 @@ from dlfo.apps.report import (
 from dlfo.config import DlfoConfig, dump_config, validate_tree
 from dlfo.config.sections import DemoSection
 from dlfo.geometry import quat_to_matrix, yaw_of_matrix
+from dlfo.learning import metrics as metric_names
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.launcher import Launcher, Profile, RouterSpec, load_profile
 from dlfo.runtime.netutil import free_port, wait_endpoint
@@ -580,9 +581,7 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             report.model = ModelInfo(version=final.version, sha256=final.sha256, architecture=final.architecture,
                                      metrics=final.metrics, pushes=[w.version for w in ex.weights])
             learned_err, nominal_err = heldout_metres(final.metrics)
-            obs_loss = final.metrics.get("heldout_obs_loss")
-            if obs_loss is None and learned_err is None:
-                obs_loss = final.metrics.get("heldout_score")  # older learners: a loss without true states
+            obs_loss = final.metrics.get(metric_names.HELDOUT_OBS_LOSS)
             report.learning = LearningResult(
                 heldout_pos_err_2s_m=HeldoutError(nominal=nominal_err, learned=learned_err), heldout_obs_loss=obs_loss)
             if learned_err is not None:
@@ -693,22 +692,11 @@ def _number(value: Any) -> float | None:
 
 def heldout_metres(metrics: dict[str, Any]) -> tuple[float | None, float | None]:
     """(learned, nominal) held-out 2 s open-loop position error [m] of a pushed model, or
-    None where the learner had no metre figure (no complete true states).
-
-    ``heldout_pos_err_m`` / ``heldout_pos_err_nominal_m`` are metres from true states.
-    Older learners sent ``heldout_score`` (metres only when ``heldout_error_nominal_m``
-    came with it, else an observation loss) and ``heldout_error_nominal_m``.
+    None where the learner had no metre figure (no complete true states): its
+    ``heldout_pos_err_m`` and ``heldout_pos_err_nominal_m`` (:mod:`dlfo.learning.metrics`).
     """
-    learned = _number(metrics.get("heldout_pos_err_m"))
-    nominal = _number(metrics.get("heldout_pos_err_nominal_m"))
-    old_nominal = _number(metrics.get("heldout_error_nominal_m"))
-    if learned is None:
-        learned = _number(metrics.get("heldout_error_m"))
-    if learned is None and old_nominal is not None:
-        learned = _number(metrics.get("heldout_score"))
-    if nominal is None:
-        nominal = old_nominal
-    return learned, nominal
+    return (_number(metrics.get(metric_names.HELDOUT_POS_ERR_M)),
+            _number(metrics.get(metric_names.HELDOUT_POS_ERR_NOMINAL_M)))
 
 
 def _check(value: float | str | None, limit: float | None, passed: bool | None, reason: str | None = None) -> Check:

@@ -5,7 +5,10 @@ train on a workstation, push the model back (``dlfo run controller --set
 controller.model=DIR/model.safetensors``, or publish it on ``model/weights``).
 
 Writes ``DIR/model.safetensors`` (safetensors weights with the architecture in the
-header), ``DIR/metrics.json`` (held-out errors of nominal and learned models, the
+header), ``DIR/metrics.json`` (the held-out scores of the learned and the nominal model,
+named as the learner publishes them (:mod:`dlfo.learning.metrics`: ``heldout_pos_err_m``
+and ``heldout_pos_err_nominal_m`` in metres, floats, when every held-out trajectory has
+complete true states, else ``heldout_obs_loss`` and ``heldout_obs_loss_nominal``), the
 identifiable quantities M^-1 g and M^-1 D, the loss curve, timings, the effective config),
 ``DIR/config.yaml`` and plots in the spirit of the paper's figures 3-4: ``loss.png``,
 ``so3_drift.png`` and ``terms.png`` (M^-1, g, D_v, D_omega and V along a held-out
@@ -19,7 +22,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +30,9 @@ import numpy as np
 
 from dlfo.config import DlfoConfig, dump_config
 from dlfo.config.factories import build_model, configured_extrinsic, fit_params, point_time_spec
+from dlfo.learning import metrics as names
 from dlfo.learning.dataset import Recording, TrajectorySet, build_trajectories, recording_dt
+from dlfo.learning.rounds import HeldoutScores
 from dlfo.runtime.service import setup_logging
 
 log = logging.getLogger("dlfo.learning.train")
@@ -35,9 +40,19 @@ log = logging.getLogger("dlfo.learning.train")
 
 @dataclass
 class TrainOutcome:
+    """A fit and its held-out scores.
+
+    Attributes:
+        metrics: the fit's figures for ``metrics.json`` (names in :mod:`dlfo.learning.metrics`).
+        heldout: the held-out scores (:func:`score_heldout`), computed once.
+        test: the held-out trajectories as scored (for plots).
+    """
+
     model: Any
     metrics: dict[str, Any] = field(default_factory=dict)
     losses: list[float] = field(default_factory=list)
+    heldout: HeldoutScores | None = None
+    test: TrajectorySet | None = None
 
 
 def evaluate_heldout(model: Any, data: TrajectorySet, horizon_s: float, dtype: str = "float32"
@@ -72,9 +87,34 @@ def heldout_score(model: Any, data: TrajectorySet, cfg: DlfoConfig) -> float:
     return float(loss)
 
 
+def heldout_set(held: TrajectorySet) -> tuple[str, TrajectorySet]:
+    """The unit of the held-out scores and the trajectories to score: metres
+    (:data:`~dlfo.learning.metrics.UNIT_METRES`) when every held-out trajectory has complete
+    true states and inputs (simulation), else the observation loss on all of them (their
+    states dropped: an incomplete truth is never scored as a distance)."""
+    complete = held.complete_truth()
+    if complete is not None and complete.u.shape[0] == held.u.shape[0]:
+        return names.UNIT_METRES, complete
+    return names.UNIT_OBS_LOSS, replace(held, states=None)
+
+
+def score_heldout(cfg: DlfoConfig, held: TrajectorySet, candidate: Any, nominal: Any,
+                  published: Any = None) -> tuple[HeldoutScores, TrajectorySet]:
+    """The candidate's, the nominal model's and the published model's (if any) scores on
+    the same held-out trajectories, in the unit :func:`heldout_set` picks; with the
+    trajectories as scored."""
+    unit, test = heldout_set(held)
+    scores = HeldoutScores(unit=unit, candidate=heldout_score(candidate, test, cfg),
+                           nominal=heldout_score(nominal, test, cfg),
+                           published=heldout_score(published, test, cfg) if published is not None else None,
+                           trajectories=int(held.u.shape[0]))
+    return scores, test
+
+
 def data_config(cfg: DlfoConfig, trajectories: TrajectorySet) -> DlfoConfig:
     """The config with the facts the data carry in place of configured ones: the input
-    mode of the recorded inputs (``sim.input.mode``, which picks the model's input map)."""
+    mode of the recorded inputs (``sim.input.mode``, which picks the model's input map).
+    Built once per data set: :func:`fit_from_config` takes its result."""
     mode = trajectories.input_mode
     if mode is None or mode == cfg.sim.input.mode:
         return cfg
@@ -94,15 +134,21 @@ def torch_threads(configured: int) -> int:
     return min(configured, cap) if cap > 0 else configured
 
 
-def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None,
-                    iterations: int | None = None, held_out: int | None = None) -> TrainOutcome:
-    """Train on all but the held-out trajectories and evaluate against the nominal model
-    (both built for the data's input mode, :func:`data_config`)."""
+def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any = None, nominal: Any = None,
+                    published: Any = None, iterations: int | None = None, held_out: int | None = None
+                    ) -> TrainOutcome:
+    """Train on all but the held-out trajectories, then score the result, the nominal
+    model and ``published`` (if given) on them (:func:`score_heldout`).
+
+    ``cfg`` is the data's config (:func:`data_config`, built by the caller); ``nominal`` the
+    nominal model built from it (None: built here). ``model`` is trained in place (None: a
+    copy of the nominal model)."""
+    import copy
+
     import torch
 
     from dlfo.model import fit
 
-    cfg = data_config(cfg, trajectories)
     torch.set_num_threads(torch_threads(cfg.learner.threads))
     torch.manual_seed(cfg.seed)
     held = held_out if held_out is not None else cfg.learner.held_out
@@ -110,27 +156,31 @@ def fit_from_config(cfg: DlfoConfig, trajectories: TrajectorySet, *, model: Any 
         train_set, test_set = trajectories.split(held)
     else:
         train_set, test_set = trajectories, trajectories
-    dtype = cfg.learner.dtype
-    d_test = test_set.complete_truth() or test_set
-    model = model if model is not None else build_model(cfg)
+    nominal = nominal if nominal is not None else build_model(cfg)
+    model = model if model is not None else copy.deepcopy(nominal)
     t0 = time.perf_counter()
     result = fit(model, train_set, fit_params(cfg, iterations))
     wall = time.perf_counter() - t0
-    nominal = build_model(cfg)
     metrics: dict[str, Any] = {
-        "train_wall_s": wall, "iterations": result.iterations, "diverged": result.diverged,
-        "final_loss": result.losses[-1] if result.losses else float("nan"),
-        "data": trajectories.info, "held_out_trajectories": int(test_set.u.shape[0]),
+        names.TRAIN_WALL_S: wall, names.ITERATIONS: result.iterations, names.DIVERGED: result.diverged,
+        names.FINAL_LOSS: result.losses[-1] if result.losses else float("nan"),
+        names.DATA: trajectories.info,
+        names.IDENTIFIABLE: {k: np.asarray(v).tolist() for k, v in (result.identifiable or {}).items()},
     }
-    horizon = cfg.learner.eval_horizon_s
-    learned_err = evaluate_heldout(model, d_test, horizon, dtype)
-    nominal_err = evaluate_heldout(nominal, d_test, horizon, dtype)
-    if learned_err is not None and nominal_err is not None:
-        metrics["heldout_pos_err_m"] = {"learned": learned_err["mean_m"], "nominal": nominal_err["mean_m"]}
-        metrics["heldout_improvement"] = nominal_err["mean_m"] / max(learned_err["mean_m"], 1e-9)
-    ident = {k: np.asarray(v).tolist() for k, v in (result.identifiable or {}).items()}
-    metrics["identifiable"] = ident
-    return TrainOutcome(model=model, metrics=metrics, losses=list(result.losses))
+    scores, test = score_heldout(cfg, test_set, model, nominal, published)
+    return TrainOutcome(model=model, metrics=metrics, losses=list(result.losses), heldout=scores, test=test)
+
+
+def outcome_metrics(outcome: TrainOutcome) -> dict[str, Any]:
+    """``metrics.json``'s figures: the fit's, and the held-out scores by name (with
+    ``heldout_improvement``, nominal over learned, in metres)."""
+    out = dict(outcome.metrics)
+    h = outcome.heldout
+    if h is not None:
+        out.update(h.metrics())
+        if h.unit == names.UNIT_METRES:
+            out[names.HELDOUT_IMPROVEMENT] = h.nominal / max(h.candidate, 1e-9)
+    return out
 
 
 def so3_drift(model: Any, data: TrajectorySet) -> np.ndarray:
@@ -156,7 +206,7 @@ def write_outputs(out_dir: str | Path, cfg: DlfoConfig, outcome: TrainOutcome, t
     out.mkdir(parents=True, exist_ok=True)
     blob = save_weights(outcome.model)
     (out / "model.safetensors").write_bytes(blob)
-    metrics = dict(outcome.metrics, sha256=weights_sha256(blob), architecture=fingerprint(outcome.model),
+    metrics = dict(outcome_metrics(outcome), sha256=weights_sha256(blob), architecture=fingerprint(outcome.model),
                    losses=outcome.losses, seed=cfg.seed)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     (out / "config.yaml").write_text(dump_config(cfg))
@@ -348,11 +398,12 @@ def cli_train(cfg: DlfoConfig, args: argparse.Namespace) -> int:
         except FitError as exc:
             raise _train_error(f"{exc} (see learner.model_options)") from None
         bar.update(1)
-    test = ts.split(cfg.learner.held_out)[1] if ts.u.shape[0] > cfg.learner.held_out else ts
-    write_outputs(out, cfg, outcome, test)
-    err = outcome.metrics.get("heldout_pos_err_m")
-    if err:
-        print(f"held-out {cfg.learner.eval_horizon_s:g} s position error: nominal {err['nominal'] * 100:.1f} cm, "
-              f"learned {err['learned'] * 100:.1f} cm ({outcome.metrics['heldout_improvement']:.1f}x)")
+    write_outputs(out, cfg, outcome, outcome.test if outcome.test is not None else ts)
+    h = outcome.heldout
+    if h is not None and h.unit == names.UNIT_METRES:
+        print(f"held-out {cfg.learner.eval_horizon_s:g} s position error: nominal {h.nominal * 100:.1f} cm, "
+              f"learned {h.candidate * 100:.1f} cm ({h.nominal / max(h.candidate, 1e-9):.1f}x)")
+    elif h is not None:
+        print(f"held-out observation loss: nominal {h.nominal:.4g}, learned {h.candidate:.4g}")
     print(f"wrote {out}/model.safetensors, metrics.json, loss.png, so3_drift.png, terms.png")
     return 0

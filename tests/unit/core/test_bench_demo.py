@@ -57,7 +57,7 @@ def test_aggregate_all_pass_and_exit_code() -> None:
 
 def test_aggregate_without_metres_and_unchecked_reports() -> None:
     r = passing_report()  # no checks recorded: the bench evaluates them
-    r["model"]["metrics"] = {"heldout_score": 0.001}
+    r["model"]["metrics"] = {"heldout_obs_loss": 0.001}
     out = aggregate([{"seed": 4, "report": r, "exit_code": 1}], load=0)
     assert out["heldout_err_cm_max"] is None
     assert out["failed_runs"] == "4:heldout_pos_err_m"

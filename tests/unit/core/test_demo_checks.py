@@ -33,7 +33,7 @@ def passing_report() -> dict:
         "tracking": tracking,
         "stabilization": {"learned": {"runs": runs}, "nominal": {"runs": copy.deepcopy(runs)}},
         "model": {"version": 3, "sha256": "0" * 64, "architecture": "f" * 64,
-                  "metrics": {"heldout_pos_err_m": 0.02, "heldout_pos_err_nominal_m": 0.9, "heldout_score": 0.02},
+                  "metrics": {"heldout_pos_err_m": 0.02, "heldout_pos_err_nominal_m": 0.9},
                   "pushes": [1, 2, 3]},
     }
 
@@ -108,7 +108,7 @@ def test_limits_come_from_the_report_config() -> None:
 
 def test_observation_loss_is_never_read_as_metres() -> None:
     r = passing_report()
-    r["model"]["metrics"] = {"heldout_score": 0.001, "heldout_score_nominal": 0.01}  # a loss, no true states
+    r["model"]["metrics"] = {"heldout_obs_loss": 0.001, "heldout_obs_loss_nominal": 0.01}  # no true states
     out = evaluate_checks(r)
     assert out.failed_checks == ["heldout_pos_err_m"]
     assert out.checks["heldout_pos_err_m"].value is None
@@ -117,12 +117,24 @@ def test_observation_loss_is_never_read_as_metres() -> None:
 
 def test_heldout_metres_keys() -> None:
     assert heldout_metres({"heldout_pos_err_m": 0.02, "heldout_pos_err_nominal_m": 0.8}) == (0.02, 0.8)
-    # older learners: heldout_score is metres exactly when heldout_error_nominal_m came with it
-    assert heldout_metres({"heldout_score": 0.03, "heldout_error_nominal_m": 0.7}) == (0.03, 0.7)
-    assert heldout_metres({"heldout_score": 0.03, "heldout_score_nominal": 0.1}) == (None, None)
-    assert heldout_metres({"heldout_pos_err_m": 0.02, "heldout_score": 5.0,
-                           "heldout_error_nominal_m": 0.7}) == (0.02, 0.7)
+    assert heldout_metres({"heldout_pos_err_m": 0.02}) == (0.02, None)
+    # an observation loss is never read as metres, and no other name stands in for the metre figures
+    assert heldout_metres({"heldout_obs_loss": 0.03, "heldout_obs_loss_nominal": 0.1}) == (None, None)
+    assert heldout_metres({"heldout_score": 0.03, "heldout_error_nominal_m": 0.7, "heldout_error_m": 0.1}) == (None,
+                                                                                                               None)
     assert heldout_metres({}) == (None, None)
+
+
+def test_heldout_metres_reads_what_a_round_publishes() -> None:
+    from dlfo.learning.rounds import HeldoutScores, RoundMetrics
+
+    def published(unit: str) -> dict[str, float]:
+        scores = HeldoutScores(unit=unit, candidate=0.02, nominal=0.8, published=0.05, trajectories=2)
+        return RoundMetrics(heldout=scores, trajectories=5, train_trajectories=3, iterations=10, final_loss=1.0,
+                            train_wall_s=2.0, intervals_with_pairs=90, intervals=100).published()
+
+    assert heldout_metres(published("m")) == (0.02, 0.8)
+    assert heldout_metres(published("observation_loss")) == (None, None)
 
 
 def test_missing_data_fails_with_reasons() -> None:
@@ -162,7 +174,7 @@ def test_nan_values_fail() -> None:
 
 def test_table_prints_failures(capsys: pytest.CaptureFixture[str]) -> None:
     r = passing_report()
-    r["model"]["metrics"] = {"heldout_score": 0.001}
+    r["model"]["metrics"] = {"heldout_obs_loss": 0.001}
     r.update(evaluate_checks(r).model_dump(mode="json"))
     print_table(r)
     out = capsys.readouterr().out

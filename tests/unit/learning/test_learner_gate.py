@@ -152,7 +152,8 @@ def test_the_worker_builds_the_round_from_the_snapshot_file(tmp_path):
     data.snapshot().write(tmp_path / "snap.bin")
     prep = prepare(cfg, tmp_path / "snap.bin", RoundPolicy.from_config(cfg.learner), tmp_path / "d" / "round.npz")
     assert prep.ts is not None and prep.diagnostics == []
-    assert prep.info == {"last_round_seen_trajectories": 3, "last_round_seen_pairs": 60, "last_round_left_out": 0}
+    assert prep.seen is not None and prep.seen.status() == {
+        "last_round_seen_trajectories": 3, "last_round_seen_pairs": 60, "last_round_left_out": 0}
     rec = Recording()
     rec.events, rec.applied, rec.pairs = [e for e in events if e.event == "start"], applied, pairs
     expected = build_trajectories(rec, dt=0.05, m_corr=cfg.learner.correspondences)
@@ -163,5 +164,6 @@ def test_the_worker_builds_the_round_from_the_snapshot_file(tmp_path):
     assert set(np.load(tmp_path / "d" / "round.npz").files) == set(expected.arrays())
     strict = RoundPolicy.from_config(cfg.learner.model_copy(update={"min_train_trajectories": 2}))
     refused = prepare(cfg, tmp_path / "snap.bin", strict)
-    assert refused.ts is None and [d[0] for d in refused.diagnostics] == ["not_enough_data"]
-    assert "3 of 3 complete trajectories" in refused.diagnostics[0][1] and "4 needed" in refused.diagnostics[0][1]
+    assert refused.ts is None and [d.code for d in refused.diagnostics] == ["not_enough_data"]
+    assert "3 of 3 complete trajectories" in refused.diagnostics[0].detail
+    assert "4 needed" in refused.diagnostics[0].detail
