@@ -64,8 +64,8 @@ def test_the_worker_reports_its_memory_at_rest_and_its_round_peak():
     reset_peak()
     _touch_and_unmap(48)
     mem = round_memory()
-    assert mem["pid"] == os.getpid()
-    assert mem["peak_mb"] - mem["rss_mb"] >= 44.0  # the round's peak, well above what is left
+    assert mem.pid == os.getpid() and mem.peak_mb is not None and mem.rss_mb is not None
+    assert mem.peak_mb - mem.rss_mb >= 44.0  # the round's peak, well above what is left
     now = status_mb()
     assert now["VmHWM"] - now["VmRSS"] < 8.0  # the next round starts a new peak
 

@@ -165,8 +165,7 @@ def test_a_worker_round_computes_scores_nominal_and_data_config_once(tmp_path, m
     """A whole round through the worker's entry point, text in and text out: the held-out
     scores, the nominal model and the data's config are each computed once, and what the
     service gets back parses as a round result whose metrics are published names."""
-    from dlfo.config import load_config
-    from dlfo.config import factories
+    from dlfo.config import factories, load_config
     from dlfo.learning import train
     from dlfo_services.learner import worker
     from dlfo_services.learner.window import OnlineDataset
@@ -207,3 +206,30 @@ def test_a_worker_round_computes_scores_nominal_and_data_config_once(tmp_path, m
     assert np.isfinite(h.nominal)
     assert calls == {"score": 2, "data_config": 1, "build_model": 1}  # candidate and nominal; once each
     assert set(res.candidate.metrics.published()) <= names.PUBLISHED
+
+
+@pytest.mark.timeout(300)
+def test_offline_training_names_its_held_out_scores_as_the_learner_publishes_them():
+    """``dlfo train``'s metrics.json: ``heldout_pos_err_m`` is the learned model's error, a
+    float (as in ``ModelWeights.metrics``), beside the nominal one; an observation loss
+    when the held-out truth is incomplete."""
+    import dataclasses
+    import json
+
+    from dlfo.config import load_config
+    from dlfo.learning.train import data_config, fit_from_config, outcome_metrics
+    from dlfo.model.synthetic import make_dataset
+
+    cfg = load_config(None, ["learner.held_out=2", "learner.threads=1"])
+    ts = make_dataset(n_traj=4, n_steps=20, n_points=cfg.learner.correspondences, seed=1)
+    cfg = data_config(cfg, ts)
+    out = json.loads(json.dumps(outcome_metrics(fit_from_config(cfg, ts, iterations=2)), default=float))
+    assert isinstance(out[names.HELDOUT_POS_ERR_M], float) and isinstance(out[names.HELDOUT_POS_ERR_NOMINAL_M], float)
+    assert out[names.HELDOUT_TRAJECTORIES] == 2
+    assert out[names.HELDOUT_IMPROVEMENT] == pytest.approx(out[names.HELDOUT_POS_ERR_NOMINAL_M]
+                                                           / out[names.HELDOUT_POS_ERR_M])
+    states = ts.states.copy()
+    states[-1, 3] = np.nan  # one held-out state unknown: no metre figure from any of them
+    loss = outcome_metrics(fit_from_config(cfg, dataclasses.replace(ts, states=states), iterations=2))
+    assert names.HELDOUT_POS_ERR_M not in loss and names.HELDOUT_IMPROVEMENT not in loss
+    assert np.isfinite(loss[names.HELDOUT_OBS_LOSS]) and np.isfinite(loss[names.HELDOUT_OBS_LOSS_NOMINAL])
