@@ -70,6 +70,7 @@ import psutil
 
 from dlfo.apps import REPO_ROOT
 from dlfo.config import BusSection, load_config
+from dlfo.learning import metrics as names
 from dlfo.runtime import acl
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.graph import Host
@@ -586,10 +587,10 @@ def _worker_at_rest(tree: dict[int, tuple[float, float]], info: dict[str, Any]) 
     working set, one taken between rounds does not: compared with each other they would
     measure where the samples fell, not growth. False (``tree`` unchanged) before the first
     round or when that worker is gone."""
-    pid = info.get("worker_pid")
-    if not isinstance(pid, int) or pid not in tree or "worker_rss_mb" not in info:
+    pid = info.get(names.WORKER_PID)
+    if not isinstance(pid, int) or pid not in tree or names.WORKER_RSS_MB not in info:
         return False
-    tree[pid] = (float(info["worker_rss_mb"]), tree[pid][1])
+    tree[pid] = (float(info[names.WORKER_RSS_MB]), tree[pid][1])
     return True
 
 
@@ -671,15 +672,15 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
                 st = watch.status.get("learner")
                 info = dict(st.info) if st is not None else {}
             # a round that found too little data trains nothing: the first one that trained
-            if first_round[0] == float("inf") and int(info.get("rounds_trained", 0) or 0) >= 1:
+            if first_round[0] == float("inf") and int(info.get(names.ROUNDS_TRAINED, 0) or 0) >= 1:
                 first_round[0] = now
-            rounds = int(info.get("rounds", 0) or 0)
-            if window_full[0] == float("inf") and not info.get("training", True) and (
-                    int(info.get("last_round_seen_trajectories", 0) or 0) >= window
+            rounds = int(info.get(names.ROUNDS, 0) or 0)
+            if window_full[0] == float("inf") and not info.get(names.TRAINING, True) and (
+                    int(info.get(names.LAST_ROUND_SEEN_TRAJECTORIES, 0) or 0) >= window
                     or (filled_at_round and rounds >= filled_at_round[0] + 2)):
                 window_full[0] = now
-            if "worker_round_peak_mb" in info:
-                round_peaks.append((now, float(info["worker_round_peak_mb"])))
+            if names.WORKER_ROUND_PEAK_MB in info:
+                round_peaks.append((now, float(info[names.WORKER_ROUND_PEAK_MB])))
             for child in launcher.children:
                 if child.proc is not None and child.alive():
                     tree = _rss_mb(child.proc.pid)  # one read of each process's status
@@ -795,11 +796,11 @@ def run_soak(minutes: float = 10.0, warmup_s: float | None = None, sample_period
         "restarts": sum(c.restarts for c in launcher.children) + sum(1 for c in launcher.children if c.given_up),
         "journal_lost": sum(max(v, 0) for v in lost.values()),
         "cmd_deadline_miss_pct": round(100.0 * misses / max(gaps, 1), 3),
-        "models_pushed": int(learner.info.get("model_version", 0)) if learner is not None else 0,
+        "models_pushed": int(learner.info.get(names.MODEL_VERSION, 0)) if learner is not None else 0,
         # rounds run (a candidate that does not beat the published model is not pushed)
-        "learner_rounds": int(learner.info.get("rounds", 0) or 0) if learner is not None else 0,
-        "learner_rounds_trained": int(learner.info.get("rounds_trained", 0) or 0) if learner is not None else 0,
-        "learner_last_round_s": round(float(learner.info.get("last_round_s", 0.0) or 0.0), 1)
+        "learner_rounds": int(learner.info.get(names.ROUNDS, 0) or 0) if learner is not None else 0,
+        "learner_rounds_trained": int(learner.info.get(names.ROUNDS_TRAINED, 0) or 0) if learner is not None else 0,
+        "learner_last_round_s": round(float(learner.info.get(names.LAST_ROUND_S, 0.0) or 0.0), 1)
         if learner is not None else 0.0,
         "minutes": minutes,
         "trajectories": k,

@@ -132,6 +132,9 @@ def test_the_service_reports_and_publishes_a_result_by_the_shared_names(tmp_path
     assert info[names.LAST_ROUND_UNIT] == "m" and info[names.LAST_ROUND_TRAJECTORIES] == 5
     assert info[names.status_field(names.HELDOUT_POS_ERR_M)] == 0.02
     assert names.WORKER_RSS_MB not in info  # the peak is unknown: neither size is reported
+    # the fields the demo waits on, spelt as it reads them
+    assert {"last_round_seen_trajectories", "last_round_seen_pairs", "last_round_left_out",
+            "last_round_full"} <= set(info)
     assert names.status_field(names.FINAL_LOSS) not in info  # not finite: not published
     (w,) = learner.pub.sent
     assert w.metrics[names.HELDOUT_POS_ERR_NOMINAL_M] == 0.4 and w.version == 1
