@@ -150,14 +150,13 @@ class Learner:
             sha = hashlib.sha256(blob).hexdigest()
             if sha != meta["sha256"]:
                 raise ValueError(f"sha256 {sha[:12]} differs from the recorded {str(meta['sha256'])[:12]}")
+            metrics = names.check_published(meta.get("metrics", {}))
             architecture = self._call(threading.Event(), worker.verify_checkpoint, blob, sha)
             self.version, self.architecture = int(meta["version"]), architecture
             self.start_blob = self.published_blob = blob
-            metrics = names.check_published(meta.get("metrics", {}))
             log.info("resumed from checkpoint v%d", self.version)
             self._publish(blob, sha, metrics, tuple(meta.get("data_window_ns", (0, 0))))
         except Exception as exc:  # noqa: BLE001 - a bad checkpoint is reported, the learner starts fresh
-            self.version, self.architecture, self.start_blob, self.published_blob = 0, "", None, None
             self.bus.diagnostic(names.DIAG_CHECKPOINT_UNREADABLE, f"{blob_path}: {exc}", level="error")
 
     def _save(self, blob: bytes, sha: str, metrics: dict[str, float], window: tuple[int, int]) -> None:
@@ -251,7 +250,8 @@ class Learner:
         if res.seen is not None and res.seen.left_out:
             log.info("round leaves out %d trajectories whose pairs have not all arrived", res.seen.left_out)
         trajectories = cand.metrics.trajectories
-        self.bus.info.update({names.LAST_ROUND_TRAJECTORIES: trajectories, names.LAST_ROUND_PAIRS: cand.pairs,
+        self.bus.info.update({names.LAST_ROUND_TRAJECTORIES: trajectories,
+                              names.LAST_ROUND_PAIRS: cand.metrics.intervals_with_pairs,
                               names.LAST_ROUND_FULL: full, names.LAST_ROUND_UNIT: cand.metrics.heldout.unit})
         if cand.usable_for_warm_start and cand.accept:
             self.start_blob = cand.blob

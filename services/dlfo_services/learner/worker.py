@@ -244,7 +244,7 @@ def run_round(req: RoundRequest) -> RoundResult:
     return out.model_copy(update={"candidate": Candidate(
         accept=verdict.accept, reasons=verdict.reasons, usable_for_warm_start=finite and bool(report and report.ok),
         blob=blob, sha256=weights_sha256(blob) if blob else "", architecture=fingerprint(candidate) if finite else "",
-        metrics=metrics, window=window, pairs=int(ts.info["pairs_used"]), round_wall_s=time.perf_counter() - t0)})
+        metrics=metrics, window=window, round_wall_s=time.perf_counter() - t0)})
 
 
 def verify_checkpoint(blob: bytes, sha256: str) -> str:

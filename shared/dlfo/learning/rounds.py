@@ -137,7 +137,6 @@ class Candidate(_Plain):
         blob: safetensors weights (empty when training diverged), ``sha256`` of them.
         architecture: the model's fingerprint ("" when diverged).
         window: the data set's time window [ns].
-        pairs: intervals with pairs in the data set.
         round_wall_s: the round's training and scoring time [s].
     """
 
@@ -149,7 +148,6 @@ class Candidate(_Plain):
     architecture: str
     metrics: RoundMetrics
     window: tuple[int, int]
-    pairs: int = Field(ge=0)
     round_wall_s: float
 
 

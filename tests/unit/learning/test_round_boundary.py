@@ -33,7 +33,7 @@ def _metrics(unit: str = "m", published: float | None = 0.05) -> RoundMetrics:
 def _result(accept: bool = True, unit: str = "m") -> RoundResult:
     cand = Candidate(accept=accept, reasons=[] if accept else ["too weak"], usable_for_warm_start=True,
                      blob=bytes(range(256)) * 3, sha256="a" * 64, architecture="f" * 16, metrics=_metrics(unit),
-                     window=(10, 2**62), pairs=95, round_wall_s=3.0)
+                     window=(10, 2**62), round_wall_s=3.0)
     return RoundResult(diagnostics=[Diagnostic(code=names.DIAG_MIXED_DT, detail="two dt", level="warn")],
                        seen=DataSeen(trajectories=6, pairs=100, left_out=1), candidate=cand,
                        memory=WorkerMemory(pid=7, rss_mb=300.5, peak_mb=None))
@@ -130,6 +130,7 @@ def test_the_service_reports_and_publishes_a_result_by_the_shared_names(tmp_path
     info = learner.bus.info
     assert info[names.LAST_ROUND_SEEN_TRAJECTORIES] == 6 and info[names.LAST_ROUND_LEFT_OUT] == 1
     assert info[names.LAST_ROUND_UNIT] == "m" and info[names.LAST_ROUND_TRAJECTORIES] == 5
+    assert info[names.LAST_ROUND_PAIRS] == 95
     assert info[names.status_field(names.HELDOUT_POS_ERR_M)] == 0.02
     assert names.WORKER_RSS_MB not in info  # the peak is unknown: neither size is reported
     # the fields the demo waits on, spelt as it reads them
