@@ -148,7 +148,7 @@ def _synthetic_trajectories(n_traj: int, steps: int, m_corr: int, dt: float):
             applied.append(m.AppliedInput(stamp_ns=tk, left=float(u[0]), right=float(u[1]), dt_s=dt,
                                           state_after=state(k + 1, tk + step_ns)))
             pairs.append(m.Correspondences(stamp_ns=tk + step_ns, src=data.src[d, k].astype("<f4"),
-                                           dst=data.tgt[d, k].astype("<f4"), requested=m_corr,
+                                           dst=data.dst[d, k].astype("<f4"), requested=m_corr,
                                            scan_stamps_ns=(tk, tk + step_ns)))
         t += steps * step_ns
         events.append(m.TrajectoryEvent(stamp_ns=t, event="end", index=d, steps=steps, dt_s=dt))

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from dlfo.config import DlfoConfig
-from dlfo.learning.pipeline import scan_filter
+from dlfo.config.factories import scan_filter
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.pipeline import cloud_stamp_ns, iter_ros2_messages
 from dlfo.runtime.bus import Bus

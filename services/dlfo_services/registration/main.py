@@ -28,9 +28,9 @@ import threading
 import numpy as np
 
 from dlfo.config import DlfoConfig
+from dlfo.config.factories import scan_registration
 from dlfo.geometry import matrix_to_quat
 from dlfo.learning.dataset import interval_command
-from dlfo.learning.pipeline import pair_message, scan_registration
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.odometry import LidarOdometry
 from dlfo.runtime.bus import Bus
@@ -129,7 +129,8 @@ class RegistrationService:
                                 key=topics.REGISTRATION_PAIRS.name)
             return
         cmd = self.commands.for_interval(prev.stamp_ns, pair.dt_s)
-        self.pub_pairs.put(pair_message(pair, method=self.stage.method, scan_seqs=(prev.seq, scan.seq), command=cmd))
+        self.pub_pairs.put(m.Correspondences.from_pair(pair, method=self.stage.method,
+                                                       scan_seqs=(prev.seq, scan.seq), command=cmd))
         self.bus.info.update(last_pair_ms=result.elapsed_ms, last_fitness=result.fitness,
                              scans_deskewed=self.stage.deskewed, scans_not_deskewed=self.stage.not_deskewed)
 

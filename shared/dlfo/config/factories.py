@@ -19,7 +19,11 @@ if TYPE_CHECKING:
     from dlfo.control.references import Reference
     from dlfo.model import FitParams, PortHamiltonianSE3
     from dlfo.registration.filtering import FilterParams
+    from dlfo.registration.pipeline import ScanFilter, ScanRegistration
     from dlfo.sim.params import SimParams
+
+#: Seed stream of the registration service's correspondence draws: SeedSequence([seed, 7]).
+LIVE_SEED_STREAM = 7
 
 
 def sim_params(cfg: DlfoConfig) -> SimParams:
@@ -94,3 +98,36 @@ def fit_params(cfg: DlfoConfig, iterations: int | None = None) -> FitParams:
 
     lc = cfg.learner
     return FitParams.from_settings(lc, iterations=iterations or lc.iterations)
+
+
+def scan_filter(cfg: DlfoConfig) -> ScanFilter:
+    """The scan pipeline's filter stage (:mod:`dlfo.registration.pipeline`) with the
+    ``lidar_ingest`` settings: ranges, self box, voxel, minimum points, the configured
+    extrinsic for clouds that carry none. Live ingest and offline registration both use it."""
+    from dlfo.registration.pipeline import ScanFilter
+
+    return ScanFilter(filter_params(cfg), configured_extrinsic(cfg))
+
+
+def scan_registration(cfg: DlfoConfig, *, rng: np.random.Generator | None = None,
+                      correspondences: int | None = None, sensor_origin_from_config: bool = True
+                      ) -> ScanRegistration:
+    """The scan pipeline's registration stage with the ``registration`` settings (method,
+    parameters, pairing, de-skew).
+
+    ``rng``: the correspondence draws (default: the live service's stream of ``cfg.seed``);
+    ``correspondences``: M (default ``registration.correspondences``);
+    ``sensor_origin_from_config``: fill an unset ``sensor_origin_m`` from
+    ``lidar_ingest.extrinsic_xyz`` (a service that sees body-frame scans only), else from the
+    first cloud's own extrinsic.
+    """
+    from dlfo.registration.pipeline import ScanRegistration
+
+    rc = cfg.registration
+    params = rc.params
+    if params.sensor_origin_m is None and sensor_origin_from_config:
+        params = params.model_copy(update={"sensor_origin_m": tuple(cfg.lidar_ingest.extrinsic_xyz)})
+    if rng is None:
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, LIVE_SEED_STREAM]))
+    return ScanRegistration(rc.method, params, correspondences or rc.correspondences, rng, rc.pairing,
+                            deskew=rc.deskew, deskew_max_age_s=rc.deskew_max_age_s)

@@ -25,7 +25,7 @@ Where the trajectories come from:
 Where the correspondences come from: recorded ``registration/pairs``; or, for a
 recording of raw clouds only (``lidar/points``, or ROS 2 ``sensor_msgs/msg/PointCloud2``
 with topics mapped in config), registration is run offline through the same scan
-pipeline (:mod:`dlfo.learning.pipeline`), with the same settings, as the live services.
+pipeline (:mod:`dlfo.learning.offline`), with the same settings, as the live services.
 
 State vectors are (18,): p (3) [m], R (9, row-major, body to world), v (3) [m/s],
 omega (3) [rad/s], as in :mod:`dlfo.model`.
@@ -430,7 +430,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
     ``dt`` [s]: the interval the recording's start events carry (:func:`recording_dt`)
     when not given; a recording without events needs it. Trajectories are cut to a common
     N: ``steps``, or the shortest trajectory. A recording
-    of raw clouds without pairs is registered first (:func:`dlfo.learning.pipeline.register_offline`)
+    of raw clouds without pairs is registered first (:func:`dlfo.learning.offline.register_offline`)
     with the ``lidar_ingest`` and ``registration`` settings of ``cfg`` (default: the
     default config).
     """
@@ -438,7 +438,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
     if dt is None:
         raise ValueError("the recording carries no control interval (no collect events): give dt")
     if not rec.pairs and rec.clouds:
-        from dlfo.learning.pipeline import register_offline
+        from dlfo.learning.offline import register_offline
 
         rec.pairs = register_offline(rec.clouds, cfg if cfg is not None else DlfoConfig(), m_corr=m_corr)
     segs = _segments(rec, dt)
@@ -450,7 +450,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
     u = np.zeros((D, n, 2))
     u_mask = np.zeros((D, n), bool)
     src = np.zeros((D, n, m_corr, 3), np.float32)
-    tgt = np.zeros_like(src)
+    dst = np.zeros_like(src)
     normals = np.zeros_like(src)
     motion = np.full((D, n, 4, 4), np.nan)  # the registration's Delta T_n of each used pair
     span = np.ones((D, n), np.int64)  # intervals each pair spans
@@ -499,7 +499,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
                 ok = (p.quality != "poor" and 1 <= s <= MAX_PAIR_SPAN and k + s <= n
                       and abs(gap - s * dt) < STAMP_TOLERANCE * dt)
                 if ok and c:
-                    src[d, k, :c], tgt[d, k, :c] = p.src[:c], p.dst[:c]
+                    src[d, k, :c], dst[d, k, :c] = p.src[:c], p.dst[:c]
                     span[d, k] = s
                     if s == 1:
                         motion[d, k] = p.transform
@@ -514,7 +514,7 @@ def build_trajectories(rec: Recording, *, m_corr: int, dt: float | None = None, 
     if states is not None and np.isnan(states[:, 1:]).all():
         states = None  # no truth at all (a real robot); partial truth keeps its NaN gaps
     with_pairs = mask.any(-1)
-    ts = TrajectorySet(u=u, src=src, tgt=tgt, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
+    ts = TrajectorySet(u=u, src=src, dst=dst, normals=normals, mask=mask, x0=x0, dt=dt, stamps=stamps,
                        states=states, u_mask=u_mask, input_mode=recording_input_mode(rec), motion=motion,
                        span=span if (span > 1).any() else None)
     info = {"trajectories": D, "steps": n, "pairs_used": int(with_pairs.sum()),

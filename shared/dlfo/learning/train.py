@@ -292,7 +292,7 @@ def _read_ros2_bag(cfg: DlfoConfig, paths: list[str]) -> tuple[Recording, DlfoCo
     """A ROS 2 bag as a recording, registered offline with the live path's filter and
     registration settings, and the config with ``collect.dt_s`` set to the LiDAR's period."""
     from dlfo.learning.dataset import BagError, bag_dt, read_ros2_mcap, split_continuous
-    from dlfo.learning.pipeline import register_offline
+    from dlfo.learning.offline import register_offline
     from dlfo.wire.ros2 import topic_name
 
     lc, rb = cfg.learner, cfg.ros2_bridge

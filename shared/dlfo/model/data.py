@@ -28,7 +28,7 @@ class TrajectorySet:
     Attributes:
         u: (D, N, m) inputs held over each interval (u is 0 where unknown, see u_mask).
         src: (D, N, P, 3) points y_n in body frame n [m].
-        tgt: (D, N, P, 3) their correspondences y_{n+1} in body frame n+1 [m].
+        dst: (D, N, P, 3) their correspondences y_{n+1} in body frame n+1 [m].
         dt: sample interval [s] (the fact the recording carried, see
             :func:`dlfo.learning.dataset.recording_dt`).
         normals: (D, N, P, 3) unit normals at the targets (point-to-plane), or None.
@@ -55,7 +55,7 @@ class TrajectorySet:
 
     u: np.ndarray
     src: np.ndarray
-    tgt: np.ndarray
+    dst: np.ndarray
     dt: float
     normals: np.ndarray | None = None
     mask: np.ndarray | None = None
@@ -69,7 +69,7 @@ class TrajectorySet:
     info: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "states", "u_mask", "motion", "span"):
+        for name in ("u", "src", "dst", "normals", "mask", "x0", "stamps", "states", "u_mask", "motion", "span"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, np.ndarray):
                 raise TypeError(f"TrajectorySet.{name} must be a numpy array, got {type(value).__name__}")
@@ -79,7 +79,7 @@ class TrajectorySet:
         if self.src.ndim != 4 or self.src.shape[:2] != (D, N) or self.src.shape[-1] != 3:
             raise ValueError(f"TrajectorySet.src must be (D={D}, N={N}, P, 3), got {self.src.shape}")
         P = self.src.shape[2]
-        expected = {"tgt": self.src.shape, "normals": self.src.shape, "mask": (D, N, P), "x0": (D, 18),
+        expected = {"dst": self.src.shape, "normals": self.src.shape, "mask": (D, N, P), "x0": (D, 18),
                     "stamps": (D, N + 1), "states": (D, N + 1, 18), "u_mask": (D, N), "motion": (D, N, 4, 4),
                     "span": (D, N)}
         for name, shape in expected.items():
@@ -139,7 +139,7 @@ class TrajectorySet:
                     pair_fraction=[round(float(f), 4) for f in covered.mean(axis=1)] if covered.size else [])
         pick = lambda a: None if a is None else a[index]  # noqa: E731
         return TrajectorySet(
-            u=self.u[index], src=self.src[index], tgt=self.tgt[index], dt=self.dt, normals=pick(self.normals),
+            u=self.u[index], src=self.src[index], dst=self.dst[index], dt=self.dt, normals=pick(self.normals),
             mask=mask, x0=pick(self.x0), stamps=pick(self.stamps), states=pick(self.states), u_mask=u_mask,
             input_mode=self.input_mode, motion=pick(self.motion), span=pick(self.span), info=info,
         )
@@ -154,7 +154,7 @@ class TrajectorySet:
     def arrays(self) -> dict[str, np.ndarray]:
         """Every array by name (those that are None left out): for saving, comparing and
         passing between processes (``TrajectorySet(dt=..., **arrays)`` rebuilds it)."""
-        names = ("u", "src", "tgt", "normals", "mask", "x0", "stamps", "states", "u_mask", "motion", "span")
+        names = ("u", "src", "dst", "normals", "mask", "x0", "stamps", "states", "u_mask", "motion", "span")
         return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
     def known_states(self) -> np.ndarray | None:
@@ -190,7 +190,7 @@ class TrajectorySet:
 
         states = self.known_states()
         return _Tensors(
-            u=floats(self.u), src=floats(self.src), tgt=floats(self.tgt), dt=self.dt,
+            u=floats(self.u), src=floats(self.src), dst=floats(self.dst), dt=self.dt,
             mask=torch.as_tensor(self.mask).to(device), normals=floats(self.normals), x0=floats(self.x0),
             states=floats(states),
             u_mask=None if self.u_mask.all() else torch.as_tensor(self.u_mask).to(device),
@@ -206,7 +206,7 @@ class _Tensors:
 
     u: torch.Tensor
     src: torch.Tensor
-    tgt: torch.Tensor
+    dst: torch.Tensor
     dt: float
     mask: torch.Tensor
     normals: torch.Tensor | None

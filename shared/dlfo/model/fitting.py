@@ -41,7 +41,7 @@ class Batch:
     x0: torch.Tensor
     u: torch.Tensor
     src: torch.Tensor
-    tgt: torch.Tensor
+    dst: torch.Tensor
     mask: torch.Tensor | None
     normals: torch.Tensor | None
     states: torch.Tensor | None
@@ -58,7 +58,7 @@ class Batch:
         if self.size <= n:
             return [self]
         cut = lambda t, a: None if t is None else t[a:a + n]  # noqa: E731
-        return [Batch(self.x0[a:a + n], self.u[a:a + n], self.src[a:a + n], self.tgt[a:a + n], cut(self.mask, a),
+        return [Batch(self.x0[a:a + n], self.u[a:a + n], self.src[a:a + n], self.dst[a:a + n], cut(self.mask, a),
                       cut(self.normals, a), cut(self.states, a), self.weight, cut(self.span, a))
                 for a in range(0, self.size, n)]
 
@@ -124,7 +124,7 @@ class Segments:
         idx = st[:, None] + torch.arange(K)  # (B, K)
         cut = lambda t: t[rows, idx]  # noqa: E731
         states = d.states[rows, st[:, None] + torch.arange(K + 1)] if self.states else None
-        return Batch(self.x0[sel], cut(d.u), cut(d.src), cut(d.tgt), cut(d.mask),
+        return Batch(self.x0[sel], cut(d.u), cut(d.src), cut(d.dst), cut(d.mask),
                      cut(d.normals) if self.normals else None, states, self.weight,
                      cut(d.span) if d.span is not None else None)
 
@@ -161,7 +161,7 @@ def make_segments(data: TrajectorySet, params: FitParams, device: torch.device |
         if d.u_mask is not None:  # nothing after the first unknown input is predictable
             known = torch.cumprod(d.u_mask.to(torch.int8), dim=1).bool()
             mask = mask & known[..., None]
-        return Batch(x0, d.u, d.src, d.tgt, mask, normals, d.states, 1.0, d.span)
+        return Batch(x0, d.u, d.src, d.dst, mask, normals, d.states, 1.0, d.span)
     K = params.window
     starts = torch.tensor(window_starts(d.n_steps, K, params.stride))  # (S0,)
     if params.initial_state == "true" and d.states is not None:
@@ -170,7 +170,7 @@ def make_segments(data: TrajectorySet, params: FitParams, device: torch.device |
         # pairs over several intervals (d.span) cannot be fitted one interval at a time: their
         # motion, shared out over the intervals they span, is the registration's
         use_motion = params.odometry == "registration" or d.span is not None
-        init = odometry_states(d.src, d.tgt, d.mask, d.dt, d.x0, d.motion if use_motion else None)
+        init = odometry_states(d.src, d.dst, d.mask, d.dt, d.x0, d.motion if use_motion else None)
     D = d.n_trajectories
     x0 = init[:, starts].flatten(0, 1)  # (D*S0, 18)
     keep = (torch.isfinite(x0).all(-1) & (x0[:, 12:15].norm(dim=-1) <= params.max_initial_speed)
@@ -204,7 +204,7 @@ def batch_loss(model: nn.Module, batch: Batch, dt: float, params: FitParams,
     if params.supervision == "state":
         data = state_loss(X, batch.states)
     else:
-        data = observation_loss(X, batch.src, batch.tgt, batch.mask, batch.normals,
+        data = observation_loss(X, batch.src, batch.dst, batch.mask, batch.normals,
                                 params.penalty, params.penalty_scale_m, batch.span)
     loss = batch.weight * data
     if params.g_l1 > 0.0 and hasattr(model, "gain"):

@@ -83,7 +83,7 @@ def penalty(e2: torch.Tensor, kind: Penalty = "geman_mcclure",
     raise ValueError(f"unknown penalty {kind!r}; expected squared, huber or geman_mcclure")
 
 
-def observation_loss(states: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor,
+def observation_loss(states: torch.Tensor, src: torch.Tensor, dst: torch.Tensor,
                      mask: torch.Tensor | None = None, normals: torch.Tensor | None = None,
                      kind: Penalty = "geman_mcclure", scale: float = DEFAULT_PENALTY_SCALE_M,
                      span: torch.Tensor | None = None) -> torch.Tensor:
@@ -92,7 +92,7 @@ def observation_loss(states: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor,
     Args:
         states: (..., K + 1, 18) predicted states (p, R row-major, zeta) at t_0..t_K.
         src: (..., K, P, 3) points y_n in body frame n [m].
-        tgt: (..., K, P, 3) their observed correspondences y_{n+1} in body frame n+1 [m].
+        dst: (..., K, P, 3) their observed correspondences y_{n+1} in body frame n+1 [m].
         mask: (..., K, P) bool, True where a correspondence exists (None: all valid).
         normals: (..., K, P, 3) unit target normals for the point-to-plane residual.
         span: (..., K) int64 steps each interval's pairs span (their targets are in body
@@ -100,14 +100,14 @@ def observation_loss(states: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor,
     Returns:
         scalar loss [m^2].
     """
-    if src.shape != tgt.shape or src.shape[-1] != 3:
-        raise ValueError(f"src and tgt must both be (..., K, P, 3), got {tuple(src.shape)} "
-                         f"and {tuple(tgt.shape)}")
+    if src.shape != dst.shape or src.shape[-1] != 3:
+        raise ValueError(f"src and dst must both be (..., K, P, 3), got {tuple(src.shape)} "
+                         f"and {tuple(dst.shape)}")
     if states.shape[-2] != src.shape[-3] + 1:
         raise ValueError(f"states need K + 1 = {src.shape[-3] + 1} samples, got {states.shape[-2]}")
     R = states[..., 3:12].reshape(*states.shape[:-1], 3, 3)
     pred = predict_points(R, states[..., :3], src, span)
-    rho = penalty(squared_residuals(pred, tgt, normals), kind, scale)
+    rho = penalty(squared_residuals(pred, dst, normals), kind, scale)
     if mask is not None:
         if mask.shape != src.shape[:-1]:
             raise ValueError(f"mask must be {tuple(src.shape[:-1])}, got {tuple(mask.shape)}")

@@ -3,7 +3,7 @@
 One pass of :func:`dlfo.model.fitting.fit` over B windows of K intervals with P
 correspondences each holds, until its backward pass is done:
 
-- the windows' data, cut from the trajectories (src, tgt, normals, mask: per point-sample);
+- the windows' data, cut from the trajectories (src, dst, normals, mask: per point-sample);
 - the observation loss's autograd buffers (predicted points, residuals, penalties: per
   point-sample);
 - the rollout's autograd buffers: per window-step, every RK stage's evaluation of the
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from torch import nn
 
 #: Bytes per point-sample (one correspondence of one window interval) per scalar byte
-#: (4 for float32): cut src/tgt, the loss's predicted points, residuals and penalties,
+#: (4 for float32): cut src/dst, the loss's predicted points, residuals and penalties,
 #: and their gradients while backward runs. Measured: see the module docstring.
 POINT_SCALARS = 24.0
 #: The same for a point-to-plane residual's extra normals and dot products.

@@ -26,29 +26,29 @@ GNC_START_SCALE_M = 2.0
 IRLS_FINAL_ITERATIONS = 3
 
 
-def robust_rigid_fit(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None = None,
+def robust_rigid_fit(src: torch.Tensor, dst: torch.Tensor, mask: torch.Tensor | None = None,
                      scale: float = IRLS_SCALE_M, start_scale: float = GNC_START_SCALE_M
                      ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Geman-McClure rigid fit tgt ~ R src + t, batched over leading dims.
+    """Geman-McClure rigid fit dst ~ R src + t, batched over leading dims.
 
     Graduated non-convexity: IRLS with the GM scale halved from ``start_scale`` to ``scale``,
     so gross outliers cannot trap the fit in the basin of a least-squares start.
     """
     valid = torch.ones_like(src[..., 0]) if mask is None else mask.to(src.dtype)
-    R, t = kabsch(src, tgt, valid)
+    R, t = kabsch(src, dst, valid)
     n_anneal = max(0, math.ceil(math.log2(start_scale / scale)))
     scales = [max(scale, start_scale / 2**k) for k in range(n_anneal)]
     for s in scales + [scale] * IRLS_FINAL_ITERATIONS:
-        e2 = ((src @ R.transpose(-1, -2) + t.unsqueeze(-2) - tgt) ** 2).sum(-1)
+        e2 = ((src @ R.transpose(-1, -2) + t.unsqueeze(-2) - dst) ** 2).sum(-1)
         w = valid * (s * s / (s * s + e2)) ** 2
-        R, t = kabsch(src, tgt, w)
+        R, t = kabsch(src, dst, w)
     return R, t
 
 
-def relative_poses(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None = None
+def relative_poses(src: torch.Tensor, dst: torch.Tensor, mask: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor]:
     """Delta T_n = T_n^-1 T_{n+1} from pairs (..., N, P, 3) -> R (..., N, 3, 3), p (..., N, 3)."""
-    RA, tA = robust_rigid_fit(src, tgt, mask)
+    RA, tA = robust_rigid_fit(src, dst, mask)
     R = RA.transpose(-1, -2)
     return R, -(R @ tA.unsqueeze(-1)).squeeze(-1)
 
@@ -74,7 +74,7 @@ def chain_poses(R0: torch.Tensor, p0: torch.Tensor, R: torch.Tensor, p: torch.Te
     return torch.stack(Rs, -3), torch.stack(ps, -2)
 
 
-def odometry_states(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | None, dt: float,
+def odometry_states(src: torch.Tensor, dst: torch.Tensor, mask: torch.Tensor | None, dt: float,
                     x0: torch.Tensor | None = None, motion: torch.Tensor | None = None) -> torch.Tensor:
     """Odometry estimate of the states at t_0..t_N, (D, N + 1, 18), from pairs (D, N, P, 3).
 
@@ -88,7 +88,7 @@ def odometry_states(src: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor | N
         # every interval has the registration's motion: nothing to fit from the pairs
         R, p = motion[..., :3, :3].to(src.dtype), motion[..., :3, 3].to(src.dtype)
     else:
-        R, p = relative_poses(src, tgt, mask)
+        R, p = relative_poses(src, dst, mask)
         if known is not None:
             R = torch.where(known[..., None, None], motion[..., :3, :3].to(R.dtype), R)
             p = torch.where(known[..., None], motion[..., :3, 3].to(p.dtype), p)

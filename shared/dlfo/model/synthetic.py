@@ -75,7 +75,7 @@ def correspondences(states: torch.Tensor, n_points: int, rng: np.random.Generato
                     noise_std_m: float = 0.0, outlier_fraction: float = 0.0,
                     missing_fraction: float = 0.0
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Pairs src (D, N, P, 3), tgt (D, N, P, 3), mask (D, N, P) for states (D, N + 1, 18).
+    """Pairs src (D, N, P, 3), dst (D, N, P, 3), mask (D, N, P) for states (D, N + 1, 18).
 
     Outliers replace a target by a random point; missing pairs are zero-filled and masked.
     """
@@ -87,14 +87,14 @@ def correspondences(states: torch.Tensor, n_points: int, rng: np.random.Generato
     R = states[..., 3:12].reshape(D, N1, 3, 3)
     p = states[..., :3]
     world = src @ R[:, :-1].transpose(-1, -2) + p[:, :-1, None, :]
-    tgt = (world - p[:, 1:, None, :]) @ R[:, 1:]
-    tgt = tgt + noise_std_m * torch.tensor(rng.standard_normal(shape))
+    dst = (world - p[:, 1:, None, :]) @ R[:, 1:]
+    dst = dst + noise_std_m * torch.tensor(rng.standard_normal(shape))
     outlier = torch.tensor(rng.random(shape[:-1]) < outlier_fraction)
     junk = torch.tensor(rng.uniform(-POINT_EXTENT_M, POINT_EXTENT_M, shape))
-    tgt = torch.where(outlier.unsqueeze(-1), junk, tgt)
+    dst = torch.where(outlier.unsqueeze(-1), junk, dst)
     mask = torch.tensor(rng.random(shape[:-1]) >= missing_fraction)
-    tgt = torch.where(mask.unsqueeze(-1), tgt, torch.zeros_like(tgt))
-    return src, tgt, mask
+    dst = torch.where(mask.unsqueeze(-1), dst, torch.zeros_like(dst))
+    return src, dst, mask
 
 
 def target_normals(states: torch.Tensor, n_points: int, rng: np.random.Generator) -> torch.Tensor:
@@ -117,9 +117,9 @@ def make_dataset(truth: NominalParams | None = None, n_traj: int = 32, n_steps: 
     truth = truth or perturbed_truth()
     u = torch.tensor(ou_torques(rng, n_traj, n_steps, dt))
     states = simulate(truth, u, dt, rng)
-    src, tgt, mask = correspondences(states, n_points, rng, noise_std_m, outlier_fraction,
+    src, dst, mask = correspondences(states, n_points, rng, noise_std_m, outlier_fraction,
                                      missing_fraction)
     normals = target_normals(states, n_points, rng) if with_normals else None
-    return TrajectorySet(u=u.numpy(), src=src.numpy(), tgt=tgt.numpy(), dt=dt, mask=mask.numpy(),
+    return TrajectorySet(u=u.numpy(), src=src.numpy(), dst=dst.numpy(), dt=dt, mask=mask.numpy(),
                          normals=None if normals is None else normals.numpy(),
                          x0=states[:, 0].numpy().copy(), states=states.numpy())

@@ -66,7 +66,7 @@ from dlfo.registration.pointcloud2 import DecodedCloud, decode_pointcloud2
 #: Names that load SciPy (k-d trees) are imported on first use, so that code needing only
 #: the parameter models (the configuration tree) does not load it.
 _LAZY = {
-    **dict.fromkeys(("CorrespondenceQuality", "Correspondences", "fit_rigid_transform", "implied_transform",
+    **dict.fromkeys(("CorrespondenceQuality", "PointPairs", "fit_rigid_transform", "implied_transform",
                      "sample_correspondences"), "dlfo.registration.correspondences"),
     **dict.fromkeys(("PreparedScan", "prepare_scan"), "dlfo.registration.prepare"),
     **dict.fromkeys(("DEFAULT_METHOD", "REGISTRATION_METHODS", "get_method", "gicp_available", "method_available",
@@ -78,7 +78,7 @@ _LAZY = {
 if TYPE_CHECKING:
     from dlfo.registration.correspondences import (
         CorrespondenceQuality,
-        Correspondences,
+        PointPairs,
         fit_rigid_transform,
         implied_transform,
         sample_correspondences,
@@ -105,7 +105,7 @@ __all__ = [
     "REGISTRATION_METHODS",
     "CorrespondenceParams",
     "CorrespondenceQuality",
-    "Correspondences",
+    "PointPairs",
     "DecodedCloud",
     "EmptyCloudError",
     "FilterParams",

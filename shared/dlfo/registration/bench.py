@@ -153,16 +153,16 @@ def _bench_corr(
     c = sample_correspondences(scan_n, scan_next, result, m_corr, rng)
     out["corr_ms"].append((time.perf_counter() - t0) * 1e3)
     T_next_n = invert_transform(T_true)
-    true_next = c.y_n.astype(np.float64) @ T_next_n[:3, :3].T + T_next_n[:3, 3]
+    true_next = c.src.astype(np.float64) @ T_next_n[:3, :3].T + T_next_n[:3, 3]
     out["corr_inlier"].append(
-        float(np.mean(np.linalg.norm(c.y_next - true_next, axis=1) < CORR_INLIER_M))
+        float(np.mean(np.linalg.norm(c.dst - true_next, axis=1) < CORR_INLIER_M))
     )
     out["corr_count"].append(float(c.count))
-    out["corr_bias"].append(_speed_bias_pct(implied_transform(c.y_n, c.y_next), T_true))
+    out["corr_bias"].append(_speed_bias_pct(implied_transform(c.src, c.dst), T_true))
     nn = sample_correspondences(
         scan_n, scan_next, result, m_corr, rng, CorrespondenceParams(pairing="nearest_point")
     )
-    out["nn_bias"].append(_speed_bias_pct(implied_transform(nn.y_n, nn.y_next), T_true))
+    out["nn_bias"].append(_speed_bias_pct(implied_transform(nn.src, nn.dst), T_true))
 
 
 def _bench_kiss(

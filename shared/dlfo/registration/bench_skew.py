@@ -93,12 +93,12 @@ def _run_variant(sweeps: list[tuple[int, np.ndarray, np.ndarray | None]], deskew
             refused += 1
         T_est = T_est @ pair.result.T_n_next  # a refused pair still moves the odometry by its guess
         c = pair.correspondences
-        if c is not None and len(c.y_n):
+        if c is not None and len(c.src):
             T_true = np.linalg.inv(truth[k - 1]) @ truth[k]  # body(k) -> body(k-1)
             R, t = T_true[:3, :3], T_true[:3, 3]
-            moved = c.y_next.astype(np.float64) @ R.T + t  # targets in frame n under the truth
-            n = c.normals_next.astype(np.float64) @ R.T
-            residuals.append(np.abs(np.einsum("ij,ij->i", moved - c.y_n, n)))
+            moved = c.dst.astype(np.float64) @ R.T + t  # targets in frame n under the truth
+            n = c.dst_normals.astype(np.float64) @ R.T
+            residuals.append(np.abs(np.einsum("ij,ij->i", moved - c.src, n)))
     err = float(np.linalg.norm(T_est[:2, 3] - truth[-1][:2, 3]))
     return err, float(np.mean(np.concatenate(residuals))) if residuals else float("nan"), refused
 

@@ -67,14 +67,15 @@ class CorrespondenceQuality(enum.StrEnum):
 
 
 @dataclass(frozen=True)
-class Correspondences:
-    """Body-frame point pairs between scan n and scan n+1.
+class PointPairs:
+    """Body-frame point pairs between scan n and scan n+1 (the paper's ``(y_n, y_{n+1})``;
+    the same names as the bus message :class:`dlfo.wire.messages.Correspondences`).
 
     Attributes:
-        y_n: (K, 3) float32 points of scan n in body(n) [m] (bus message ``src``).
-        y_next: (K, 3) float32 matches in body(n+1) [m] (bus message ``dst``).
-        normals_next: (K, 3) float32 unit surface normals at ``y_next`` in body(n+1)
-            (bus message ``dst_normals``), for point-to-plane residuals.
+        src: (K, 3) float32 points ``y_n`` of scan n in body(n) [m].
+        dst: (K, 3) float32 matches ``y_{n+1}`` in body(n+1) [m].
+        dst_normals: (K, 3) float32 unit surface normals at ``dst`` in body(n+1), for
+            point-to-plane residuals.
         requested: M.
         T_n_next: (4, 4) the transform the pairs are consistent with, body(n+1) -> body(n).
         quality: see :class:`CorrespondenceQuality`.
@@ -82,9 +83,9 @@ class Correspondences:
         candidates_evaluated: scan n points examined.
     """
 
-    y_n: np.ndarray
-    y_next: np.ndarray
-    normals_next: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+    dst_normals: np.ndarray
     requested: int
     T_n_next: np.ndarray
     quality: CorrespondenceQuality
@@ -94,7 +95,7 @@ class Correspondences:
     @property
     def count(self) -> int:
         """K, the number of pairs (``<= requested``)."""
-        return int(self.y_n.shape[0])
+        return int(self.src.shape[0])
 
     @property
     def complete(self) -> bool:
@@ -140,7 +141,7 @@ def sample_correspondences(
     m: int,
     rng: np.random.Generator,
     params: CorrespondenceParams | None = None,
-) -> Correspondences:
+) -> PointPairs:
     """Draw up to ``m`` random inlier correspondences (see the module docstring).
 
     Args:
@@ -153,7 +154,7 @@ def sample_correspondences(
         params: parameters; ``None`` = defaults.
 
     Returns:
-        :class:`Correspondences` with ``count <= m``; ``quality`` is ``poor`` when the
+        :class:`PointPairs` with ``count <= m``; ``quality`` is ``poor`` when the
         registration is flagged, ``few_inliers`` when fewer than ``m`` inliers exist.
 
     Raises:
@@ -197,7 +198,7 @@ def sample_correspondences(
         if y_n.shape[0] == m
         else CorrespondenceQuality.FEW_INLIERS
     )
-    return Correspondences(y_n, y_nx, normals, int(m), T, quality, n_found, evaluated)
+    return PointPairs(y_n, y_nx, normals, int(m), T, quality, n_found, evaluated)
 
 
 def fit_rigid_transform(

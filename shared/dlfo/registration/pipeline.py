@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dlfo.registration.correspondences import Correspondences, sample_correspondences
+from dlfo.registration.correspondences import PointPairs, sample_correspondences
 from dlfo.registration.deskew import ConstantVelocity, deskew_points, twist_of_motion
 from dlfo.registration.errors import RegistrationError
 from dlfo.registration.filtering import FilterParams, filter_scan, preprocess_scan
@@ -123,7 +123,7 @@ class ScanPair:
 
     stamps_ns: tuple[int, int]
     result: RegistrationResult
-    correspondences: Correspondences | None
+    correspondences: PointPairs | None
 
     @property
     def dt_s(self) -> float:

@@ -129,6 +129,25 @@ class Correspondences(Message):
     def count(self) -> int:
         return int(self.src.shape[0])
 
+    @classmethod
+    def from_pair(cls, pair: Any, *, method: str, scan_seqs: tuple[int, int] = (0, 0),
+                  command: WheelCommand | None = None) -> Correspondences:
+        """The message of a registered pair that has correspondences
+        (a :class:`dlfo.registration.pipeline.ScanPair`, not imported here: the messages load
+        no numerical stack), as the registration service and offline registration publish
+        it; ``command``: the input active over the interval."""
+        corr, result = pair.correspondences, pair.result
+        if corr is None:
+            raise ValueError("a pair without correspondences has no registration/pairs message")
+        return cls(
+            stamp_ns=pair.stamps_ns[1], src=corr.src, dst=corr.dst, dst_normals=corr.dst_normals,
+            requested=corr.requested, transform=result.T_n_next, fitness=result.fitness,
+            inlier_rmse_m=result.inlier_rmse_m, quality=str(corr.quality), method=result.method or method,
+            scan_stamps_ns=pair.stamps_ns, scan_seqs=scan_seqs,
+            command=command.as_array() if command is not None else np.zeros(0),
+            command_seq=command.seq if command is not None else 0,
+        )
+
 
 class WheelCommand(Message):
     """Wheel input (``cmd/wheels``): torques [N m] or wheel-speed increments [rad/s]."""

@@ -75,7 +75,7 @@ def test_training_windows_never_cross_an_unknown_input():
     x0 = np.zeros((D, 18), np.float32)
     x0[:, 3:12] = np.eye(3).reshape(9)
     data = TrajectorySet(u=np.zeros((D, n, 2), np.float32), src=np.zeros((D, n, P, 3), np.float32),
-                         tgt=np.zeros((D, n, P, 3), np.float32), dt=DT, mask=np.ones((D, n, P), bool), x0=x0,
+                         dst=np.zeros((D, n, P, 3), np.float32), dt=DT, mask=np.ones((D, n, P), bool), x0=x0,
                          states=np.repeat(x0[:, None], n + 1, axis=1), u_mask=u_mask)
     full = make_batch(dataclasses.replace(data, u_mask=None), FitParams(window=5, stride=1, initial_state="true"))
     batch = make_batch(data, FitParams(window=5, stride=1, initial_state="true"))

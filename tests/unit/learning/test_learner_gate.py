@@ -38,7 +38,7 @@ def test_margin_demands_a_relative_improvement():
 
 def _set(mask: np.ndarray, span: np.ndarray | None = None) -> TrajectorySet:
     D, N, P = mask.shape
-    return TrajectorySet(u=np.zeros((D, N, 2)), src=np.zeros((D, N, P, 3)), tgt=np.zeros((D, N, P, 3)), dt=0.05,
+    return TrajectorySet(u=np.zeros((D, N, 2)), src=np.zeros((D, N, P, 3)), dst=np.zeros((D, N, P, 3)), dt=0.05,
                          mask=mask, span=span)
 
 

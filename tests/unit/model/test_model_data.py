@@ -18,13 +18,13 @@ def _set(**overrides) -> TrajectorySet:
     x0 = np.zeros((D, 18))
     x0[:, 3:12] = np.eye(3).reshape(9)
     fields = dict(u=np.ones((D, N, 2)), src=np.zeros((D, N, P, 3), np.float32),
-                  tgt=np.zeros((D, N, P, 3), np.float32), dt=0.05, x0=x0,
+                  dst=np.zeros((D, N, P, 3), np.float32), dt=0.05, x0=x0,
                   states=np.repeat(x0[:, None], N + 1, axis=1), stamps=np.zeros((D, N + 1), np.int64))
     return TrajectorySet(**{**fields, **overrides})
 
 
 @pytest.mark.parametrize(("name", "value"), [
-    ("src", np.zeros((D, N, P, 2))), ("tgt", np.zeros((D, N, P + 1, 3))), ("normals", np.zeros((D, N, 3))),
+    ("src", np.zeros((D, N, P, 2))), ("dst", np.zeros((D, N, P + 1, 3))), ("normals", np.zeros((D, N, 3))),
     ("mask", np.ones((D, N), bool)), ("x0", np.zeros((D, 12))), ("stamps", np.zeros((D, N), np.int64)),
     ("states", np.zeros((D, N, 18))), ("u_mask", np.ones((D, N + 1), bool)),
 ])

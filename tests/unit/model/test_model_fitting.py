@@ -67,7 +67,7 @@ def test_paper_rollout_scheme_improves_on_nominal(dataset) -> None:
     model = PortHamiltonianSE3(make_nominal())
     before = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
     sub = train_set.select(slice(0, 4))
-    short = TrajectorySet(u=sub.u[:, :50], src=sub.src[:, :50], tgt=sub.tgt[:, :50],
+    short = TrajectorySet(u=sub.u[:, :50], src=sub.src[:, :50], dst=sub.dst[:, :50],
                           mask=sub.mask[:, :50], dt=sub.dt, x0=sub.x0)
     result = fit(model, short, FitParams(scheme="rollout", iterations=20))
     after = open_loop_error(model, test_set.states, test_set.u, test_set.dt)["mean_m"]
@@ -91,7 +91,7 @@ def test_odometry_recovers_true_states_from_exact_pairs() -> None:
     data = make_dataset(n_traj=2, n_steps=30, n_points=15, seed=3, noise_std_m=0.0,
                         outlier_fraction=0.0)
     t = data.to_torch()
-    est = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0)
+    est = odometry_states(t.src, t.dst, t.mask, t.dt, t.x0)
     torch.testing.assert_close(est[..., :12], t.states[..., :12], rtol=0, atol=1e-9)
     # twists by central differences: the error follows the (piecewise constant) acceleration
     err = est[:, 1:-1, 12:] - t.states[:, 1:-1, 12:]
@@ -113,11 +113,11 @@ def test_odometry_takes_the_registration_motion_where_the_data_carry_it() -> Non
     noisy = make_dataset(n_traj=2, n_steps=30, n_points=15, seed=3, noise_std_m=0.05, outlier_fraction=0.3)
     motion = _true_motion(noisy.states)
     t = noisy.to_torch()
-    fitted = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0)
-    given = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0, torch.as_tensor(motion))
+    fitted = odometry_states(t.src, t.dst, t.mask, t.dt, t.x0)
+    given = odometry_states(t.src, t.dst, t.mask, t.dt, t.x0, torch.as_tensor(motion))
     torch.testing.assert_close(given[..., :12], t.states[..., :12], rtol=0, atol=1e-9)
     assert (fitted[..., :3] - t.states[..., :3]).abs().max() > 1e-3  # the noisy fit is worse
-    none = odometry_states(t.src, t.tgt, t.mask, t.dt, t.x0, torch.full_like(torch.as_tensor(motion), np.nan))
+    none = odometry_states(t.src, t.dst, t.mask, t.dt, t.x0, torch.full_like(torch.as_tensor(motion), np.nan))
     torch.testing.assert_close(none, fitted, rtol=0, atol=0)
     # through the data set and the fitting parameters
     noisy.motion = motion
@@ -138,7 +138,7 @@ def test_windows_weight_each_pair_once_and_bad_settings_raise() -> None:
     assert batch.x0.shape == (2 * 3, 18) and batch.src.shape == (6, 10, 5, 3)
     assert batch.weight == pytest.approx(2 * 20 / (6 * 10))
     broken = make_dataset(n_traj=2, n_steps=20, n_points=5, seed=4)
-    broken.tgt[0, 5] += 3.0  # a failed registration: a 60 m/s jump
+    broken.dst[0, 5] += 3.0  # a failed registration: a 60 m/s jump
     kept = make_batch(broken, FitParams(window=10, stride=5))
     assert kept.x0.shape[0] < 6 and kept.x0[:, 12:15].norm(dim=-1).max() <= 5.0
     with pytest.raises(FitError, match="normals"):
@@ -253,12 +253,12 @@ def test_windows_cut_chunk_by_chunk_are_the_whole_batch() -> None:
         d, a = int(seg.traj[j]), int(seg.start[j])
         assert not (d == 1 and a <= 9 < a + 6)
         np.testing.assert_array_equal(whole.src[j].numpy(), data.src[d, a:a + 6])
-        np.testing.assert_array_equal(whole.tgt[j].numpy(), data.tgt[d, a:a + 6])
+        np.testing.assert_array_equal(whole.dst[j].numpy(), data.dst[d, a:a + 6])
         np.testing.assert_array_equal(whole.u[j].numpy(), data.u[d, a:a + 6])
         np.testing.assert_array_equal(whole.states[j].numpy(), data.states[d, a:a + 7])
         np.testing.assert_array_equal(whole.x0[j].numpy(), data.states[d, a])
     pieces = list(seg.chunks(4))
     assert [p.size for p in pieces] == [4] * 6 + [3]
-    for name in ("x0", "u", "src", "tgt", "mask", "states"):
+    for name in ("x0", "u", "src", "dst", "mask", "states"):
         torch.testing.assert_close(torch.cat([getattr(p, name) for p in pieces]), getattr(whole, name), rtol=0, atol=0)
     assert all(p.weight == whole.weight == pytest.approx(3 * 24 / (27 * 6)) for p in pieces)

@@ -28,39 +28,39 @@ def _correspondences(states: torch.Tensor, n_points: int, seed: int
     R = states[:, 3:12].reshape(K + 1, 3, 3)
     p = states[:, :3]
     world = src @ R[:-1].transpose(-1, -2) + p[:-1, None, :]
-    tgt = (world - p[1:, None, :]) @ R[1:]
-    return src, tgt
+    dst = (world - p[1:, None, :]) @ R[1:]
+    return src, dst
 
 
 @pytest.mark.parametrize("kind", ["squared", "huber", "geman_mcclure"])
 def test_loss_is_zero_at_true_poses_and_grows_with_pose_error(kind: str) -> None:
     X = _trajectory(8, seed=0)
-    src, tgt = _correspondences(X, 30, seed=1)
-    assert observation_loss(X, src, tgt, kind=kind) < 1e-20
+    src, dst = _correspondences(X, 30, seed=1)
+    assert observation_loss(X, src, dst, kind=kind) < 1e-20
     losses = []
     for err in (0.002, 0.01, 0.05):
         Xe = X.clone()
         Xe[1:, 0] += err * torch.arange(1, 9, dtype=F64)  # drifting x error
-        losses.append(observation_loss(Xe, src, tgt, kind=kind).item())
+        losses.append(observation_loss(Xe, src, dst, kind=kind).item())
     assert 0 < losses[0] < losses[1] < losses[2]
     Xr = X.clone()
     Xr[4, 3:12] = (so3_exp(torch.tensor([0.0, 0.0, 0.01], dtype=F64))
                    @ X[4, 3:12].reshape(3, 3)).reshape(9)
-    assert observation_loss(Xr, src, tgt, kind=kind) > 0
+    assert observation_loss(Xr, src, dst, kind=kind) > 0
 
 
 def test_predicted_points_match_relative_transform() -> None:
     X = _trajectory(3, seed=2)
-    src, tgt = _correspondences(X, 10, seed=3)
+    src, dst = _correspondences(X, 10, seed=3)
     pred = predict_points(X[:, 3:12].reshape(4, 3, 3), X[:, :3], src)
-    torch.testing.assert_close(pred, tgt, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(pred, dst, rtol=1e-12, atol=1e-12)
 
 
 def test_mask_removes_missing_correspondences() -> None:
     X = _trajectory(5, seed=4)
-    src, tgt = _correspondences(X, 20, seed=5)
+    src, dst = _correspondences(X, 20, seed=5)
     mask = torch.ones(5, 20, dtype=torch.bool)
-    garbage = tgt.clone()
+    garbage = dst.clone()
     garbage[2, :7] = 0.0  # zero-filled missing pairs
     mask[2, :7] = False
     assert observation_loss(X, src, garbage, kind="squared") > 1.0
@@ -69,10 +69,10 @@ def test_mask_removes_missing_correspondences() -> None:
 
 def test_point_to_plane_ignores_motion_along_the_surface() -> None:
     X = _trajectory(4, seed=6)
-    src, tgt = _correspondences(X, 15, seed=7)
-    normals = torch.zeros_like(tgt)
+    src, dst = _correspondences(X, 15, seed=7)
+    normals = torch.zeros_like(dst)
     normals[..., 2] = 1.0
-    slid = tgt.clone()
+    slid = dst.clone()
     slid[..., 0] += 0.05  # tangential offset: the plane residual does not see it
     assert observation_loss(X, src, slid, normals=normals, kind="squared") < 1e-20
     assert observation_loss(X, src, slid, kind="squared") > 0.1
@@ -91,19 +91,19 @@ def test_geman_mcclure_bounds_outlier_influence() -> None:
 
 def test_loss_gradient_finite_at_exact_fit() -> None:
     X = _trajectory(4, seed=8).requires_grad_(True)
-    src, tgt = _correspondences(X.detach(), 10, seed=9)
+    src, dst = _correspondences(X.detach(), 10, seed=9)
     for kind in ("squared", "huber", "geman_mcclure"):
-        (g,) = torch.autograd.grad(observation_loss(X, src, tgt, kind=kind), X)
+        (g,) = torch.autograd.grad(observation_loss(X, src, dst, kind=kind), X)
         assert torch.isfinite(g).all()
 
 
 def test_bad_shapes_raise() -> None:
     X = _trajectory(3, seed=10)
-    src, tgt = _correspondences(X, 5, seed=11)
+    src, dst = _correspondences(X, 5, seed=11)
     with pytest.raises(ValueError, match="K \\+ 1"):
-        observation_loss(X[:3], src, tgt)
+        observation_loss(X[:3], src, dst)
     with pytest.raises(ValueError, match="mask"):
-        observation_loss(X, src, tgt, torch.ones(3, 4, dtype=torch.bool))
+        observation_loss(X, src, dst, torch.ones(3, 4, dtype=torch.bool))
     assert state_loss(X, X) == 0
 
 
@@ -116,15 +116,15 @@ def test_pairs_over_two_intervals_compare_the_motion_over_both() -> None:
     R, p = X[:, 3:12].reshape(K + 1, 3, 3), X[:, :3]
     end = torch.arange(K).clamp(max=K - 2) + 2  # targets in frame n + 2 (the last two: past the end)
     world = src @ R[:-1].transpose(-1, -2) + p[:-1, None, :]
-    tgt = (world - p[end][:, None, :]) @ R[end]
+    dst = (world - p[end][:, None, :]) @ R[end]
     span = torch.full((K,), 2, dtype=torch.long)
     pred = predict_points(R, p, src, span)
-    torch.testing.assert_close(pred[:K - 2], tgt[:K - 2], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(pred[:K - 2], dst[:K - 2], rtol=1e-12, atol=1e-12)
     # the last interval's pairs would end beyond t_K: left out, whatever they hold
-    tgt[K - 1] = 100.0
-    assert observation_loss(X, src, tgt, kind="squared", span=span) < 1e-20
+    dst[K - 1] = 100.0
+    assert observation_loss(X, src, dst, kind="squared", span=span) < 1e-20
     # read as one-interval pairs, the same data is far off
-    assert observation_loss(X, src, tgt, kind="squared") > 1.0
+    assert observation_loss(X, src, dst, kind="squared") > 1.0
     Xe = X.clone()
     Xe[4, 0] += 0.02  # a pose error in the middle of a span shows up through the pairs that end there
-    assert observation_loss(Xe, src, tgt, kind="squared", span=span) > 1e-4
+    assert observation_loss(Xe, src, dst, kind="squared", span=span) > 1e-4

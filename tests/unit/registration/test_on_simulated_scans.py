@@ -51,9 +51,9 @@ def test_pairs_on_simulated_scans_are_accurate_and_unbiased():
             corr = sample_correspondences(prev_prepared, prepared, res, 40, rng)
             assert corr.count == 40
             # true match of each source point: where it is in body(n+1)
-            true_dst = (corr.y_n - true[:3, 3]) @ true[:3, :3]
-            within.append(np.mean(np.linalg.norm(corr.y_next - true_dst, axis=1) < 0.05))
-            T_imp = implied_transform(corr.y_n, corr.y_next)
+            true_dst = (corr.src - true[:3, 3]) @ true[:3, :3]
+            within.append(np.mean(np.linalg.norm(corr.dst - true_dst, axis=1) < 0.05))
+            T_imp = implied_transform(corr.src, corr.dst)
             if np.linalg.norm(true[:3, 3]) > 0.02:
                 bias.append(np.linalg.norm(T_imp[:3, 3]) / np.linalg.norm(true[:3, 3]) - 1)
             moved.append(np.linalg.norm(true[:3, 3]))

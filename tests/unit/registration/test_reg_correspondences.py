@@ -24,7 +24,7 @@ MAX_SPEED_BIAS_PCT = 2.0
 
 def _true_next(c, T_true):
     T = invert_transform(T_true)
-    return c.y_n.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    return c.src.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
 def _speed_bias_pct(T_est, T_true):
@@ -45,9 +45,9 @@ def test_pairs_match_truth_and_carry_no_speed_bias(registered):
     for k, (p, r) in enumerate(registered):
         c = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(k))
         assert c.quality == CorrespondenceQuality.GOOD and c.count == M
-        err = np.linalg.norm(c.y_next - _true_next(c, p.T_true), axis=1)
+        err = np.linalg.norm(c.dst - _true_next(c, p.T_true), axis=1)
         right.append(np.mean(err < TRUE_MATCH_M))
-        bias.append(_speed_bias_pct(implied_transform(c.y_n, c.y_next), p.T_true))
+        bias.append(_speed_bias_pct(implied_transform(c.src, c.dst), p.T_true))
     assert min(right) >= MIN_RIGHT_FRACTION
     assert abs(np.mean(bias)) < MAX_SPEED_BIAS_PCT
 
@@ -59,8 +59,8 @@ def test_nearest_point_pairs_under_report_motion(registered):
     for k, (p, r) in enumerate(registered[:10]):
         nn = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(k), prm)
         pp = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(k))
-        nn_bias.append(_speed_bias_pct(implied_transform(nn.y_n, nn.y_next), p.T_true))
-        pp_bias.append(_speed_bias_pct(implied_transform(pp.y_n, pp.y_next), p.T_true))
+        nn_bias.append(_speed_bias_pct(implied_transform(nn.src, nn.dst), p.T_true))
+        pp_bias.append(_speed_bias_pct(implied_transform(pp.src, pp.dst), p.T_true))
     assert np.mean(nn_bias) < -3.0
     assert abs(np.mean(pp_bias)) < abs(np.mean(nn_bias)) / 3.0
 
@@ -68,14 +68,14 @@ def test_nearest_point_pairs_under_report_motion(registered):
 def test_normals_are_unit_and_pairs_lie_on_the_plane(registered):
     p, r = registered[0]
     c = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(0))
-    np.testing.assert_allclose(np.linalg.norm(c.normals_next, axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(c.dst_normals, axis=1), 1.0, atol=1e-5)
     # y_next differs from the mapped y_n only along the normal (point-to-plane projection).
     T = invert_transform(r.T_n_next)
-    moved = c.y_n.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    d = c.y_next - moved
-    along = d - np.einsum("ij,ij->i", d, c.normals_next)[:, None] * c.normals_next
+    moved = c.src.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    d = c.dst - moved
+    along = d - np.einsum("ij,ij->i", d, c.dst_normals)[:, None] * c.dst_normals
     assert np.abs(along).max() < 1e-4
-    assert c.y_n.dtype == np.float32 and c.y_next.shape == (M, 3)
+    assert c.src.dtype == np.float32 and c.dst.shape == (M, 3)
 
 
 def test_two_seeds_differ_same_seed_repeats(registered):
@@ -83,11 +83,11 @@ def test_two_seeds_differ_same_seed_repeats(registered):
     a = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(1))
     b = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(2))
     a2 = sample_correspondences(p.scan_n, p.scan_next, r, M, np.random.default_rng(1))
-    assert not np.array_equal(a.y_n, b.y_n)
-    np.testing.assert_array_equal(a.y_n, a2.y_n)
-    np.testing.assert_array_equal(a.y_next, a2.y_next)
+    assert not np.array_equal(a.src, b.src)
+    np.testing.assert_array_equal(a.src, a2.src)
+    np.testing.assert_array_equal(a.dst, a2.dst)
     # sampled without replacement
-    assert len(np.unique(a.y_n, axis=0)) == M
+    assert len(np.unique(a.src, axis=0)) == M
 
 
 def test_never_zero_filled_and_respects_m(registered):
@@ -95,9 +95,9 @@ def test_never_zero_filled_and_respects_m(registered):
     for m in (1, 17, 500):
         c = sample_correspondences(p.scan_n, p.scan_next, r, m, np.random.default_rng(m))
         assert c.count == m and c.requested == m and c.complete
-        assert np.isfinite(c.y_n).all() and np.isfinite(c.y_next).all()
-        assert not np.any(np.all(c.y_n == 0.0, axis=1))
-        assert not np.any(np.all(c.y_next == 0.0, axis=1))
+        assert np.isfinite(c.src).all() and np.isfinite(c.dst).all()
+        assert not np.any(np.all(c.src == 0.0, axis=1))
+        assert not np.any(np.all(c.dst == 0.0, axis=1))
 
 
 def test_fewer_inliers_than_m_returns_fewer_with_flag(registered):
@@ -107,8 +107,8 @@ def test_fewer_inliers_than_m_returns_fewer_with_flag(registered):
     assert 0 < c.count < huge and not c.complete
     assert c.quality == CorrespondenceQuality.FEW_INLIERS
     assert c.inliers_available == c.count
-    assert c.y_n.shape == c.y_next.shape == c.normals_next.shape == (c.count, 3)
-    assert not np.any(np.all(c.y_n == 0.0, axis=1))
+    assert c.src.shape == c.dst.shape == c.dst_normals.shape == (c.count, 3)
+    assert not np.any(np.all(c.src == 0.0, axis=1))
 
 
 def test_flagged_registration_gives_poor_pairs(registered):

@@ -54,7 +54,7 @@ def test_pipeline_pairs_match_the_true_motion_and_skip_unusable_sweeps(robot, fi
     for k, p in enumerate(pairs):
         e_t, e_r = transform_error(p.result.T_n_next, np.linalg.inv(poses[k]) @ poses[k + 1])
         assert p.result.ok and e_t < 0.02 and e_r < 0.5
-        assert p.correspondences is not None and p.correspondences.y_n.shape == (20, 3)
+        assert p.correspondences is not None and p.correspondences.src.shape == (20, 3)
         assert abs(p.dt_s - 0.05) < 1e-12
 
 
