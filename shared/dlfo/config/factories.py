@@ -18,8 +18,10 @@ if TYPE_CHECKING:
     from dlfo.config.sections import ReferenceSection
     from dlfo.control.references import Reference
     from dlfo.model import FitParams, PortHamiltonianSE3
+    from dlfo.physics.terms import HamiltonianModelLike
     from dlfo.registration.filtering import FilterParams
     from dlfo.sim.params import SimParams
+    from dlfo.wire.messages import ReferenceTrajectory
 
 
 def sim_params(cfg: DlfoConfig) -> SimParams:
@@ -73,6 +75,57 @@ def reference_from_config(rc: ReferenceSection) -> Reference:
         return LemniscateReference(a_m=rc.a_m, period_s=rc.period_s, center=rc.center)
     x, y, yaw = rc.goal
     return PoseGoal(x=x, y=y, yaw=yaw)
+
+
+#: ``reference/trajectory`` params -> the ``controller.reference`` field they set.
+_REFERENCE_PARAMS = {"radius_m": "radius_m", "a_m": "a_m", "period_s": "period_s"}
+
+
+def reference_from_message(msg: ReferenceTrajectory) -> Reference:
+    """A published reference: a circle or lemniscate from ``params`` (``radius_m``, ``a_m``,
+    ``period_s``, centre ``cx``, ``cy`` [m, s]; a missing one takes the default of
+    ``controller.reference``), a pose goal from one sample, or waypoints from the samples
+    (t [s], x, y [m], yaw [rad]; times increasing). Built as :func:`reference_from_config`
+    builds the configured one.
+
+    Raises:
+        ValueError: the message does not describe a valid reference (the text says why).
+    """
+    from pydantic import ValidationError
+
+    from dlfo.config.sections import ReferenceSection
+    from dlfo.control.references import WaypointTrajectory
+
+    s = np.asarray(msg.samples, dtype=np.float64)
+    fields: dict = {"kind": msg.kind}
+    if msg.kind in ("circle", "lemniscate"):
+        p = msg.params
+        fields.update({f: p[k] for k, f in _REFERENCE_PARAMS.items() if k in p})
+        if "cx" in p or "cy" in p:
+            fields["center"] = (p.get("cx", 0.0), p.get("cy", 0.0))
+    elif msg.kind == "pose":
+        if len(s) != 1:
+            raise ValueError("a pose reference holds exactly one sample")
+        fields["goal"] = (float(s[0, 1]), float(s[0, 2]), float(s[0, 3]))
+    else:
+        if len(s) < 2 or np.any(np.diff(s[:, 0]) <= 0):
+            raise ValueError("waypoints need at least two samples with increasing times")
+        return WaypointTrajectory(t=s[:, 0], x=s[:, 1], y=s[:, 2], yaw=np.unwrap(s[:, 3]))
+    try:
+        section = ReferenceSection(**fields)
+    except ValidationError as exc:
+        bad = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise ValueError(f"{msg.kind} reference: {bad}") from None
+    return reference_from_config(section)
+
+
+def oracle_model(cfg: DlfoConfig) -> HamiltonianModelLike:
+    """The simulator's true robot (``sim``) as a control model, version ``oracle``."""
+    from dlfo.sim.truth import TrueDiffDriveModel
+
+    model = TrueDiffDriveModel(sim_params(cfg))
+    model.version = "oracle"
+    return model
 
 
 def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
