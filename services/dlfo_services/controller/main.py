@@ -1,11 +1,7 @@
 """The IDA-PBC tracking controller on the current Hamiltonian model, with guarded hot-swap.
 
-Run it::
-
-    dlfo run controller                                   # nominal, then pushed models
-    dlfo run controller --set controller.model=nominal    # or oracle, or a .safetensors file
-    dlfo run controller --set controller.guard.enabled=false   # take every verified push
-
+Run it: ``dlfo run controller`` (nominal, then pushed models), ``--set
+controller.model=nominal`` (or ``oracle``, or a ``.safetensors`` file) to pin a model.
 Reads the robot state (``state/truth``, ``state/lidar_odom`` or an estimator topic),
 follows the reference (configured, or the latest ``reference/trajectory``), publishes
 ``cmd/wheels`` stamped with the model version used and ``controller/status``.
@@ -28,7 +24,6 @@ sends; the guard window, the status and the guard follow.
 
 from __future__ import annotations
 
-import logging
 import math
 import threading
 import time
@@ -36,22 +31,20 @@ import time
 import numpy as np
 
 from dlfo.config import ConfigError, DlfoConfig
-from dlfo.config.factories import oracle_model, reference_from_config, reference_from_message
+from dlfo.config.factories import named_control_model, reference_from_config, reference_from_message
 from dlfo.control.guard import ModelGuard
-from dlfo.control.hotswap import Check, Diagnostic, HotSwap, Info, Judgement, LoadedModel, evaluate
+from dlfo.control.hotswap import STATUS_FIELDS, Check, Diagnostic, HotSwap, Info, Judgement, LoadedModel, evaluate
 from dlfo.control.ida_pbc import IdaPbcController
 from dlfo.control.models import nominal_jackal_model
 from dlfo.control.references import Reference
 from dlfo.control.scalar import quat_to_rotation
-from dlfo.model.loading import ModelRejected, load_control_model, load_model_file, selectable_model
+from dlfo.model.loading import NAMED_MODELS, ModelRejected, load_model_file, load_pushed_model, selectable_model
 from dlfo.physics.terms import HamiltonianModelLike
 from dlfo.runtime.bus import Bus
 from dlfo.runtime.service import run_periodic, run_service
 from dlfo.wire import messages as m
 from dlfo.wire import topics
 from dlfo.wire.topics import Topic
-
-log = logging.getLogger("dlfo.controller")
 
 
 class ControllerService:
@@ -83,18 +76,15 @@ class ControllerService:
             import dlfo.model.checkpoint  # noqa: F401 - import torch now, not on the first push
         bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
         bus.subscribe(topics.CONTROLLER_COMMAND, self._on_command)
-        bus.info.update(model_version=self.version, model_candidate="", model_accepted="", model_refused="",
-                        reverted_from="")
+        bus.info.update(dict.fromkeys(STATUS_FIELDS, ""), model_version=self.version)
 
     @property
     def follow_pushes(self) -> bool:
         return self.swap.follow_pushes
 
     def _initial_model(self, choice: str) -> HamiltonianModelLike:
-        if choice in ("nominal", "latest"):
-            return nominal_jackal_model()
-        if choice == "oracle":
-            return oracle_model(self.cfg)
+        if choice in NAMED_MODELS:
+            return named_control_model(choice, self.cfg)
         try:
             return load_model_file(choice, self.dt)
         except OSError as exc:  # the configured file is missing or unreadable: stop, naming the key
@@ -104,8 +94,7 @@ class ControllerService:
 
     # -- the hot-swap core's requests and actions -------------------------------------------
     def _run(self, request: Judgement | Check | None, actions: tuple[Info | Diagnostic, ...] = ()) -> None:
-        """Carry out ``actions``, then run the guard's predictions for ``request`` (no lock
-        held) and carry out what the verdict asks."""
+        """Carry out ``actions``; run the guard's predictions for ``request`` (no lock held)."""
         for a in actions:
             if isinstance(a, Info):
                 self.bus.info.update(a.fields)
@@ -133,14 +122,14 @@ class ControllerService:
                 self.guard.window.note_silence()
             self._run(request)  # stopped: a waiting candidate is taken now
             if activate and self.cc.trigger == "state":
-                # A lockstep simulator waits for a command before its next state: answer
-                # at once (a stale state gives a zero command, which starts the loop).
-                self.tick()
+                self.tick()  # a lockstep simulator waits for a command (a stale state: zero) first
             return
         try:
             choice = selectable_model(cmd.model, self.cc.model_dir, allow_oracle=self.cc.allow_oracle)
-            chosen = None if choice == "latest" else LoadedModel(self._initial_model(choice), -1)
-        except (ModelRejected, ConfigError, OSError, ValueError, KeyError, RuntimeError) as exc:
+            named = choice in NAMED_MODELS
+            chosen = None if choice == "latest" else LoadedModel(
+                named_control_model(choice, self.cfg) if named else load_model_file(choice, self.dt), -1)
+        except (ModelRejected, OSError, ValueError, KeyError, RuntimeError) as exc:
             why = exc.reason if isinstance(exc, ModelRejected) else exc
             self.bus.diagnostic("model_refused", f"select {cmd.model!r:.200}: {why}",
                                 key=topics.CONTROLLER_COMMAND.name, level="error")
@@ -155,10 +144,7 @@ class ControllerService:
         if refusal:
             return self._run(None, refusal)
         try:
-            model = load_control_model(msg.blob.tobytes(), self.dt, subject=f"weights v{msg.version}",
-                                       version=f"v{msg.version}", expected_sha256=msg.sha256,
-                                       architecture=msg.architecture,
-                                       expected_architecture=self.cc.expected_architecture)
+            model = load_pushed_model(msg, self.dt, self.cc.expected_architecture)
         except ModelRejected as exc:
             self.bus.diagnostic("model_refused", str(exc), key=topics.MODEL_WEIGHTS.name, level="error")
             return
@@ -207,9 +193,8 @@ class ControllerService:
         self.bus.count(reason)
 
     def tick(self, record: list | None = None) -> None:
-        """One control step on the newest state: the command first, then the bookkeeping
-        (``record``: the state that triggered the step, for the guard window, see
-        :meth:`_on_state`), the status and the guard."""
+        """One control step on the newest state: the command, then the guard window (``record``:
+        the state that triggered the step, see :meth:`_on_state`), the status and the guard."""
         t_start = time.perf_counter()
         with self._lock:
             taken = self.swap.take_pending()

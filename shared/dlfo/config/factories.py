@@ -17,7 +17,6 @@ from dlfo.config import DlfoConfig
 if TYPE_CHECKING:
     from dlfo.config.sections import ReferenceSection
     from dlfo.control.references import Reference
-    from dlfo.model import FitParams, PortHamiltonianSE3
     from dlfo.physics.terms import HamiltonianModelLike
     from dlfo.registration.filtering import FilterParams
     from dlfo.sim.params import SimParams
@@ -119,31 +118,18 @@ def reference_from_message(msg: ReferenceTrajectory) -> Reference:
     return reference_from_config(section)
 
 
-def oracle_model(cfg: DlfoConfig) -> HamiltonianModelLike:
-    """The simulator's true robot (``sim``) as a control model, version ``oracle``."""
+def named_control_model(choice: str, cfg: DlfoConfig) -> HamiltonianModelLike:
+    """The control model a name means (``controller.model``, ``select_model``): ``nominal``
+    (also ``latest``, until a model is pushed) or ``oracle`` (the simulator's true robot,
+    ``sim``, version ``oracle``)."""
+    from dlfo.control.models import nominal_jackal_model
+
+    if choice in ("nominal", "latest"):
+        return nominal_jackal_model()
+    if choice != "oracle":
+        raise ValueError(f"no control model is named {choice!r}")
     from dlfo.sim.truth import TrueDiffDriveModel
 
     model = TrueDiffDriveModel(sim_params(cfg))
     model.version = "oracle"
     return model
-
-
-def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
-    """The untrained model (equal to the nominal) the learner starts from."""
-    import torch
-
-    from dlfo.model import PortHamiltonianSE3, make_nominal
-
-    lc = cfg.learner
-    nominal = make_nominal(robot=lc.nominal_robot, input_mode=cfg.sim.input.mode, damping=lc.nominal_damping)
-    dtype = torch.float64 if lc.dtype == "float64" else torch.float32
-    return PortHamiltonianSE3(nominal, lc.model_options, dtype=dtype)
-
-
-def fit_params(cfg: DlfoConfig, iterations: int | None = None) -> FitParams:
-    """The fitting parameters from ``learner`` (``iterations`` overrides
-    ``learner.iterations``)."""
-    from dlfo.model.params import FitParams
-
-    lc = cfg.learner
-    return FitParams.from_settings(lc, iterations=iterations or lc.iterations)

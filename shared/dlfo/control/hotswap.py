@@ -71,6 +71,9 @@ log = logging.getLogger(__name__)
 #: Models that drove before the current one, kept as fallbacks.
 FALLBACK_DEPTH = 8
 
+#: The status fields the actions set (besides ``guard_error_m``).
+STATUS_FIELDS = ("model_candidate", "model_accepted", "model_refused", "reverted_from")
+
 _NOTHING: tuple = ()
 
 

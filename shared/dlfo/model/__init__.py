@@ -43,6 +43,7 @@ _LAZY = {
     "ModelRejected": "dlfo.model.loading",
     "load_control_model": "dlfo.model.loading",
     "load_model_file": "dlfo.model.loading",
+    "load_pushed_model": "dlfo.model.loading",
     "selectable_model": "dlfo.model.loading",
     "observation_loss": "dlfo.model.loss",
     "penalty": "dlfo.model.loss",
@@ -72,7 +73,13 @@ if TYPE_CHECKING:
     from dlfo.model.fitting import FitError, FitParams, FitResult, fit
     from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
     from dlfo.model.integrate import IntegratorParams, rollout
-    from dlfo.model.loading import ModelRejected, load_control_model, load_model_file, selectable_model
+    from dlfo.model.loading import (
+        ModelRejected,
+        load_control_model,
+        load_model_file,
+        load_pushed_model,
+        selectable_model,
+    )
     from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
     from dlfo.model.nominal import NominalParams, make_nominal
     from dlfo.model.odometry import odometry_states
@@ -87,7 +94,7 @@ __all__ = [
     "BlackBoxODE", "CheckpointError", "FitError", "FitParams", "FitResult", "HamiltonianAdapter",
     "IntegratorParams", "ModelOptions", "ModelRejected", "NominalParams", "PortHamiltonianSE3",
     "StabilityReport", "TrajectorySet", "check_stability", "fingerprint", "fit", "load_control_model",
-    "load_model_file", "load_weights", "make_dataset", "make_nominal", "observation_loss",
+    "load_model_file", "load_pushed_model", "load_weights", "make_dataset", "make_nominal", "observation_loss",
     "odometry_states", "open_loop_error", "penalty", "perturbed_truth", "predict_points", "rollout",
     "save_weights", "selectable_model", "state_loss", "weights_sha256",
 ]

@@ -16,7 +16,7 @@ Importing this module does not load torch; the first load does.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -30,6 +30,16 @@ MODEL_SUFFIX = ".safetensors"
 
 #: Body twists (v [m/s], w [rad/s], (6,)) at which a loaded model's terms are probed.
 PROBE_TWISTS = (np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.8]))
+
+
+class WeightsLike(Protocol):
+    """A ``model/weights`` message: the learner's version, the checkpoint's sha256 and
+    architecture fingerprint, and its bytes as a uint8 array."""
+
+    version: int
+    sha256: str
+    architecture: str
+    blob: np.ndarray
 
 
 class ModelRejected(ValueError):
@@ -72,7 +82,10 @@ def load_control_model(blob: bytes, dt: float, *, subject: str, version: str,
         raise ModelRejected(str(exc), subject) from None
     if architecture is not None and fingerprint(model) != architecture:
         raise ModelRejected("the architecture named with the weights differs from the weights' own", subject)
-    report = check_stability(model, dt)
+    try:
+        report = check_stability(model, dt)
+    except (ValueError, RuntimeError) as exc:  # e.g. an eigen-solver failing on non-finite weights
+        raise ModelRejected(f"fails the stability check: {exc}", subject) from None
     if not report.ok:
         raise ModelRejected(f"fails the stability check: {'; '.join(report.reasons)}", subject)
     try:
@@ -81,6 +94,13 @@ def load_control_model(blob: bytes, dt: float, *, subject: str, version: str,
         raise ModelRejected(str(exc), subject) from None
     probe_terms(adapted, subject)
     return adapted
+
+
+def load_pushed_model(weights: WeightsLike, dt: float, expected_architecture: str = "") -> HamiltonianAdapter:
+    """:func:`load_control_model` on a ``model/weights`` message, named ``weights v<version>``."""
+    return load_control_model(weights.blob.tobytes(), dt, subject=f"weights v{weights.version}",
+                              version=f"v{weights.version}", expected_sha256=weights.sha256,
+                              architecture=weights.architecture, expected_architecture=expected_architecture)
 
 
 def load_model_file(path: str | Path, dt: float) -> HamiltonianAdapter:
