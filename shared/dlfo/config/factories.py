@@ -17,6 +17,7 @@ from dlfo.config import DlfoConfig
 if TYPE_CHECKING:
     from dlfo.config.sections import ReferenceSection
     from dlfo.control.references import Reference
+    from dlfo.model import FitParams, PortHamiltonianSE3
     from dlfo.physics.terms import HamiltonianModelLike
     from dlfo.registration.filtering import FilterParams
     from dlfo.sim.params import SimParams
@@ -133,3 +134,24 @@ def named_control_model(choice: str, cfg: DlfoConfig) -> HamiltonianModelLike:
     model = TrueDiffDriveModel(sim_params(cfg))
     model.version = "oracle"
     return model
+
+
+def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
+    """The untrained model (equal to the nominal) the learner starts from."""
+    import torch
+
+    from dlfo.model import PortHamiltonianSE3, make_nominal
+
+    lc = cfg.learner
+    nominal = make_nominal(robot=lc.nominal_robot, input_mode=cfg.sim.input.mode, damping=lc.nominal_damping)
+    dtype = torch.float64 if lc.dtype == "float64" else torch.float32
+    return PortHamiltonianSE3(nominal, lc.model_options, dtype=dtype)
+
+
+def fit_params(cfg: DlfoConfig, iterations: int | None = None) -> FitParams:
+    """The fitting parameters from ``learner`` (``iterations`` overrides
+    ``learner.iterations``)."""
+    from dlfo.model.params import FitParams
+
+    lc = cfg.learner
+    return FitParams.from_settings(lc, iterations=iterations or lc.iterations)
