@@ -7,6 +7,8 @@ Modules:
     potentials: the shaped potentials V_d (parking and tracking) with analytic gradients.
     ida_pbc: the energy-shaping + damping-injection control law.
     plant: a batched RK4 port-Hamiltonian plant and a zero-order-hold closed-loop simulator.
+    guard: scoring models on the controller's own recent driving (takeover / revert rules).
+    hotswap: which model drives: the guarded hot-swap as a state machine (no bus, no threads).
     bench: control-step timing.
 
 Typical use::
