@@ -30,12 +30,10 @@ import time
 
 import numpy as np
 
-from dlfo.config import ConfigError, DlfoConfig
-from dlfo.config.factories import named_control_model, reference_from_config, reference_from_message
+from dlfo.config import ConfigError, DlfoConfig, factories
 from dlfo.control.guard import ModelGuard
 from dlfo.control.hotswap import STATUS_FIELDS, Check, Diagnostic, HotSwap, Info, Judgement, LoadedModel, evaluate
 from dlfo.control.ida_pbc import IdaPbcController
-from dlfo.control.models import nominal_jackal_model
 from dlfo.control.references import Reference
 from dlfo.control.scalar import quat_to_rotation
 from dlfo.model.loading import NAMED_MODELS, ModelRejected, load_model_file, load_pushed_model, selectable_model
@@ -53,12 +51,12 @@ class ControllerService:
         self.dt = 1.0 / self.cc.rate_hz
         initial = LoadedModel(self._initial_model(self.cc.model), -1)
         self.version = initial.name
-        self.swap = HotSwap(initial, LoadedModel(nominal_jackal_model(), -1), self.cc.guard,
+        self.swap = HotSwap(initial, LoadedModel(factories.nominal_control_model(cfg), -1), self.cc.guard,
                             follow_pushes=self.cc.model == "latest", active=self.cc.autostart,
                             key=topics.MODEL_WEIGHTS.name)
         self.guard = ModelGuard(self.cc.guard, self.dt)
         self.law = IdaPbcController(initial.model, self.cc.law)
-        self.reference: Reference = reference_from_config(self.cc.reference)
+        self.reference: Reference = factories.reference_from_config(self.cc.reference)
         self.reference_kind = self.cc.reference.kind
         self.ref_t0_ns: int | None = None
         self._lock = threading.Lock()  # around every call of self.swap, and the state/reference
@@ -84,7 +82,7 @@ class ControllerService:
 
     def _initial_model(self, choice: str) -> HamiltonianModelLike:
         if choice in NAMED_MODELS:
-            return named_control_model(choice, self.cfg)
+            return factories.named_control_model(choice, self.cfg)
         try:
             return load_model_file(choice, self.dt)
         except OSError as exc:  # the configured file is missing or unreadable: stop, naming the key
@@ -128,7 +126,7 @@ class ControllerService:
             choice = selectable_model(cmd.model, self.cc.model_dir, allow_oracle=self.cc.allow_oracle)
             named = choice in NAMED_MODELS
             chosen = None if choice == "latest" else LoadedModel(
-                named_control_model(choice, self.cfg) if named else load_model_file(choice, self.dt), -1)
+                factories.named_control_model(choice, self.cfg) if named else load_model_file(choice, self.dt), -1)
         except (ModelRejected, OSError, ValueError, KeyError, RuntimeError) as exc:
             why = exc.reason if isinstance(exc, ModelRejected) else exc
             self.bus.diagnostic("model_refused", f"select {cmd.model!r:.200}: {why}",
@@ -154,7 +152,7 @@ class ControllerService:
 
     def _on_reference(self, msg: m.ReferenceTrajectory) -> None:
         try:
-            ref = reference_from_message(msg)
+            ref = factories.reference_from_message(msg)
         except ValueError as exc:
             self.bus.diagnostic("reference_refused", str(exc), key=topics.REFERENCE.name)
             return

@@ -627,8 +627,6 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
                 ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=False)))
             model_path = run_dir / "model.safetensors"
             choices = {"nominal": "nominal", "learned": str(model_path), "oracle": "oracle"}
-            if cfg.sim.input.mode == "velocity":  # the controller's own nominal takes torques
-                choices["nominal"] = str(_velocity_nominal(cfg, run_dir))
             models = {k: choices[k] for k in cfg.demo.models}
             progress = lambda text: say("phase 4/5 evaluate: " + text)  # noqa: E731
             # The models that need no learned one are driven while the learner trains.
@@ -881,17 +879,6 @@ def _robot_interface(cfg: DlfoConfig, robot: str) -> dict[str, Any]:
 
         return interface_report(cfg)
     return {"robot": "sim", "interface": "sim_robot (dlfo bus)", "input_mode": cfg.sim.input.mode}
-
-
-def _velocity_nominal(cfg: DlfoConfig, run_dir: Path) -> Path:
-    """The nominal model in the Delta-omega input (the learner's start), as a file the
-    controller loads: its built-in nominal model takes wheel torques."""
-    from dlfo.config.factories import build_model
-    from dlfo.model import save_weights
-
-    path = run_dir / "nominal.safetensors"
-    path.write_bytes(save_weights(build_model(cfg)))
-    return path
 
 
 def print_table(report: DemoReport | dict) -> None:

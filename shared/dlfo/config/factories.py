@@ -16,8 +16,10 @@ from dlfo.config import DlfoConfig
 
 if TYPE_CHECKING:
     from dlfo.config.sections import ReferenceSection
+    from dlfo.control.models import ConstantModel
     from dlfo.control.references import Reference
     from dlfo.model import FitParams, PortHamiltonianSE3
+    from dlfo.physics.nominal import NominalParams
     from dlfo.physics.terms import HamiltonianModelLike
     from dlfo.registration.filtering import FilterParams
     from dlfo.registration.pipeline import ScanFilter, ScanRegistration
@@ -123,14 +125,31 @@ def reference_from_message(msg: ReferenceTrajectory) -> Reference:
     return reference_from_config(section)
 
 
+def nominal_params(cfg: DlfoConfig) -> NominalParams:
+    """The nominal model's M, D and g: ``learner.nominal_robot`` and ``learner.nominal_damping``
+    in the robot's input mode (``sim.input.mode``: wheel torques, or wheel-speed increments
+    for a robot under a wheel-speed loop). The one construction of the nominal model: the
+    learner starts from it, the controller drives it as ``nominal``, the guard falls back to it.
+    """
+    from dlfo.physics.nominal import make_nominal
+
+    lc = cfg.learner
+    return make_nominal(robot=lc.nominal_robot, input_mode=cfg.sim.input.mode, damping=lc.nominal_damping)
+
+
+def nominal_control_model(cfg: DlfoConfig) -> ConstantModel:
+    """:func:`nominal_params` as the controller's constant model, version ``nominal``."""
+    from dlfo.control.models import nominal_control_model as constant_nominal
+
+    return constant_nominal(nominal_params(cfg))
+
+
 def named_control_model(choice: str, cfg: DlfoConfig) -> HamiltonianModelLike:
     """The control model a name means (``controller.model``, ``select_model``): ``nominal``
-    (also ``latest``, until a model is pushed) or ``oracle`` (the simulator's true robot,
-    ``sim``, version ``oracle``)."""
-    from dlfo.control.models import nominal_jackal_model
-
+    (also ``latest``, until a model is pushed; :func:`nominal_control_model`) or ``oracle``
+    (the simulator's true robot, ``sim``, version ``oracle``)."""
     if choice in ("nominal", "latest"):
-        return nominal_jackal_model()
+        return nominal_control_model(cfg)
     if choice != "oracle":
         raise ValueError(f"no control model is named {choice!r}")
     from dlfo.sim.truth import TrueDiffDriveModel
@@ -144,10 +163,10 @@ def build_model(cfg: DlfoConfig) -> PortHamiltonianSE3:
     """The untrained model (equal to the nominal) the learner starts from."""
     import torch
 
-    from dlfo.model import PortHamiltonianSE3, make_nominal
+    from dlfo.model import PortHamiltonianSE3
 
     lc = cfg.learner
-    nominal = make_nominal(robot=lc.nominal_robot, input_mode=cfg.sim.input.mode, damping=lc.nominal_damping)
+    nominal = nominal_params(cfg)
     dtype = torch.float64 if lc.dtype == "float64" else torch.float32
     return PortHamiltonianSE3(nominal, lc.model_options, dtype=dtype)
 

@@ -13,8 +13,8 @@ Modules:
 
 Typical use::
 
-    from dlfo.control import IdaPbcController, IdaPbcParams, nominal_jackal_model, CircleReference
-    ctrl = IdaPbcController(nominal_jackal_model(), IdaPbcParams())
+    from dlfo.control import IdaPbcController, IdaPbcParams, nominal_control_model, CircleReference
+    ctrl = IdaPbcController(nominal_control_model(), IdaPbcParams())
     res = ctrl.compute(t, p, R, zeta, CircleReference())   # res.u: wheel torques (2,) [N m]
 """
 
@@ -34,7 +34,7 @@ from dlfo.control.models import (
     JackalTorqueParams,
     heavy_jackal_model,
     jackal_torque_model,
-    nominal_jackal_model,
+    nominal_control_model,
 )
 from dlfo.control.references import (
     CircleReference,
@@ -49,5 +49,5 @@ __all__ = [
     "PAPER_SIM_GAINS", "CircleReference", "ConstantModel", "ControlInputError", "ControlResult",
     "GainParams", "IdaPbcController", "IdaPbcParams", "JackalTorqueParams", "LemniscateReference",
     "PoseGoal", "RawGains", "Reference", "ReferenceSample", "ResolvedGains", "WaypointTrajectory",
-    "heavy_jackal_model", "jackal_torque_model", "nominal_jackal_model", "resolve_gains",
+    "heavy_jackal_model", "jackal_torque_model", "nominal_control_model", "resolve_gains",
 ]

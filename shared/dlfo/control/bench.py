@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from dlfo.control.ida_pbc import IdaPbcController
-from dlfo.control.models import nominal_jackal_model
+from dlfo.control.models import nominal_control_model
 from dlfo.control.references import CircleReference, PoseGoal, Reference
 from dlfo.control.so3 import exp, rot_z
 from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
@@ -54,7 +54,7 @@ class TorchMlpModel:
         self._M, self._D, self._V = mlp(12, 21), mlp(18, 21), mlp(12, 1)
         self._g = mlp(12, 4)
         self._tril = torch.tril_indices(6, 6)
-        self._g0 = torch.tensor(np.array(nominal_jackal_model().g))
+        self._g0 = torch.tensor(np.array(nominal_control_model().g))
         self._L0 = torch.diag(torch.tensor([4.0, 4, 4, 0.63, 0.63, 0.63], dtype=torch.float64))
 
     def _chol(self, out):
@@ -121,7 +121,7 @@ def run_bench(learned_model: HamiltonianModelLike | None = None, n_steps: int = 
     except ImportError:  # pragma: no cover
         torch = None
     states = _random_states(n_steps, seed)
-    nominal = nominal_jackal_model()
+    nominal = nominal_control_model()
     learned = learned_model if learned_model is not None else TorchMlpModel(seed)
     out: dict[str, float | int | str] = {"n_steps": n_steps}
     cases = {"nominal": (nominal, PoseGoal(0.5, -0.5, 0.3)),

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dlfo.control.errors import ControlInputError
 from dlfo.physics.jackal import rigid_body_mass, torque_input_gain, wheel_damping
+from dlfo.physics.nominal import NominalParams, make_nominal
 from dlfo.physics.params import (
     JACKAL_CONSTRAINT_DAMPING_NSPM,
     JACKAL_INERTIA_KGM2,
@@ -134,9 +135,13 @@ def jackal_torque_model(
     return ConstantModel(M, D, torque_input_gain(prm.wheel_radius_m, prm.track_m), version)
 
 
-def nominal_jackal_model() -> ConstantModel:
-    """The nominal simulated Jackal: m = 16 kg, J = 0.4 I, b = 0.1 N m s/rad per wheel."""
-    return jackal_torque_model(JackalTorqueParams(), version="nominal")
+def nominal_control_model(params: NominalParams | None = None) -> ConstantModel:
+    """The nominal model (:func:`dlfo.physics.nominal.make_nominal`; default: the simulated
+    Jackal driven by wheel torques, m = 16 kg, J = 0.4 I, b = 0.1 N m s/rad per wheel) as a
+    constant control model, version ``nominal``. The configured one, in the configured input
+    mode, is :func:`dlfo.config.factories.nominal_control_model`."""
+    M, D, g = (params if params is not None else make_nominal()).arrays()
+    return ConstantModel(M, D, g, "nominal")
 
 
 #: A robustness plant: 38 % heavier, 1.5x inertia, 2.5x wheel damping.

@@ -49,8 +49,8 @@ _LAZY = {
     "penalty": "dlfo.model.loss",
     "predict_points": "dlfo.model.loss",
     "state_loss": "dlfo.model.loss",
-    "NominalParams": "dlfo.model.nominal",
-    "make_nominal": "dlfo.model.nominal",
+    "NominalParams": "dlfo.physics.nominal",
+    "make_nominal": "dlfo.physics.nominal",
     "odometry_states": "dlfo.model.odometry",
     "open_loop_error": "dlfo.model.open_loop",
     "make_dataset": "dlfo.model.synthetic",
@@ -81,10 +81,10 @@ if TYPE_CHECKING:
         selectable_model,
     )
     from dlfo.model.loss import observation_loss, penalty, predict_points, state_loss
-    from dlfo.model.nominal import NominalParams, make_nominal
     from dlfo.model.odometry import odometry_states
     from dlfo.model.open_loop import open_loop_error
     from dlfo.model.synthetic import make_dataset, perturbed_truth
+    from dlfo.physics.nominal import NominalParams, make_nominal
 
 
 __getattr__ = lazy_getattr(__name__, _LAZY)

@@ -34,9 +34,9 @@ from dlfo.model.fitting import (
 )
 from dlfo.model.hamiltonian import PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
-from dlfo.model.nominal import make_nominal
 from dlfo.model.open_loop import open_loop_error
 from dlfo.model.synthetic import make_dataset, perturbed_truth
+from dlfo.physics.nominal import make_nominal
 
 #: Untimed warm-up iterations (the allocator settles), timed iterations, timed f calls.
 ITER_WARMUP, ITER_REPEATS, F_REPEATS = 3, 3, 20

@@ -28,7 +28,7 @@ from dlfo.geometry.tensor import orthogonality_error, rot_z
 from dlfo.model.blackbox import BlackBoxODE
 from dlfo.model.hamiltonian import RK4_STABILITY_LIMIT, ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.nominal import NominalParams
+from dlfo.physics.nominal import NominalParams
 
 #: Version tag of the checkpoint header layout.
 FORMAT = "dlfo.model/1"

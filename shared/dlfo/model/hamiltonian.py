@@ -33,9 +33,9 @@ import torch
 from torch import nn
 
 from dlfo.geometry.tensor import hat
-from dlfo.model.nominal import NominalParams
 from dlfo.model.params import ModelOptions
 from dlfo.model.terms import NominalResidual, mlp
+from dlfo.physics.nominal import NominalParams
 from dlfo.physics.params import GRAVITY_M_S2
 
 #: Number of entries of a 6x6 lower-triangular factor.

@@ -15,7 +15,7 @@ from dlfo.geometry.tensor import rot_z
 from dlfo.model.data import TrajectorySet
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.nominal import NominalParams, make_nominal
+from dlfo.physics.nominal import NominalParams, make_nominal
 
 #: OU process of the common torque: (time constant [s], stationary std [N m], clip [N m]).
 COMMON_TORQUE_OU = (0.6, 1.6, 3.0)

@@ -11,7 +11,7 @@ a wheel torque tau gives a body force tau / r and a yaw torque -/+ tau w / (2 r)
 (:func:`torque_input_gain`).
 
 The controller's constant model (:mod:`dlfo.control.models`), the learner's prior
-(:mod:`dlfo.model.nominal`) and the simulator's true terms (:mod:`dlfo.sim.truth`) build
+(:mod:`dlfo.physics.nominal`) and the simulator's true terms (:mod:`dlfo.sim.truth`) build
 on these functions.
 """
 

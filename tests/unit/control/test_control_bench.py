@@ -10,7 +10,7 @@ import pytest
 from dlfo.control import bench
 from dlfo.control.bench import WARMUP_STEPS, TorchMlpModel, run_bench
 from dlfo.control.ida_pbc import IdaPbcController
-from dlfo.control.models import nominal_jackal_model
+from dlfo.control.models import nominal_control_model
 
 
 def test_run_bench_small():
@@ -21,7 +21,7 @@ def test_run_bench_small():
             assert isinstance(value, float) and math.isfinite(value) and value > 0, (case, q)
     assert math.isfinite(out["terms_ms_p50_learned"]) and out["terms_ms_p50_learned"] > 0
     assert out["learned_model"] == "mlp-standin" and out["n_steps"] == 60
-    out2 = run_bench(learned_model=nominal_jackal_model(), n_steps=60)
+    out2 = run_bench(learned_model=nominal_control_model(), n_steps=60)
     assert out2["learned_model"] == "nominal"
 
 
@@ -56,7 +56,7 @@ def test_figures_are_the_timed_steps_and_a_slow_model_shows_in_them(monkeypatch)
         version = "slow"
 
         def __init__(self):
-            self.inner, self.calls = nominal_jackal_model(), 0
+            self.inner, self.calls = nominal_control_model(), 0
 
         def terms(self, p, R, zeta):
             self.calls += 1

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from dlfo.control.ida_pbc import PAPER_SIM_GAINS, IdaPbcController, IdaPbcParams, RawGains
-from dlfo.control.models import heavy_jackal_model, nominal_jackal_model
+from dlfo.control.models import heavy_jackal_model, nominal_control_model
 from dlfo.control.plant import planar_state, simulate
 from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal
 
-NOM = nominal_jackal_model()
+NOM = nominal_control_model()
 STARTS = [(-5, -5, 60), (-5, 5, 45), (5, -5, -120), (5, -5, 120), (6, 0, 90)]
 ZERO_GAINS = RawGains(k_p=0, k_R1=0, k_R2=0, k_psi=0, K_dv=0, K_dw=0)
 

@@ -20,13 +20,13 @@ from dlfo.control import scalar as sc
 from dlfo.control.bench import TorchMlpModel
 from dlfo.control.errors import ControlInputError
 from dlfo.control.ida_pbc import IdaPbcController
-from dlfo.control.models import ConstantModel, nominal_jackal_model
+from dlfo.control.models import ConstantModel, nominal_control_model
 from dlfo.control.params import PAPER_SIM_GAINS, IdaPbcParams
 from dlfo.control.references import CircleReference, LemniscateReference, PoseGoal
 from dlfo.geometry import rot_z, so3_exp, so3_log
 from dlfo.model.adapter import HamiltonianAdapter
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
-from dlfo.model.nominal import make_nominal
+from dlfo.physics.nominal import make_nominal
 
 TOL = 1e-11
 FIELDS = ("u", "u_unsat", "wrench", "matching_residual")
@@ -171,7 +171,7 @@ REFERENCES = {"pose": PoseGoal(0.5, -0.5, 0.3), "pose_back": PoseGoal(0.5, -0.5,
 
 @pytest.mark.parametrize("ref", sorted(REFERENCES))
 def test_fast_law_equals_reference_nominal(ref: str) -> None:
-    _lockstep(nominal_jackal_model(), REFERENCES[ref], seed=len(ref))
+    _lockstep(nominal_control_model(), REFERENCES[ref], seed=len(ref))
 
 
 @pytest.mark.parametrize("ref", ["pose", "circle"])
@@ -199,22 +199,22 @@ def test_fast_law_equals_reference_on_the_torch_stand_in() -> None:
 ], ids=lambda p: "-".join(f"{k}={v}" for k, v in p.model_dump(exclude_defaults=True).items()) or "default")
 @pytest.mark.parametrize("ref", ["pose", "circle"])
 def test_fast_law_equals_reference_variants(params: IdaPbcParams, ref: str) -> None:
-    _lockstep(nominal_jackal_model(), REFERENCES[ref], params, n=80, seed=8)
+    _lockstep(nominal_control_model(), REFERENCES[ref], params, n=80, seed=8)
 
 
 def test_fast_law_equals_reference_at_rest_on_the_goal() -> None:
     """The integral action accumulates at the goal (stalled, within the radius)."""
     states = [(0.05 * k, np.array([0.5 + 0.01 * math.sin(k), -0.5, 0.0]), rot_z(0.31),
                np.zeros(6)) for k in range(60)]
-    _lockstep(nominal_jackal_model(), REFERENCES["pose"], states=states)
-    fast = IdaPbcController(nominal_jackal_model())
+    _lockstep(nominal_control_model(), REFERENCES["pose"], states=states)
+    fast = IdaPbcController(nominal_control_model())
     for t, p, R, zeta in states:
         fast.compute(t, p, R, zeta, REFERENCES["pose"])
     assert fast._z is not None and abs(fast._z[0]) > 0.0
 
 
 def test_fast_law_equals_reference_with_three_inputs() -> None:
-    nom = nominal_jackal_model()
+    nom = nominal_control_model()
     g = np.concatenate((nom.g, np.array([[0.0], [1.0], [0.0], [0.0], [0.0], [0.2]])), axis=1)
     model = ConstantModel(nom.M, nom.D, g, version="three")
     _lockstep(model, REFERENCES["pose"], n=40, seed=9)
@@ -224,8 +224,8 @@ def test_fast_and_reference_share_the_controller_state() -> None:
     """Switching between the paths keeps the rate limiter and the integral action."""
     ref = REFERENCES["pose"]
     params = IdaPbcParams(rate_limit_per_s=2.0)
-    a, b = IdaPbcController(nominal_jackal_model(), params), \
-        IdaPbcController(nominal_jackal_model(), params, fast=False)
+    a, b = IdaPbcController(nominal_control_model(), params), \
+        IdaPbcController(nominal_control_model(), params, fast=False)
     for k, (t, p, R, zeta) in enumerate(_trajectory(40, seed=10)):
         ra = a.compute(t, p, R, zeta, ref) if k % 2 else a.compute_reference(t, p, R, zeta, ref)
         rb = b.compute(t, p, R, zeta, ref)
@@ -233,7 +233,7 @@ def test_fast_and_reference_share_the_controller_state() -> None:
 
 
 def test_fast_law_refuses_bad_states_like_the_reference() -> None:
-    ctrl = IdaPbcController(nominal_jackal_model())
+    ctrl = IdaPbcController(nominal_control_model())
     ref = REFERENCES["pose"]
     with pytest.raises(ControlInputError, match="NaN or inf"):
         ctrl.compute(0.0, np.array([np.nan, 0, 0]), np.eye(3), np.zeros(6), ref)

@@ -14,7 +14,7 @@ from dlfo.control.models import (
     JackalTorqueParams,
     heavy_jackal_model,
     jackal_torque_model,
-    nominal_jackal_model,
+    nominal_control_model,
 )
 from dlfo.control.plant import PortHamiltonianPlant
 from dlfo.control.so3 import rot_z
@@ -31,7 +31,7 @@ def _drive(guard: ModelGuard, plant_model: ConstantModel, steps: int, controller
     """Track a circle on the plant with IDA-PBC; feed the guard's window as the controller
     does (state, then the command sent for it). Returns the last plant state."""
     ref = CircleReference(radius_m=2.0, period_s=20.0)
-    law = IdaPbcController(controller_model or nominal_jackal_model(),
+    law = IdaPbcController(controller_model or nominal_control_model(),
                            IdaPbcParams(input_limit=10.0))
     plant = PortHamiltonianPlant(plant_model, dt=DT / 10)
     s0 = ref.sample(0.0)
@@ -100,12 +100,12 @@ def test_window_holds_a_command_for_one_interval_without_a_new_one():
 
 def test_window_keeps_the_driving_through_a_long_stop():
     guard = _guard()
-    p, R, _ = _drive(guard, nominal_jackal_model(), 80)
-    before = guard.score(nominal_jackal_model())
+    p, R, _ = _drive(guard, nominal_control_model(), 80)
+    before = guard.score(nominal_control_model())
     for k in range(400):  # 20 s standing still: 7 windows of 3 s
         guard.window.add_state(80 * DT + k * DT, p, R, np.zeros(6))
         guard.window.note_command([0.0, 0.0])
-    after = guard.score(nominal_jackal_model())
+    after = guard.score(nominal_control_model())
     # the rollouts over the driving are all still there, and the plant's own model
     # predicts them to rounding, as before the stop
     assert before.error_m is not None and before.rollouts >= guard.params.min_rollouts
@@ -116,8 +116,8 @@ def test_window_keeps_the_driving_through_a_long_stop():
 # -- takeover -----------------------------------------------------------------------------
 def test_takeover_accepts_an_equal_model_and_refuses_wrong_ones():
     guard = _guard()
-    _drive(guard, nominal_jackal_model(), 100)
-    nominal = nominal_jackal_model()
+    _drive(guard, nominal_control_model(), 100)
+    nominal = nominal_control_model()
     same = ConstantModel(nominal.M, nominal.D, nominal.g, version="copy")
     v = guard.compare(same, nominal)
     assert v.decision == "accept" and v.error_m < 1e-9
@@ -130,7 +130,7 @@ def test_takeover_accepts_an_equal_model_and_refuses_wrong_ones():
                                version="mass x5")
     assert guard.compare(five, nominal).decision == "accept"
     guard = _guard()
-    _drive(guard, nominal_jackal_model(), 50)
+    _drive(guard, nominal_control_model(), 50)
     assert guard.compare(five, nominal).decision == "refuse"
     # and the other way round: the true model replaces a wrong one in use
     assert guard.compare(nominal, _negated_gain(nominal)).decision == "accept"
@@ -138,7 +138,7 @@ def test_takeover_accepts_an_equal_model_and_refuses_wrong_ones():
 
 def test_takeover_waits_for_motion_and_for_enough_rollouts():
     guard = _guard()
-    nominal = nominal_jackal_model()
+    nominal = nominal_control_model()
     for k in range(100):  # at rest: nothing to compare
         guard.window.add_state(k * DT, np.zeros(3), np.eye(3), np.zeros(6))
         guard.window.note_command([0.0, 0.0])
@@ -162,12 +162,12 @@ def test_planar_scores_put_the_true_model_first_for_every_model_kind():
     learned_nominal = HamiltonianAdapter(
         PortHamiltonianSE3(make_nominal(), dtype=torch.float64), "v1")
     scores = {name: guard.score(model).error_m for name, model in
-              {"truth": heavy, "nominal": nominal_jackal_model(), "learned": learned_nominal,
-               "negated": _negated_gain(nominal_jackal_model())}.items()}
+              {"truth": heavy, "nominal": nominal_control_model(), "learned": learned_nominal,
+               "negated": _negated_gain(nominal_control_model())}.items()}
     assert scores["truth"] < 1e-2 < scores["nominal"] < scores["negated"], scores
     assert scores["learned"] == pytest.approx(scores["nominal"], rel=1e-5)
-    assert guard.compare(heavy, nominal_jackal_model()).decision == "accept"
-    assert guard.compare(nominal_jackal_model(), heavy).decision == "refuse"
+    assert guard.compare(heavy, nominal_control_model()).decision == "accept"
+    assert guard.compare(nominal_control_model(), heavy).decision == "refuse"
 
 
 def test_the_simulators_true_model_is_scored_too():
@@ -176,14 +176,14 @@ def test_the_simulators_true_model_is_scored_too():
 
     truth = TrueDiffDriveModel(nominal_sim_params())
     guard = _guard(dynamics="planar")
-    _drive(guard, nominal_jackal_model(), 100)
-    assert guard.score(truth).error_m < guard.score(_negated_gain(nominal_jackal_model())).error_m
+    _drive(guard, nominal_control_model(), 100)
+    assert guard.score(truth).error_m < guard.score(_negated_gain(nominal_control_model())).error_m
 
 
 # -- reverting ----------------------------------------------------------------------------
 def test_check_reverts_only_a_model_that_its_fallback_beats():
     guard = _guard()
-    nominal = nominal_jackal_model()
+    nominal = nominal_control_model()
     _drive(guard, nominal, 100)
     bad = _negated_gain(nominal)
     v = guard.check(bad, nominal)
@@ -194,7 +194,7 @@ def test_check_reverts_only_a_model_that_its_fallback_beats():
 
 def test_early_check_reverts_a_sign_inverted_gain_after_two_intervals():
     guard = _guard(dynamics="planar")
-    nominal = nominal_jackal_model()
+    nominal = nominal_control_model()
     bad = _negated_gain(nominal)
     _drive(guard, nominal, 2, controller_model=bad)
     assert guard.check(bad, nominal).decision == "wait"
@@ -233,8 +233,8 @@ def test_check_cost_is_small():
     import time
 
     guard = _guard(dynamics="planar")
-    _drive(guard, nominal_jackal_model(), 100)
-    model = nominal_jackal_model()
+    _drive(guard, nominal_control_model(), 100)
+    model = nominal_control_model()
     guard.check(model, model)
     t0 = time.perf_counter()
     for _ in range(20):
@@ -245,7 +245,7 @@ def test_check_cost_is_small():
 def test_rollout_start_shapes():
     guard = _guard()
     start = (np.array([1.0, 0, 0]), rot_z(0.3), np.zeros(6))
-    _drive(guard, nominal_jackal_model(), 61, start=start)
+    _drive(guard, nominal_control_model(), 61, start=start)
     d = guard.window.snapshot()
     starts = guard.rollout_starts(d)
     assert starts[-1] == len(d) - 1 - guard.horizon and np.all(np.diff(starts) == 2)

@@ -8,13 +8,13 @@ from pydantic import ValidationError
 
 from dlfo.control.errors import ControlInputError
 from dlfo.control.ida_pbc import GainParams, IdaPbcController, IdaPbcParams
-from dlfo.control.models import ConstantModel, heavy_jackal_model, nominal_jackal_model
+from dlfo.control.models import ConstantModel, heavy_jackal_model, nominal_control_model
 from dlfo.control.plant import PortHamiltonianPlant, planar_state
 from dlfo.control.references import CircleReference, PoseGoal
 from dlfo.control.so3 import exp, rot_z
 from tests.unit.control.autodiff_oracle import potential_autograd
 
-NOM = nominal_jackal_model()
+NOM = nominal_control_model()
 
 
 def test_params_forbid_extra_and_validate():

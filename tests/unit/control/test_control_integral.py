@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from dlfo.control.ida_pbc import IdaPbcController, IdaPbcParams
-from dlfo.control.models import heavy_jackal_model, nominal_jackal_model
+from dlfo.control.models import heavy_jackal_model, nominal_control_model
 from dlfo.control.references import CircleReference, PoseGoal
 from dlfo.control.so3 import rot_z
 
-NOM = nominal_jackal_model()
+NOM = nominal_control_model()
 GOAL = PoseGoal()
 DT = 0.05
 

@@ -19,7 +19,7 @@ from dlfo.physics.terms import HamiltonianModelLike
 
 
 def test_nominal_jackal_terms():
-    m = models.nominal_jackal_model()
+    m = models.nominal_control_model()
     assert isinstance(m, HamiltonianModelLike) and m.version == "nominal"
     T = m.terms(np.zeros(3), np.eye(3), np.zeros(6))
     assert np.allclose(np.diag(T.M), [16, 16, 16, 0.4, 0.4, 0.4])

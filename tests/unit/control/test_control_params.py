@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from dlfo.config import ConfigError, validate_tree
 from dlfo.control.ida_pbc import IdaPbcController
-from dlfo.control.models import nominal_jackal_model
+from dlfo.control.models import nominal_control_model
 from dlfo.control.params import PAPER_SIM_GAINS, GainParams, IdaPbcParams
 
 #: What each variant resolved to before the variant was validated (the controller's own
@@ -27,7 +27,7 @@ def _resolved(p: IdaPbcParams) -> dict:
 
 
 def _law(p: IdaPbcParams) -> dict:
-    c = IdaPbcController(nominal_jackal_model(), p)
+    c = IdaPbcController(nominal_control_model(), p)
     return dict(fade=c._fade, printed_gradient=c._printed, momentum_rate=c._rate,
                 integral_gain_per_s=c._k_int, integral_yaw_gain_per_s2=c._k_yaw)
 

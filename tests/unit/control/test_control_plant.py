@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dlfo.control.models import ConstantModel, nominal_jackal_model
+from dlfo.control.models import ConstantModel, nominal_control_model
 from dlfo.control.plant import PortHamiltonianPlant, planar_state
 from dlfo.control.so3 import exp
 
@@ -33,7 +33,7 @@ def test_energy_conserved_without_damping_and_input():
 
 def test_power_balance_with_damping_and_input():
     """dH/dt = -zeta^T D zeta + zeta^T g u (passivity), integrated over 0.2 s."""
-    m = nominal_jackal_model()
+    m = nominal_control_model()
     plant = PortHamiltonianPlant(m, dt=1e-4)
     plant.reset(*_random_states(2, 6))
     u = np.array([[3.0, -1.0], [0.5, 2.0]])
@@ -49,7 +49,7 @@ def test_power_balance_with_damping_and_input():
 
 def test_straight_line_constant_torque():
     """Equal torques from rest: v_x(t) = F/D_x (1 - exp(-D_x t/m)), no turning."""
-    m = nominal_jackal_model()
+    m = nominal_control_model()
     plant = PortHamiltonianPlant(m)
     plant.reset(*(np.stack([a]) for a in planar_state(0, 0, 0)))
     plant.step(np.array([[1.0, 1.0]]), 1000)

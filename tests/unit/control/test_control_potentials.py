@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dlfo.control.ida_pbc import IdaPbcParams, resolve_gains
-from dlfo.control.models import nominal_jackal_model
+from dlfo.control.models import nominal_control_model
 from dlfo.control.potentials import (
     body_torque,
     parking_potential,
@@ -17,7 +17,7 @@ from dlfo.control.potentials import (
 from dlfo.control.so3 import exp, rot_z
 from tests.unit.control.autodiff_oracle import potential_autograd
 
-GAINS = resolve_gains(IdaPbcParams(), nominal_jackal_model().M)
+GAINS = resolve_gains(IdaPbcParams(), nominal_control_model().M)
 K = dict(k_p=GAINS.k_p, k_R1=GAINS.k_R1, k_R2=GAINS.k_R2)
 FADE = 0.3
 

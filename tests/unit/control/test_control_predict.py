@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dlfo.control.models import ConstantModel, heavy_jackal_model, nominal_jackal_model
+from dlfo.control.models import ConstantModel, heavy_jackal_model, nominal_control_model
 from dlfo.control.plant import PortHamiltonianPlant
 from dlfo.control.predict import constant_terms, predict, predict_planar
 from dlfo.control.so3 import rot_z
@@ -36,7 +36,7 @@ class _TermsOnly:
         return self.model.terms(p, R, zeta)
 
 
-@pytest.mark.parametrize("model", [nominal_jackal_model(), heavy_jackal_model()],
+@pytest.mark.parametrize("model", [nominal_control_model(), heavy_jackal_model()],
                          ids=["nominal", "heavy"])
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_full_prediction_is_the_plants_own_rk4(model, substeps):
@@ -116,7 +116,7 @@ def _closed_form(mass, damping, force, v0, t):
 
 @pytest.mark.parametrize("fn", [predict, predict_planar], ids=["full", "planar"])
 def test_straight_line_and_spin_in_place_match_the_closed_form(fn):
-    model = nominal_jackal_model()
+    model = nominal_control_model()
     M, D, g = model.M, model.D, model.g
     K = 20
     t = DT * np.arange(K + 1)
@@ -195,9 +195,9 @@ def test_bad_shapes_are_refused():
 
     p0, R0, z0, u = _states(2)
     with pytest.raises(ControlInputError):
-        predict(nominal_jackal_model(), p0, R0, z0, u[0], DT)
+        predict(nominal_control_model(), p0, R0, z0, u[0], DT)
     with pytest.raises(ControlInputError):
-        predict_planar(nominal_jackal_model(), p0, R0, z0, u, -DT)
+        predict_planar(nominal_control_model(), p0, R0, z0, u, -DT)
 
 
 def test_planar_prediction_of_a_state_dependent_learned_model_uses_its_terms():
@@ -221,5 +221,5 @@ def test_planar_prediction_of_a_state_dependent_learned_model_uses_its_terms():
     # the same terms (the damping bound by power iteration vs the exact eigenvalue)
     np.testing.assert_allclose(batched.p, one_by_one.p, atol=1e-6)
     np.testing.assert_allclose(batched.zeta, one_by_one.zeta, atol=1e-5)
-    nominal = predict_planar(nominal_jackal_model(), p0, R0, z0, u[:, :5], DT)
+    nominal = predict_planar(nominal_control_model(), p0, R0, z0, u[:, :5], DT)
     assert np.abs(batched.p - nominal.p).max() > 1e-4  # and they are not the nominal ones

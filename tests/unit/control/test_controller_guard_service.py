@@ -9,7 +9,7 @@ import numpy as np
 import torch  # noqa: E402
 
 from dlfo.config import load_config  # noqa: E402
-from dlfo.control.models import nominal_jackal_model  # noqa: E402
+from dlfo.control.models import nominal_control_model  # noqa: E402
 from dlfo.control.plant import PortHamiltonianPlant  # noqa: E402
 from dlfo.control.references import CircleReference  # noqa: E402
 from dlfo.geometry import matrix_to_quat  # noqa: E402
@@ -70,7 +70,7 @@ class Loop:
         cfg = load_config(None, ["controller.trigger=state", "controller.model=latest", *sets])
         self.ctl = ControllerService(self.bus, cfg)
         self.ref = CircleReference(radius_m=2.0, period_s=20.0)
-        self.plant = PortHamiltonianPlant(nominal_jackal_model(), dt=DT / 10)
+        self.plant = PortHamiltonianPlant(nominal_control_model(), dt=DT / 10)
         s0 = self.ref.sample(0.0)
         self.plant.reset(s0.p[None], s0.R[None], np.zeros((1, 6)))
         self.t = 0.0

@@ -18,7 +18,7 @@ from dlfo.model.checkpoint import (
     weights_sha256,
 )
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
-from dlfo.model.nominal import make_nominal
+from dlfo.physics.nominal import make_nominal
 from dlfo.physics.terms import HamiltonianModelLike, ModelTerms
 
 from ._helpers import random_states

@@ -9,7 +9,7 @@ import torch
 from dlfo.geometry.tensor import orthogonality_error
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.nominal import NominalParams, make_nominal
+from dlfo.physics.nominal import NominalParams, make_nominal
 
 from ._helpers import random_states
 

@@ -17,8 +17,8 @@ from dlfo.geometry import so3_exp
 from dlfo.model.adapter import HamiltonianAdapter
 from dlfo.model.fast_terms import FastTerms, NumpyMlp, Unsupported
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
-from dlfo.model.nominal import make_nominal
 from dlfo.model.terms import mlp
+from dlfo.physics.nominal import make_nominal
 
 from ._helpers import random_states
 

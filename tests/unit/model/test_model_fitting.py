@@ -13,10 +13,10 @@ from dlfo.model.data import TrajectorySet
 from dlfo.model.fitting import FitError, FitParams, fit, make_batch, make_segments, plan_for
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams
-from dlfo.model.nominal import make_nominal
 from dlfo.model.odometry import odometry_states
 from dlfo.model.open_loop import open_loop_error
 from dlfo.model.synthetic import make_dataset, perturbed_truth
+from dlfo.physics.nominal import make_nominal
 
 #: Identifiable entries compared with the truth: (row, column) of M^-1 g and of M^-1 D.
 GAIN_ENTRIES = [(0, 0), (0, 1), (5, 0), (5, 1)]

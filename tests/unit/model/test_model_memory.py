@@ -13,8 +13,8 @@ from dlfo.model.fitting import FitParams, fit, make_segments, plan_for
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
 from dlfo.model.memory import CHUNKED_SLACK, FIXED_MB, estimate_pass_mb, network_units, plan_chunks
-from dlfo.model.nominal import make_nominal
 from dlfo.model.synthetic import make_dataset
+from dlfo.physics.nominal import make_nominal
 
 
 def test_estimate_grows_with_the_batch_shape_and_the_networks() -> None:

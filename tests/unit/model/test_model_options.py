@@ -7,7 +7,7 @@ import torch
 
 from dlfo.model.hamiltonian import ModelOptions, PortHamiltonianSE3
 from dlfo.model.integrate import IntegratorParams, rollout
-from dlfo.model.nominal import make_nominal
+from dlfo.physics.nominal import make_nominal
 
 from ._helpers import random_states
 
