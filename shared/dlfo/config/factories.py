@@ -1,7 +1,11 @@
 """The numerical cores' parameter objects and models, built from the configuration tree.
 
-The one place that turns sections of :class:`~dlfo.config.DlfoConfig` into what the cores
-take (the cores never see the tree). Services, training and the apps import it;
+Where sections of :class:`~dlfo.config.DlfoConfig` become what the cores take (the cores
+never see the tree): the simulator's parameters, the scan pipeline's stages, the nominal
+model (:func:`nominal_params`, the one construction every user shares), the learner's start
+model and fitting parameters, references and the named control models. Sections that are
+core parameter models already (``controller.law``, ``controller.guard``) are passed as they
+are; the learner's round rules are read by its service. Services, training and the apps import it;
 ``import dlfo.config`` does not, and the cores are imported only when a factory is called,
 so importing this module loads neither MuJoCo, torch, Open3D nor SciPy.
 """
