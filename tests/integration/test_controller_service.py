@@ -199,4 +199,6 @@ def test_weights_push_swaps_without_a_missed_tick_and_corrupt_pushes_are_refused
     u = np.array([[c.left, c.right] for c in cmds[i - 5 : i + 5]])
     assert np.max(np.abs(np.diff(u, axis=0))) < 2.0
     codes = [d.detail for d in ex.diags if d.code == "model_refused"]
-    assert any("sha256" in c or "load" in c for c in codes)
+    # the refusal names the push and why: a digest that does not match (v1), or bytes that
+    # are no checkpoint (v2); one refusal per interval goes out, so either may be the one seen
+    assert any(("weights v1" in c and "sha256" in c) or ("weights v2" in c and "checkpoint" in c) for c in codes), codes
