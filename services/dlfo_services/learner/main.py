@@ -74,6 +74,7 @@ from dlfo_services.learner.rounds import (
     DataCounts,
     Decision,
     RoundPolicy,
+    Reason,
     RoundState,
     begin_round,
     decide,
@@ -189,8 +190,24 @@ class Learner:
     def counts(self) -> DataCounts:
         """What the data set holds now (see :class:`~dlfo_services.learner.rounds.DataCounts`)."""
         ends = self.data.ends()
+        adapt, adapt_new = self.data.adaptation_counts()
         with self.data.lock:
-            return DataCounts(ends, self.data.new_intervals, self.data.last_pair_t)
+            return DataCounts(ends, self.data.new_intervals, self.data.last_pair_t,
+                              adapting=self.data.adapt_since_ns is not None, adapt_trajectories=adapt,
+                              adapt_new=adapt_new)
+
+    def on_change(self, change: m.DynamicsChange) -> None:
+        """A change of the robot's dynamics reported by the controller: adapt on the
+        closed-loop driving since its start (``learner.adapt``)."""
+        if not self.lc.adapt.enabled:
+            return
+        with self.data.lock:
+            starts = [e for e in self.data.events if e.event == "start"]
+        dt = starts[-1].dt_s if starts else self.cfg.sim.physics.control_period_s
+        self.data.begin_adaptation(change.since_ns, self.lc.adapt.segment_steps, dt)
+        self.bus.info.update({names.ADAPTING_SINCE_NS: int(change.since_ns)})
+        log.info("dynamics changed since %d ns (%s): adapting on closed-loop driving", change.since_ns,
+                 change.source)
 
     def due(self) -> Decision:
         """Whether a round is due, why, and its budget; a query, it changes nothing
@@ -202,20 +219,22 @@ class Learner:
         published. The worker decodes the snapshot and builds the data set
         (:func:`~dlfo_services.learner.worker.prepare`)."""
         full = decision.full
+        adapting = decision.reason == Reason.ADAPTING
         self.bus.info.update({names.LAST_ROUND_FULL: False, names.LAST_ROUND_TRAJECTORIES: 0,
-                              names.LAST_ROUND_PAIRS: 0})
+                              names.LAST_ROUND_PAIRS: 0, names.LAST_ROUND_ADAPT: adapting})
         self.bus.count("messages_pruned", self.data.prune())  # nothing to decode that no trajectory uses
         self.ckpt.mkdir(parents=True, exist_ok=True)
         fd, name = tempfile.mkstemp(prefix=".round-", suffix=".bin", dir=self.ckpt)
         os.close(fd)
         path = Path(name)
         try:
-            snap = self.data.snapshot()
+            snap = self.data.adaptation_snapshot() if adapting else self.data.snapshot()
             snap.write(path)
             del snap
             dump = self.ckpt / "datasets" / f"round_{self.rounds + 1:03d}.npz" if self.lc.dump_datasets else None
             req = RoundRequest(config=self.cfg.model_dump(mode="json"), snapshot=str(path),
-                               min_trajectories=self.policy.min_trajectories, dump=str(dump) if dump else None,
+                               min_trajectories=self.policy.adapt_min_trajectories if adapting
+                               else self.policy.min_trajectories, dump=str(dump) if dump else None,
                                start_blob=self.start_blob, published_blob=self.published_blob,
                                iterations=decision.iterations, held_out=self.lc.held_out,
                                plot_dir=str(self.ckpt)).to_wire()

@@ -35,6 +35,8 @@ class Reason(enum.StrEnum):
     SETTLED = "settled"  # due: data stopped after new intervals arrived, full budget
     FULL_ROUND_OWED = "full_round_owed"  # due: data stopped, no full round since, full budget
     UP_TO_DATE = "up_to_date"  # data stopped and the full round on it has run
+    ADAPTING = "adapting"  # due: a new closed-loop trajectory since a change, adaptation budget
+    ADAPT_WAITING = "adapt_waiting"  # a change: too few closed-loop trajectories since it yet
     MIN_PAIR_FRACTION = "min_pair_fraction"  # too few trajectories with enough pairs (built set)
 
 
@@ -57,12 +59,16 @@ class RoundPolicy:
     online_iterations: int
     min_pair_fraction: float = 0.8
     settle_s: float = SETTLE_S
+    adapt_min_trajectories: int = 4
+    adapt_iterations: int = 60
 
     @classmethod
     def from_config(cls, lc: LearnerSection) -> RoundPolicy:
         return cls(min_trajectories=lc.min_train_trajectories + lc.held_out,
                    retrain_every_intervals=lc.retrain_every_intervals, iterations=lc.iterations,
-                   online_iterations=lc.online_iterations, min_pair_fraction=lc.min_pair_fraction)
+                   online_iterations=lc.online_iterations, min_pair_fraction=lc.min_pair_fraction,
+                   adapt_min_trajectories=lc.adapt.min_train_trajectories + lc.held_out,
+                   adapt_iterations=lc.adapt.iterations)
 
 
 @dataclass(frozen=True)
@@ -89,11 +95,18 @@ class DataCounts:
         complete_trajectories: trajectories with an end event.
         new_intervals: intervals with pairs inside a trajectory since the last round's snapshot.
         last_pair_t: monotonic time of the last such pair [s]; 0.0 = none yet.
+        adapting: a change of the robot's dynamics was reported: only closed-loop
+            trajectories since it are trained on.
+        adapt_trajectories: complete closed-loop trajectories since the change.
+        adapt_new: how many of them the last adaptation round did not have.
     """
 
     complete_trajectories: int
     new_intervals: int
     last_pair_t: float
+    adapting: bool = False
+    adapt_trajectories: int = 0
+    adapt_new: int = 0
 
 
 @dataclass(frozen=True)
@@ -116,7 +129,10 @@ class Decision:
 def decide(policy: RoundPolicy, state: RoundState, counts: DataCounts, now: float) -> Decision:
     """The round decision; pure (changes neither ``state`` nor anything else).
 
-    A round is due when ``retrain_every_intervals`` new intervals have arrived (online budget),
+    After a reported change of the robot's dynamics (``counts.adapting``) a round is due
+    with each new closed-loop trajectory once ``adapt_min_trajectories`` are complete
+    (adaptation budget), and no other round runs. Otherwise a round is due when
+    ``retrain_every_intervals`` new intervals have arrived (online budget),
     or once no pair has arrived for ``settle_s`` seconds and there are new intervals or the
     full round on this data has not run yet (full budget). Neither happens during a round,
     before ``min_trajectories`` trajectories are complete, or before the first pair.
@@ -126,6 +142,10 @@ def decide(policy: RoundPolicy, state: RoundState, counts: DataCounts, now: floa
     """
     if state.training:
         return Decision(False, Reason.ALREADY_TRAINING)
+    if counts.adapting:  # after a change: rounds on the closed-loop driving since it, only
+        if counts.adapt_trajectories < policy.adapt_min_trajectories or counts.adapt_new < 1:
+            return Decision(False, Reason.ADAPT_WAITING)
+        return Decision(True, Reason.ADAPTING, full=False, iterations=policy.adapt_iterations)
     if counts.complete_trajectories < policy.min_trajectories:
         return Decision(False, Reason.NOT_ENOUGH_TRAJECTORIES)
     if counts.last_pair_t == 0.0:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlfo.learning.dataset import Recording, TrajectorySet
+from dlfo.learning.dataset import STAMP_TOLERANCE, Recording, TrajectorySet, splits_run
 from dlfo.wire import codec
 from dlfo.wire import messages as m
 
@@ -31,6 +31,9 @@ TRIM_AT = 20000
 #: The streams of messages the learner keeps, by their :class:`Recording` field.
 STREAMS = ("pairs", "commands", "truth", "applied")
 
+#: Indices of the closed-loop trajectories of an adaptation round start here (apart from
+#: the ``collect/events`` indices).
+ADAPT_INDEX0 = 1_000_000
 _MAGIC = b"DLFOWIN1"
 _HEAD = struct.Struct("<8sQ")  # magic, header length
 
@@ -144,6 +147,13 @@ class OnlineDataset:
         self.last_pair_t = 0.0
         self._event_ids: set[tuple[str, int, int]] = set()
         self.lock = threading.Lock()
+        #: adaptation (:meth:`begin_adaptation`): the change's start [ns], the closed-loop
+        #: trajectories' length [intervals] and interval [s], and how many of them the last
+        #: adaptation round had
+        self.adapt_since_ns: int | None = None
+        self.adapt_steps = 0
+        self.adapt_dt_s = 0.0
+        self.adapt_used = 0
 
     def add_pair(self, p: m.Correspondences, encoded: bytes | None = None) -> None:
         with self.lock:
@@ -172,6 +182,63 @@ class OnlineDataset:
     def add_truth(self, s: m.RobotState, encoded: bytes | None = None) -> None:
         with self.lock:
             self.streams["truth"].append(s, encoded)
+
+    def begin_adaptation(self, since_ns: int, steps: int, dt_s: float) -> None:
+        """From now on train on closed-loop driving since ``since_ns`` [ns] (the reported
+        start of a change of the robot's dynamics), cut into trajectories of ``steps``
+        intervals of ``dt_s`` [s]; a later change starts again from its own start."""
+        with self.lock:
+            self.adapt_since_ns, self.adapt_steps, self.adapt_dt_s = int(since_ns), int(steps), float(dt_s)
+            self.adapt_used = 0
+
+    def adaptation_starts(self) -> list[int]:
+        """Start stamps [ns] of the complete closed-loop trajectories since the change (none
+        before :meth:`begin_adaptation`): the intervals with registered pairs after the
+        change, in runs split where the pairs pause (:func:`~dlfo.learning.dataset.splits_run`),
+        cut into whole trajectories of ``adapt_steps`` intervals. Call with the lock held."""
+        if self.adapt_since_ns is None:
+            return []
+        dt_ns = int(round(self.adapt_dt_s * 1e9))
+        starts = np.unique(self.streams["pairs"].stamps_array() - dt_ns)  # a pair is stamped at its interval's end
+        starts = starts[starts >= self.adapt_since_ns]
+        if starts.size < self.adapt_steps:
+            return []
+        cuts = np.flatnonzero(splits_run(np.diff(starts) / 1e9, self.adapt_dt_s)) + 1
+        out: list[int] = []
+        for run in np.split(starts, cuts):
+            out.extend(int(run[k]) for k in range(0, run.size - self.adapt_steps + 1, self.adapt_steps))
+        return out
+
+    def adaptation_counts(self) -> tuple[int, int]:
+        """(complete closed-loop trajectories since the change, how many of them are new
+        since the last adaptation round)."""
+        with self.lock:
+            n = len(self.adaptation_starts())
+            return n, n - self.adapt_used
+
+    def adaptation_snapshot(self) -> EncodedSnapshot:
+        """The newest ``max_trajectories`` closed-loop trajectories since the change, as
+        start events (x0 from the true state at the start where the robot publishes one,
+        else unknown), with every message from 1 s before the first of them."""
+        with self.lock:
+            starts = self.adaptation_starts()
+            self.adapt_used = len(starts)
+            starts = starts[-self.max_trajectories:]
+            truth = self.streams["truth"]
+            t_truth = truth.stamps_array()
+            tol = int(STAMP_TOLERANCE * self.adapt_dt_s * 1e9)
+            events = []
+            for i, t0 in enumerate(starts):
+                j = int(np.searchsorted(t_truth, t0))
+                near = [k for k in (j - 1, j) if 0 <= k < t_truth.size and abs(int(t_truth[k]) - t0) <= tol]
+                x0 = codec.decode(truth.payloads[near[0]], m.RobotState) if near else None
+                events.append(m.TrajectoryEvent(stamp_ns=t0, event="start", index=ADAPT_INDEX0 + i,
+                                                steps=self.adapt_steps, dt_s=self.adapt_dt_s, initial_state=x0))
+            t_min = max(starts[0] - 10**9, 0) if starts else 0
+            payloads = {name: [b for t, b in zip(st.stamps, st.payloads, strict=True) if t >= t_min]
+                        for name, st in self.streams.items()}
+            self.new_intervals = 0
+        return EncodedSnapshot({"events": [codec.encode(e) for e in events], **payloads})
 
     def ends(self) -> int:
         with self.lock:
@@ -205,6 +272,9 @@ class OnlineDataset:
         with self.lock:
             newest = max((t for st in self.streams.values() if (t := st.newest()) is not None), default=0)
             horizon = newest - grace_ns
+            if self.adapt_since_ns is not None:  # closed-loop driving since the change, up to the window's size
+                span = int(self.max_trajectories * self.adapt_steps * self.adapt_dt_s * 1e9)
+                horizon = min(horizon, max(self.adapt_since_ns, newest - span) - margin)
             starts = [e for e in self.events if e.event == "start"][-self.max_trajectories:]
             ends = {e.index: e.stamp_ns for e in self.events if e.event == "end"}
             lo = np.array([(e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns) - margin

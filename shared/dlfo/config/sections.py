@@ -138,6 +138,27 @@ class RegistrationSection(Section):
     deskew_max_age_s: float = Field(default=0.5, gt=0)
 
 
+class AdaptSection(Section):
+    """Adaptation: learning from closed-loop driving once the controller reports that the
+    robot's dynamics changed (``model/change``).
+
+    From the reported start of the change on, the learner cuts what the robot drives into
+    trajectories of ``segment_steps`` intervals (closed-loop tracking, no excitation run
+    needed) and trains only on those (a recency window: nothing from before the change),
+    warm-started from the model in use, as soon as ``min_train_trajectories`` + ``held_out``
+    of them are complete and again with each new one, with ``iterations`` per round. The
+    window grows with the driving up to ``max_trajectories``; the next reported change
+    starts it again."""
+
+    enabled: bool = True
+    #: Intervals per closed-loop trajectory (3 s at the simulator's 20 Hz).
+    segment_steps: int = Field(default=60, ge=10)
+    #: Iterations of each adaptation round.
+    iterations: int = Field(default=60, ge=1)
+    #: Trajectories to train on besides the held-out ones (``learner.held_out``).
+    min_train_trajectories: int = Field(default=2, ge=1)
+
+
 class LearnerSection(FitSettings, Section):
     """The learner (online service and ``dlfo train``). Its fitting fields (``scheme``,
     ``window``, ``stride``, ``initial_state``, ``supervision``, ``residual``, ``penalty``,
@@ -187,6 +208,8 @@ class LearnerSection(FitSettings, Section):
     #: Wheel command topic and the field holding (left, right).
     ros2_command_topic: str = "/cmd_wheels"
     ros2_command_field: Literal["data", "effort", "velocity"] = "data"
+    #: Learning from closed-loop driving after a change of the robot's dynamics.
+    adapt: AdaptSection = Field(default_factory=AdaptSection)
 
 
 class ReferenceSection(Section):

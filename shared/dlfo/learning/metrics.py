@@ -107,6 +107,10 @@ LAST_ROUND_SEEN_TRAJECTORIES: Final = "last_round_seen_trajectories"
 LAST_ROUND_SEEN_PAIRS: Final = "last_round_seen_pairs"
 #: Complete trajectories left out for having too few pairs yet.
 LAST_ROUND_LEFT_OUT: Final = "last_round_left_out"
+#: The start [ns] of the last reported change of the robot's dynamics (adaptation on).
+ADAPTING_SINCE_NS: Final = "adapting_since_ns"
+#: Whether the last round was an adaptation round (closed-loop driving since the change).
+LAST_ROUND_ADAPT: Final = "last_round_adapt"
 WORKER_PID: Final = "worker_pid"
 #: The worker's resident size at rest and its round's peak [MiB].
 WORKER_RSS_MB: Final = "worker_rss_mb"
