@@ -73,8 +73,8 @@ from dlfo_services.learner import worker
 from dlfo_services.learner.rounds import (
     DataCounts,
     Decision,
-    RoundPolicy,
     Reason,
+    RoundPolicy,
     RoundState,
     begin_round,
     decide,
