@@ -226,12 +226,39 @@ def empty_world(seed: int = 0) -> WorldSpec:
     )
 
 
+def arena_world(seed: int = 0, *, half_size_m: float = 7.0, clear_radius_m: float = 3.5,
+                n_boxes: int = 10, n_cylinders: int = 8) -> WorldSpec:
+    """A 14 x 14 m room whose obstacles all stand more than ``clear_radius_m`` from the
+    origin: references around the origin (a 2 m lemniscate or circle) are driven with the
+    LiDAR seeing structure all the way (closed-loop learning, adaptation), without collisions."""
+    rng = np.random.default_rng(seed)
+    g = _GeomWriter()
+    g.floor()
+    g.walls(half_size_m, half_size_m)
+    bounds = (-half_size_m, half_size_m, -half_size_m, half_size_m)
+    placed: list[Footprint] = [Footprint(0.0, 0.0, clear_radius_m - 0.5)]  # keeps the centre free
+    for k in range(n_boxes + n_cylinders):
+        box = k < n_boxes
+        half = (float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.2, 0.6)), float(rng.uniform(0.4, 1.2)))
+        radius = float(np.hypot(half[0], half[1])) if box else float(rng.uniform(0.1, 0.4))
+        fp = _place(rng, bounds, radius, placed)
+        if fp is None:
+            continue
+        placed.append(fp)
+        if box:
+            g.add("box", half, (fp.x, fp.y, half[2]), yaw=float(rng.uniform(-np.pi, np.pi)))
+        else:
+            g.add("cylinder", (radius, half[2]), (fp.x, fp.y, half[2]), rgba=_RGBA_CYL)
+    return WorldSpec("arena", seed, g.xml(), bounds, tuple(placed[1:]), (0.0, 0.0, 0.0), len(g.lines))
+
+
 #: World registry: name -> builder(seed).
 WORLDS: dict[str, Callable[[int], WorldSpec]] = {
     "room": room_world,
     "warehouse": warehouse_world,
     "wall_test": wall_test_world,
     "empty": empty_world,
+    "arena": arena_world,
 }
 
 

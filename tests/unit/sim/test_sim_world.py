@@ -51,3 +51,17 @@ def test_is_free_respects_walls_and_obstacles() -> None:
     assert not world.is_free(ob.x, ob.y, 0.1)
     assert not world.is_free(9.9, 0.0, 0.5)  # wall at x = 10
     assert not world.is_free(11.0, 0.0, 0.1)  # outside
+
+
+def test_the_arena_keeps_its_centre_free_for_the_references_and_has_structure_around():
+    from dlfo.sim.world import arena_world
+
+    for seed in range(5):
+        w = arena_world(seed)
+        assert len(w.obstacles) >= 10  # the LiDAR sees more than the walls
+        edges = [np.hypot(o.x, o.y) - o.radius for o in w.obstacles]
+        assert min(edges) >= 3.5, (seed, min(edges))
+        # a 2 m lemniscate and circle (with the robot's 0.3 m half-width) stay inside
+        t = np.linspace(0, 2 * np.pi, 400)
+        lem = np.stack([2.0 * np.sin(t), 2.0 * np.sin(t) * np.cos(t)], 1)
+        assert np.hypot(lem[:, 0], lem[:, 1]).max() + 0.3 < min(edges)
