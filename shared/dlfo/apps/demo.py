@@ -44,6 +44,7 @@ import platform
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
@@ -227,8 +228,11 @@ class Experiment:
             self.states.get_nowait()
 
     def episode(self, start: tuple[float, float, float], reference: m.ReferenceTrajectory, steps: int,
-                model: str) -> tuple[list[m.RobotState], str]:
-        """Place the robot, select the model, run the controller for ``steps`` states.
+                model: str, on_state: Callable[[int, m.RobotState], None] | None = None,
+                select: m.ControllerCommand | None = None) -> tuple[list[m.RobotState], str]:
+        """Place the robot, select the model, run the controller for ``steps`` states
+        (``on_state(k, state)`` called with each as it arrives; ``select``: the model
+        selection to send instead of a plain ``select_model`` of ``model``).
 
         The hand-over is acknowledged, not slept on: the simulator's state at ``start``
         shows the reset done, and the controller's answer to that state after
@@ -236,7 +240,8 @@ class Experiment:
         """
         st = self.stamped
         self.ctl.put(st(m.ControllerCommand(action="deactivate")))
-        self.ctl.put(st(m.ControllerCommand(action="select_model", model=model)))
+        self.ctl.put(st(select.model_copy() if select is not None else m.ControllerCommand(action="select_model",
+                                                                                           model=model)))
         self.ref.put(st(reference.model_copy()))
         self.sim.put(st(m.SimCommand(action="pause")))
         placed = self._placed(start)
@@ -259,6 +264,8 @@ class Experiment:
                 out.append(self.states.get(timeout=20))
             except queue.Empty:
                 raise DemoError("the closed loop stopped (no state for 20 s)") from None
+            if on_state is not None:
+                on_state(len(out) - 1, out[-1])
         self.ctl.put(self.stamped(m.ControllerCommand(action="deactivate")))
         versions = list(self.episode_versions)
         return out, (max(set(versions), key=versions.count) if versions else "")
@@ -660,7 +667,9 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
                 timeline.mark("evaluate_learned")
             report.wall_s.evaluate = time.monotonic() - t_eval
             if args.scenario == "payload-change":
-                report.adaptation = payload_change(ex, cfg, bus, stop, say, needs_clouds(cfg, args))
+                from dlfo.apps.adapt import payload_change
+
+                report.adaptation = payload_change(ex, cfg, bus, stop, say, report, needs_clouds(cfg, args))
                 timeline.mark("adaptation")
             ex.phase("report")
     except DemoError as exc:
@@ -700,45 +709,6 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
     if not report.passed:
         say("FAILED checks: " + ", ".join(report.failed_checks or []))
     return 0 if report.passed else 1
-
-
-def payload_change(ex: Experiment, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any,
-                   clouds: bool = False) -> AdaptationResult:
-    """Track a reference (``demo.evaluation.adaptation_reference``, the lemniscate by
-    default) before a payload change, right after it, and on the new model (LiDAR on while
-    re-collecting; during the tracking only with ``clouds``)."""
-    plan = plan_evaluation(cfg)
-    tp = plan.tracking[plan.adaptation]
-    ref_obj, msg, start, steps, period = tp.ref, tp.message, tp.start, tp.steps, tp.settle_s
-    states, v = ex.episode(start, msg, steps, "latest")
-    before = tracking_metrics(states, ref_obj, period, v)
-    ex.sim.put(ex.stamped(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12))))
-    time.sleep(0.5)
-    states, v = ex.episode(start, msg, steps, "latest")
-    after_change = tracking_metrics(states, ref_obj, period, v)
-    say("adaptation: payload added; re-collecting and waiting for a new model")
-    n_before = len(ex.weights)
-    ex.phase("collect", "adaptation")  # new training data: recorded whole
-    ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.sim.world)))  # LiDAR needs structure
-    ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=True)))
-    time.sleep(0.5)
-    collector = Collector(bus, cfg)
-    plans = make_plans(cfg.model_copy(update={"seed": cfg.seed + 1000}))
-    for i, plan in enumerate(plans):
-        if stop.is_set():
-            break
-        collector.drive(1000 + i, plan)
-    collector.stop_robot()
-    deadline = time.monotonic() + cfg.demo.learn_timeout_s
-    while len(ex.weights) == n_before and time.monotonic() < deadline and not stop.is_set():
-        time.sleep(0.5)
-    pushes = [w.version for w in ex.weights[n_before:]]
-    ex.phase("evaluate", "adaptation")
-    ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
-    ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=clouds)))
-    states, v = ex.episode(start, msg, steps, "latest")
-    return AdaptationResult(before=before, after_change=after_change, pushes_after_change=pushes,
-                            new_model=tracking_metrics(states, ref_obj, period, v))
 
 
 #: Check limits (``demo`` section keys) and their defaults, used where a report has no config.
@@ -840,8 +810,41 @@ def evaluate_checks(report: DemoReport | dict) -> CheckResults:
         else:
             ok = bool(learned <= limit)
             out["heldout_pos_err_m"] = _check(learned, limit, ok, None if ok else f"{100 * learned:.2f} cm")
+    if report.adaptation is not None:
+        out.update(adaptation_checks(report.adaptation, demo_cfg.get("adaptation") or {}))
     failed = [k for k, c in out.items() if c.passed is False]
     return CheckResults(checks=out, failed_checks=failed, passed=not failed)
+
+
+def adaptation_checks(ad: AdaptationResult, section: dict) -> dict[str, Check]:
+    """The payload-change scenario's checks, per change (``added``, ``removed``): tracking
+    recovered within ``check_recover_s`` of driving (to ``check_recovered_over_before_max``
+    of the pre-change RMSE), and the adapted RMSE at most ``check_adapted_over_oracle_max``
+    of the oracle's in the same state."""
+    from dlfo.config.sections import AdaptationScenarioSection
+
+    lim = AdaptationScenarioSection.model_validate(section)
+    out: dict[str, Check] = {}
+    for ph in ad.phases:
+        key = ph.change.split()[-1]  # added / removed
+        name = f"adapt_{key}_recover_s"
+        if ph.recover_s is None:
+            out[name] = _check(None, lim.check_recover_s, False,
+                               f"tracking never came back within {lim.check_recovered_over_before_max:g}x of "
+                               f"{100 * ph.rmse_before_m:.2f} cm")
+        else:
+            ok = bool(ph.recover_s <= lim.check_recover_s)
+            out[name] = _check(ph.recover_s, lim.check_recover_s, ok, None if ok else f"{ph.recover_s:.1f} s")
+        name = f"adapt_{key}_over_oracle"
+        oracle = _number(ph.oracle_m)
+        if oracle is None:
+            out[name] = _check(None, lim.check_adapted_over_oracle_max, None, "no oracle run in this state")
+            continue
+        ratio = ph.rmse_adapted_m / max(oracle, 1e-9)
+        ok = bool(ratio <= lim.check_adapted_over_oracle_max)
+        why = f"adapted {100 * ph.rmse_adapted_m:.2f} cm is {ratio:.2f} of the oracle's {100 * oracle:.2f} cm"
+        out[name] = _check(ratio, lim.check_adapted_over_oracle_max, ok, None if ok else why)
+    return out
 
 
 def checks(report: DemoReport) -> None:

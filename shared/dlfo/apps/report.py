@@ -162,14 +162,43 @@ class TrackingResult(_Result):
     """The controller's model version during most of the run."""
 
 
-class AdaptationResult(_Result):
-    """``--scenario payload-change``: lemniscate tracking around a payload change."""
+class AdaptationPhase(_Result):
+    """One change of the payload-change scenario (the payload added, or removed), driven
+    without stopping. Errors are position RMSE [m] against the reference; times [s] of
+    simulated driving after the change."""
 
-    before: TrackingResult
-    after_change: TrackingResult
-    pushes_after_change: list[int]
+    change: str
+    """``payload added`` or ``payload removed``."""
+    t_change_s: float
+    """When it happened, from the start of the tracking [s]."""
+    rmse_before_m: float
+    """Over the period before the change."""
+    rmse_first_window_m: float
+    """Over the first ``demo.adaptation.window_s`` after the change."""
+    recover_s: float | None
+    """Driving until the RMSE over the sliding ``window_s`` is back within the recovery
+    multiple of the pre-change RMSE (the end of that window); None: not within the run."""
+    rmse_adapted_m: float
+    """Over the last ``window_s`` before the next change (or the end)."""
+    detected_s: float | None
+    """When the controller reported the change (``model/change``), after it; None: not reported."""
+    pushes: list[int]
     """Versions of the models pushed after the change."""
-    new_model: TrackingResult
+    swaps: list[list[Any]]
+    """``[t [s], model version]`` each time the controller's model changed after the change."""
+    nominal_m: float | None = None
+    oracle_m: float | None = None
+    """The nominal and the oracle (the true robot in this state) on the same reference."""
+
+
+class AdaptationResult(_Result):
+    """``--scenario payload-change``: one reference tracked without stopping while a payload
+    is added and then removed (see :class:`AdaptationPhase`)."""
+
+    reference: str
+    phases: list[AdaptationPhase]
+    series: dict[str, list[float]]
+    """``t`` [s] and ``err_m`` [m] of the whole run, every 4th state (the plot's data)."""
 
 
 class Check(_Result):
@@ -290,7 +319,39 @@ def plot_tracking(run_dir: Path, report: DemoReport) -> list[str]:
         fig.savefig(run_dir / "stabilization.png", dpi=110)
         plt.close(fig)
         files.append("stabilization.png")
+    if report.adaptation is not None and report.adaptation.series.get("t"):
+        files.append(plot_adaptation(run_dir, report.adaptation, plt))
     return files
+
+
+def plot_adaptation(run_dir: Path, ad: AdaptationResult, plt: Any) -> str:
+    """``adaptation.png``: the position error over the run, each change, report, push and
+    swap marked."""
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    t, err = np.asarray(ad.series["t"]), 100 * np.asarray(ad.series["err_m"])
+    ax.plot(t, err, color="tab:blue", lw=0.8, label="position error")
+    for i, ph in enumerate(ad.phases):
+        ax.axvline(ph.t_change_s, color="tab:red", lw=1.5, label="change" if i == 0 else None)
+        ax.text(ph.t_change_s, ax.get_ylim()[1] if err.size else 1.0, f" {ph.change}", color="tab:red",
+                fontsize=7, va="top")
+        if ph.detected_s is not None:
+            ax.axvline(ph.t_change_s + ph.detected_s, color="tab:orange", ls=":", lw=1.2,
+                       label="change reported" if i == 0 else None)
+        for k, (ts, version) in enumerate(ph.swaps):
+            ax.axvline(float(ts), color="tab:green", ls="--", lw=0.9, label="model swapped in" if i == k == 0 else None)
+            ax.text(float(ts), 0, f" {version}", color="tab:green", fontsize=6, rotation=90, va="bottom")
+        if ph.oracle_m is not None:
+            end = ad.phases[i + 1].t_change_s if i + 1 < len(ad.phases) else float(t[-1])
+            ax.hlines(100 * ph.oracle_m, ph.t_change_s, end, colors="tab:gray", lw=1,
+                      label="oracle RMSE (same load)" if i == 0 else None)
+    ax.set_xlabel("driving time [s]")
+    ax.set_ylabel("position error [cm]")
+    ax.set_title(f"{ad.reference}: tracking while the payload changes")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(run_dir / "adaptation.png", dpi=110)
+    plt.close(fig)
+    return "adaptation.png"
 
 
 #: Bar colour of the true robot in the identifiable-quantities plot.
@@ -392,14 +453,17 @@ def markdown(report: DemoReport, plots: list[str]) -> str:
                          f"{r.final_yaw_deg:.2f} deg | {t5} | {t2} |")
     lines += identifiable_markdown(report.identifiable or {})
     if report.adaptation:
-        lines += ["", "## Adaptation to a payload change (lemniscate RMSE)", ""]
         ad = report.adaptation
-        for phase, res in (("before", ad.before), ("after_change", ad.after_change),
-                           ("pushes_after_change", ad.pushes_after_change), ("new_model", ad.new_model)):
-            if not isinstance(res, TrackingResult):
-                lines.append(f"- {phase}: {res}")
-                continue
-            lines.append(f"- {phase}: {100 * res.rmse_pos_m:.2f} cm (model {res.model_version})")
+        lines += ["", f"## Adaptation while tracking ({ad.reference}, position RMSE)", "",
+                  "| change | at | before | first window | recovered after | adapted | nominal | oracle "
+                  "| reported after | pushes | swaps |", "|" + " --- |" * 11]
+        for ph in ad.phases:
+            rec = "-" if ph.recover_s is None else f"{ph.recover_s:.1f} s"
+            det = "-" if ph.detected_s is None else f"{ph.detected_s:.1f} s"
+            lines.append(f"| {ph.change} | {ph.t_change_s:.1f} s | {_cm(ph.rmse_before_m)} "
+                         f"| {_cm(ph.rmse_first_window_m)} | {rec} | {_cm(ph.rmse_adapted_m)} | {_cm(ph.nominal_m)} "
+                         f"| {_cm(ph.oracle_m)} | {det} "
+                         f"| {len(ph.pushes)} | {', '.join(str(v) for _, v in ph.swaps) or '-'} |")
     lines += ["", "## Checks", "", "| check | result | value | limit | note |", "| --- | --- | --- | --- | --- |"]
     for name, c in report.checks.items():
         state = {True: "pass", False: "**FAIL**", None: "n/a"}[c.passed]
@@ -408,6 +472,10 @@ def markdown(report: DemoReport, plots: list[str]) -> str:
     lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
     lines += ["", "Recording: `run.mcap` (open it in Foxglove). Effective configuration: `config.yaml`.", ""]
     return "\n".join(lines)
+
+
+def _cm(value_m: float | None) -> str:
+    return "-" if value_m is None else f"{100 * value_m:.2f} cm"
 
 
 def _fmt(value: Any) -> str:

@@ -148,17 +148,24 @@ def nominal_control_model(cfg: DlfoConfig) -> ConstantModel:
     return constant_nominal(nominal_params(cfg))
 
 
-def named_control_model(choice: str, cfg: DlfoConfig) -> HamiltonianModelLike:
+def named_control_model(choice: str, cfg: DlfoConfig, payload_mass_kg: float = 0.0,
+                        payload_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> HamiltonianModelLike:
     """The control model a name means (``controller.model``, ``select_model``): ``nominal``
     (also ``latest``, until a model is pushed; :func:`nominal_control_model`) or ``oracle``
-    (the simulator's true robot, ``sim``, version ``oracle``)."""
+    (the simulator's true robot, ``sim``, version ``oracle``; with ``payload_mass_kg`` [kg] > 0
+    carrying that payload at ``payload_offset_m`` [m, body frame])."""
     if choice in ("nominal", "latest"):
         return nominal_control_model(cfg)
     if choice != "oracle":
         raise ValueError(f"no control model is named {choice!r}")
+    from dlfo.sim.params import PayloadParams
     from dlfo.sim.truth import TrueDiffDriveModel
 
-    model = TrueDiffDriveModel(sim_params(cfg))
+    params = sim_params(cfg)
+    if payload_mass_kg > 0:
+        payload = PayloadParams(mass_kg=payload_mass_kg, offset_m=payload_offset_m)
+        params = params.model_copy(update={"robot": params.robot.model_copy(update={"payload": payload})})
+    model = TrueDiffDriveModel(params)
     model.version = "oracle"
     return model
 

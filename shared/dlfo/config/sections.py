@@ -304,6 +304,39 @@ class TrackedReferenceSection(ReferenceSection):
 ExperimentName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
 
 
+class AdaptationScenarioSection(Section):
+    """``dlfo demo --scenario payload-change``: the robot tracks one reference without
+    stopping while a payload is added and later removed; the learner adapts the model on
+    the driving (``learner.adapt``) and the controller swaps it in. Times are simulated
+    seconds from the start of the tracking."""
+
+    #: Payload mass [kg] and its centre of mass in the body frame [m].
+    payload_mass_kg: float = Field(default=8.0, gt=0)
+    payload_offset_m: tuple[float, float, float] = (0.1, 0.0, 0.12)
+    #: Tracking before the errors count (the start's transient) [s].
+    settle_s: float = Field(default=10.0, ge=0)
+    #: Tracking measured before the payload is added (the pre-change RMSE) [s].
+    before_s: float = Field(default=20.0, gt=0)
+    #: Driving after each change (added, then removed) [s].
+    after_s: float = Field(default=75.0, gt=0)
+    #: Length of the sliding period whose RMSE decides when tracking has recovered, and of
+    #: the "first seconds after the change" figure [s].
+    window_s: float = Field(default=10.0, gt=0)
+    #: Checks: recovery within this much driving after each change [s] ...
+    check_recover_s: float = Field(default=60.0, gt=0)
+    #: ... to at most this multiple of the pre-change RMSE (also the recovery's threshold) ...
+    check_recovered_over_before_max: float = Field(default=1.5, gt=1)
+    #: ... and an adapted RMSE of at most this multiple of the oracle's with the same payload.
+    check_adapted_over_oracle_max: float = Field(default=1.5, gt=0)
+
+    @model_validator(mode="after")
+    def _fits(self) -> AdaptationScenarioSection:
+        if self.window_s > self.before_s or self.window_s >= self.after_s:
+            raise ValueError(f"window_s={self.window_s} must fit in before_s={self.before_s} "
+                             f"and after_s={self.after_s}")
+        return self
+
+
 class EvaluationSection(Section):
     """What the demo evaluates each model on (``demo.evaluation``): pose stabilisation
     from every start, then tracking of every reference. The defaults are the demo's
@@ -351,6 +384,8 @@ class DemoSection(Section):
     learn_timeout_s: float = Field(default=300.0, gt=0)
     #: The experiments of the evaluation: stabilisation starts and tracked references.
     evaluation: EvaluationSection = Field(default_factory=EvaluationSection)
+    #: The payload-change scenario (``--scenario payload-change``).
+    adaptation: AdaptationScenarioSection = Field(default_factory=AdaptationScenarioSection)
     # -- success checks (``dlfo demo`` exits 1 when one fails; recorded in report.json) --
     #: Largest learned/nominal tracking position RMSE ratio, on each reference.
     check_learned_over_nominal_max: float = Field(default=0.25, gt=0)

@@ -299,6 +299,10 @@ class ControllerCommand(Message):
 
     action: Literal["activate", "deactivate", "select_model"]
     model: str = ""
+    #: With ``select_model`` ``oracle``: the true robot carrying this payload [kg] at this
+    #: centre of mass [m, body frame], as the simulator's ``set_payload`` gave it (0: none).
+    payload_mass_kg: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
+    payload_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 class TrajectoryEvent(Message):
