@@ -69,14 +69,12 @@ def rmse_cm(states: list[m.RobotState], ref_obj: Any, settle_s: float, measure_s
 
 
 def payload_change(ex: Any, cfg: DlfoConfig, bus: Bus, stop: threading.Event, say: Any,
-                   report: DemoReport, clouds: bool = False) -> AdaptationResult:
+                   report: DemoReport, plan: Any, clouds: bool = False) -> AdaptationResult:
     """Run the scenario (see the module docstring) on the demo's :class:`~dlfo.apps.demo.Experiment`
-    ``ex``; ``report``: the evaluation's, whose nominal and oracle figures stand for the
-    robot without the payload."""
-    from dlfo.apps.demo import plan_evaluation
-
+    ``ex`` with the evaluation's ``plan`` (:func:`dlfo.apps.demo.plan_evaluation`);
+    ``report``: the evaluation's, whose nominal and oracle figures stand for the robot
+    without the payload."""
     sc = cfg.demo.adaptation
-    plan = plan_evaluation(cfg)
     name = plan.adaptation
     tp = plan.tracking[name]
     dt = cfg.sim.physics.control_period_s

@@ -669,7 +669,8 @@ def run_demo(cfg: DlfoConfig, args: argparse.Namespace) -> int:
             if args.scenario == "payload-change":
                 from dlfo.apps.adapt import payload_change
 
-                report.adaptation = payload_change(ex, cfg, bus, stop, say, report, needs_clouds(cfg, args))
+                report.adaptation = payload_change(ex, cfg, bus, stop, say, report, plan_evaluation(cfg),
+                                                   needs_clouds(cfg, args))
                 timeline.mark("adaptation")
             ex.phase("report")
     except DemoError as exc:

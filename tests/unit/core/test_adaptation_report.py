@@ -63,6 +63,7 @@ def test_the_report_tabulates_and_plots_the_adaptation(tmp_path):
     write_report(tmp_path, report)
     md = (tmp_path / "report.md").read_text()
     assert "Adaptation while tracking (lemniscate" in md
-    assert "| payload added | 30.0 s | 1.00 cm | 4.00 cm | 20.0 s | 1.20 cm | 3.00 cm | 1.00 cm | 4.0 s | 2 | v6 |" in md
+    row = "| payload added | 30.0 s | 1.00 cm | 4.00 cm | 20.0 s | 1.20 cm | 3.00 cm | 1.00 cm | 4.0 s | 2 | v6 |"
+    assert row in md
     assert "adapt_added_recover_s" in md
     assert (tmp_path / "adaptation.png").stat().st_size > 10_000
