@@ -236,20 +236,32 @@ def run_bench(runs: int = 3, load: int = 0, keep: bool = False, overrides: list[
               timeout_s: float = RUN_TIMEOUT_S) -> dict[str, Any]:
     """Run ``dlfo demo`` ``runs`` times (seed i, ``demo.run_name=seed-i``) beside ``load``
     busy loops; see the module docstring."""
+    results, bench_dir = run_demos("demo", runs, load, keep, overrides, config, output_dir, timeout_s)
+    out = aggregate(results, load)
+    out["output_dir"] = str(bench_dir)
+    return out
+
+
+def run_demos(name: str, runs: int, load: int, keep: bool, overrides: list[str] | None, config: str | None,
+              output_dir: str | None, timeout_s: float, demo_args: tuple[str, ...] = ()
+              ) -> tuple[list[dict[str, Any]], Path]:
+    """The runs of ``dlfo bench <name>``: ``dlfo demo <demo_args>`` ``runs`` times (seed i)
+    beside ``load`` busy loops; each run's ``{seed, report, exit_code, wall_s}`` and the
+    bench's directory."""
     from dlfo.config import load_config
 
     overrides = list(overrides or [])
     cfg = load_config(config, overrides)  # a bad override fails here, not N times
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-    bench_dir = Path(output_dir) if output_dir else Path(cfg.demo.output_dir) / f"bench-demo-{stamp}"
+    bench_dir = Path(output_dir) if output_dir else Path(cfg.demo.output_dir) / f"bench-{name}-{stamp}"
     bench_dir.mkdir(parents=True, exist_ok=True)
-    print(f"bench demo: {runs} runs, load {load}, output {bench_dir}", flush=True)
+    print(f"bench {name}: {runs} runs, load {load}, output {bench_dir}", flush=True)
     results: list[dict[str, Any]] = []
     with _sigterm_unwinds(), busy_load(load):
         for seed in range(int(runs)):
             run_dir = bench_dir / f"seed-{seed}"
             run_dir.mkdir(parents=True, exist_ok=True)
-            cmd = [sys.executable, "-m", "dlfo.apps.cli", "demo"]
+            cmd = [sys.executable, "-m", "dlfo.apps.cli", "demo", *demo_args]
             if config:
                 cmd += ["--config", str(config)]
             for item in [*overrides, f"demo.output_dir={bench_dir}", f"demo.run_name=seed-{seed}", f"seed={seed}"]:
@@ -270,6 +282,4 @@ def run_bench(runs: int = 3, load: int = 0, keep: bool = False, overrides: list[
             table = timing_table(report)
             if table:
                 print(table, flush=True)
-    out = aggregate(results, load)
-    out["output_dir"] = str(bench_dir)
-    return out
+    return results, bench_dir

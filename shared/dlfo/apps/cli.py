@@ -40,6 +40,7 @@ BENCHES: dict[str, str] = {
     "controller": "dlfo.apps.bench_system:run_controller_bench",
     "e2e": "dlfo.apps.bench_system:run_e2e_bench",
     "demo": "dlfo.apps.bench_demo",
+    "adapt": "dlfo.apps.bench_adapt",
     "record": "dlfo.apps.bench_record",
     "ros2": "dlfo_services.ros2_bridge.bench",
     "faults": "dlfo.apps.bench_faults",
@@ -197,12 +198,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         except json.JSONDecodeError:
             raise SystemExit(f"dlfo bench: --param {item}: the value must be JSON (e.g. {key}=100, "
                              f"{key}=true, {key}='\"text\"')") from None
-    if args.name == "demo":
+    if args.name in ("demo", "adapt"):
         kwargs.update(load=args.load, keep=args.keep, overrides=args.overrides, config=args.config)
         if args.runs is not None:
             kwargs["runs"] = args.runs
     elif (args.runs, args.load, args.keep) != (None, 0, False):
-        raise SystemExit("dlfo: --runs, --load and --keep are options of 'dlfo bench demo'")
+        raise SystemExit("dlfo: --runs, --load and --keep are options of 'dlfo bench demo' and 'dlfo bench adapt'")
     elif args.name == "ros2":
         kwargs["overrides"] = args.overrides  # the bridge's settings under test
     if args.minutes is not None:
