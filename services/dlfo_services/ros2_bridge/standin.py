@@ -219,36 +219,43 @@ class StandinJackal:
             self.setpoint = np.zeros(2)
 
     def _apply_control(self) -> bool:
-        """Experiment commands; True when the state must be published at once."""
+        """Experiment commands; True when the state must be published at once. A command
+        the simulator cannot apply is logged and skipped."""
+        from dlfo.sim import SimError
+
         publish = False
         while True:
             try:
                 c = self.control.get_nowait()
             except queue.Empty:
                 return publish
-            if c.action in ("reset", "set_world"):
-                if c.action == "set_world":
-                    self.robot.set_world(c.world)
-                self.state = self.robot.reset(*c.pose)
-                self.setpoint = np.zeros(2)
-                self.clock_s += self.dt  # a reset takes one period: stamps stay unique
-                publish = True
-            elif c.action == "set_payload":
-                self._set_payload(c)
-            elif c.action in ("pause", "resume"):
-                self.paused = c.action == "pause"
-                self.setpoint = np.zeros(2)
-                publish = publish or c.action == "resume"
-            elif c.action == "set_lidar":
-                self.robot.set_lidar(c.lidar)
-            log.info("sim command %s done", c.action)
+            try:
+                if c.action in ("reset", "set_world"):
+                    if c.action == "set_world":
+                        self.robot.set_world(c.world)
+                    self.state = self.robot.reset(*c.pose)
+                    self.setpoint = np.zeros(2)
+                    self.clock_s += self.dt  # a reset takes one period: stamps stay unique
+                    publish = True
+                elif c.action == "set_payload":
+                    self._set_payload(c)
+                elif c.action in ("pause", "resume"):
+                    self.paused = c.action == "pause"
+                    self.setpoint = np.zeros(2)
+                    publish = publish or c.action == "resume"
+                elif c.action == "set_lidar":
+                    self.robot.set_lidar(c.lidar)
+                elif c.action == "push":
+                    self.robot.push(c.push_force_n, c.push_duration_s)
+                log.info("sim command %s done", c.action)
+            except (SimError, ValueError) as exc:
+                log.warning("sim command %s failed: %s", c.action, exc)
 
     def _set_payload(self, c: m.SimCommand) -> None:
-        """Rebuild the robot with a payload, keeping its pose (the twist restarts at zero)."""
-        from dlfo.sim.robot import rebuild_with_payload
-
-        self.robot, self.params, self.state = rebuild_with_payload(
-            self.robot, self.params, c.payload_mass_kg, c.payload_offset_m, self.cfg.seed)
+        """Change the payload (mass 0 removes it) without stopping: the robot goes on from
+        its current state with the new dynamics."""
+        self.state = self.robot.set_payload(c.payload_mass_kg, c.payload_offset_m)
+        self.params = self.robot.params
 
     def step(self) -> None:
         u = np.clip(self.setpoint - self.state.wheel_speeds, -self.limit, self.limit)  # Delta omega

@@ -9,11 +9,14 @@ Run it::
 Publishes ``lidar/points`` (sensor frame, extrinsic in the message), ``state/truth``
 (world pose, body twist), ``wheels/odom`` and ``sim/clock`` every control period;
 subscribes ``cmd/wheels`` and ``sim/command`` (reset to a pose, switch world, change
-payload, pause and resume: a paused simulator ignores commands; reset, set_world
-and resume publish the resulting state at once; ``set_lidar`` stops or restarts the
-LiDAR, for experiments that read no clouds). A command that is not finite, in the wrong input mode, or beyond
-``sim.refuse_factor`` times the saturation limit is refused with a diagnostic; no valid
-command for ``sim.watchdog_s`` means zero input and a diagnostic.
+the payload while the robot drives (the state carries over), push the chassis with a
+world-frame force for a while (``push``), pause and resume: a paused simulator ignores
+commands; reset, set_world and resume publish the resulting state at once; ``set_lidar``
+stops or restarts the LiDAR, for experiments that read no clouds; a command the simulator
+cannot apply is reported as a ``sim_command_failed`` diagnostic). A wheel command that is
+not finite, in the wrong input mode, or beyond ``sim.refuse_factor`` times the saturation
+limit is refused with a diagnostic; no valid command for ``sim.watchdog_s`` means zero
+input and a diagnostic.
 """
 
 from __future__ import annotations
@@ -160,16 +163,17 @@ class SimService:
                 elif c.action == "set_lidar":
                     self.robot.set_lidar(c.lidar)
                     self.bus.info.update(lidar=c.lidar)
+                elif c.action == "push":
+                    self.robot.push(c.push_force_n, c.push_duration_s)
                 log.info("sim command %s done", c.action)
             except (SimError, ValueError) as exc:
                 self.bus.diagnostic("sim_command_failed", f"{c.action}: {exc}", key=topics.SIM_COMMAND.name)
 
     def _set_payload(self, c: m.SimCommand) -> None:
-        """Rebuild the robot with a payload, keeping its pose (the twist restarts at zero)."""
-        from dlfo.sim.robot import rebuild_with_payload
-
-        self.robot, self.params, self.state = rebuild_with_payload(
-            self.robot, self.params, c.payload_mass_kg, c.payload_offset_m, self.cfg.seed)
+        """Change the payload (mass 0 removes it) without stopping: the robot goes on from
+        its current state with the new dynamics."""
+        self.state = self.robot.set_payload(c.payload_mass_kg, c.payload_offset_m)
+        self.params = self.robot.params
 
     # -- output -----------------------------------------------------------------------
     def _stamp(self) -> int:

@@ -135,6 +135,34 @@ class PayloadParams(_Params):
     size_m: Vec3 = (0.2, 0.2, 0.1)
 
 
+#: Longest push :meth:`dlfo.sim.robot.SimRobot.push` accepts [s].
+MAX_PUSH_DURATION_S = 5.0
+#: Largest push force magnitude it accepts [N] (several times the robot's weight).
+MAX_PUSH_FORCE_N = 1000.0
+
+
+class PushParams(_Params):
+    """A push on the chassis: a constant horizontal force for a while (a disturbance).
+
+    Attributes:
+        force_n: (F_x, F_y) in the world frame [N], finite, magnitude at most
+            :data:`MAX_PUSH_FORCE_N`.
+        duration_s: how long it acts [s, simulated time], in (0, :data:`MAX_PUSH_DURATION_S`].
+    """
+
+    force_n: tuple[float, float] = Field(default=(0.0, 0.0))
+    duration_s: float = Field(gt=0.0, le=MAX_PUSH_DURATION_S, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _finite_and_bounded(self) -> PushParams:
+        f = np.asarray(self.force_n, dtype=np.float64)
+        if not np.all(np.isfinite(f)):
+            raise ValueError(f"force_n must be finite, got {self.force_n}")
+        if float(np.hypot(f[0], f[1])) > MAX_PUSH_FORCE_N:
+            raise ValueError(f"force_n magnitude {np.hypot(f[0], f[1]):.6g} N exceeds {MAX_PUSH_FORCE_N:g} N")
+        return self
+
+
 class RobotParams(_Params):
     """True rigid-body parameters of the robot (LiDAR mass lives in :class:`LidarParams`)."""
 

@@ -9,6 +9,10 @@ state convention of DLFO Sec. 3 (and :mod:`dlfo.physics.terms`).
 Commands (see :class:`~dlfo.sim.params.InputParams`): u (2,) = (left, right), torques
 [N m] in "torque" mode, wheel-speed increments omega* - omega [rad/s] in "velocity" mode,
 held constant over one control period (zero-order hold) and saturated.
+
+Experiments change the robot while it drives: :meth:`SimRobot.set_payload` adds, changes
+or removes a payload without stopping (the state carries over), and :meth:`SimRobot.push`
+applies a short external force to the chassis (a disturbance; the robot is unchanged).
 """
 
 from __future__ import annotations
@@ -18,12 +22,13 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from pydantic import ValidationError
 
-from dlfo.sim.errors import InvalidCommandError, InvalidPoseError, SimDivergedError
+from dlfo.sim.errors import InvalidCommandError, InvalidPoseError, SimDivergedError, SimError
 from dlfo.sim.excitation import sample_start_pose
 from dlfo.sim.lidar import LidarScan, SpinningLidar, SweepRecorder
 from dlfo.sim.mjcf import BASE_BODY, WHEEL_ACTUATORS, WHEEL_JOINTS, build_mjcf
-from dlfo.sim.params import SimParams, WorldParams, loop_inertia
+from dlfo.sim.params import PayloadParams, PushParams, SimParams, WorldParams, loop_inertia
 from dlfo.sim.world import WorldSpec, make_world
 
 #: Physics time the robot is left to settle on its wheels and casters after a reset [s].
@@ -41,6 +46,22 @@ _DIVERGENCE_WARNINGS = (
 def _divergence_count(data: mujoco.MjData) -> int:
     """Number of divergence warnings MuJoCo has raised on ``data`` so far."""
     return sum(int(data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
+
+
+def _validation_text(exc: ValidationError) -> str:
+    """A pydantic error as one line: ``field: problem; ...``."""
+    return "; ".join(
+        f"{'.'.join(str(x) for x in e['loc']) or 'value'}: {e['msg']}" for e in exc.errors()
+    )
+
+
+def _joint_layout(m: mujoco.MjModel) -> tuple:
+    """What must match for one model's qpos / qvel to mean the same in another."""
+    names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt))
+    return (
+        m.nq, m.nv, m.nu, m.na, names,
+        tuple(m.jnt_type), tuple(m.jnt_qposadr), tuple(m.jnt_dofadr), tuple(m.jnt_bodyid),
+    )
 
 
 @dataclass(frozen=True)
@@ -108,6 +129,8 @@ class SimRobot:
         self._u_applied = np.zeros(2)
         self._gain = loop_inertia(self.params) / self.params.input.time_constant_s  # [N m s/rad]
         self._lidar_on = True
+        self._push_force = np.zeros(3)  # world frame [N]
+        self._push_steps = 0  # physics steps the push still lasts
         #: Wall time spent casting LiDAR rays since construction [s] (``step`` and ``scan``).
         self.lidar_s = 0.0
         self._load(make_world(world or self.params.world.name, self.params.world.seed))
@@ -156,6 +179,122 @@ class SimRobot:
         self._lidar_on = bool(enabled)
         self._sweeps = []
 
+    def set_payload(
+        self,
+        mass_kg: float,
+        offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        size_m: tuple[float, float, float] | None = None,
+    ) -> SimState:
+        """Bolt a payload of ``mass_kg`` [kg] with its centre of mass at ``offset_m`` [m, body
+        frame] onto the chassis (box of ``size_m`` [m] for its inertia, default
+        :class:`~dlfo.sim.params.PayloadParams`'s), replacing any payload; mass 0 removes it.
+
+        The change happens at this instant without stopping: the model is rebuilt with the
+        new mass properties and every joint position and velocity (the pose, the body twist,
+        the wheel angles and speeds), the held wheel command, a push in progress, the clock,
+        the world, the LiDAR setting, a LiDAR sweep in progress and the noise generator carry
+        over. The payload is lumped into the chassis' inertia, so the joint layout is
+        unchanged. The next :meth:`step` runs the new dynamics from the old state.
+
+        Returns:
+            The state right after the change: the same pose and twist as before it.
+
+        Raises:
+            InvalidCommandError: the mass is negative or not finite, or the offset or size
+                is not valid for :class:`~dlfo.sim.params.PayloadParams`.
+            SimError: the rebuilt model's joint layout differs from the current one (the
+                state cannot be carried over); the robot is left as it was.
+        """
+        if not np.isfinite(mass_kg) or mass_kg < 0.0:
+            raise InvalidCommandError(f"payload mass must be finite and >= 0 kg, got {mass_kg}")
+        try:
+            kw: dict = {"mass_kg": float(mass_kg), "offset_m": tuple(offset_m)}
+            if size_m is not None:
+                kw["size_m"] = tuple(size_m)
+            payload = PayloadParams(**kw) if mass_kg > 0.0 else None
+            if payload is not None and not np.all(np.isfinite(payload.offset_m + payload.size_m)):
+                raise InvalidCommandError(
+                    f"payload offset and size must be finite, got {payload.offset_m}, {payload.size_m}"
+                )
+            params = self.params.model_copy(
+                update={"robot": self.params.robot.model_copy(update={"payload": payload})}
+            )
+            params = SimParams.model_validate(params.model_dump())  # re-check the whole robot
+        except ValidationError as exc:
+            raise InvalidCommandError(f"payload: {_validation_text(exc)}") from exc
+        old_m, old_d = self.model, self.data
+        model = mujoco.MjModel.from_xml_string(build_mjcf(params, self.world))
+        if _joint_layout(model) != _joint_layout(old_m):
+            raise SimError(
+                "the robot with the new payload has a different joint layout "
+                f"(nq {old_m.nq} -> {model.nq}, nv {old_m.nv} -> {model.nv}): its state "
+                "cannot be carried over"
+            )
+        data = mujoco.MjData(model)
+        data.time = old_d.time
+        data.qpos[:] = old_d.qpos
+        data.qvel[:] = old_d.qvel
+        data.act[:] = old_d.act
+        data.ctrl[:] = old_d.ctrl
+        data.qacc_warmstart[:] = old_d.qacc_warmstart
+        data.xfrc_applied[:] = old_d.xfrc_applied
+        mujoco.mj_forward(model, data)
+        self.model, self.data, self.params = model, data, params
+        self._gain = loop_inertia(params) / params.input.time_constant_s
+        lidar = SpinningLidar(model, params.lidar, self._body, self._rng)
+        self._lidar.close()
+        self._lidar = lidar
+        if self._sweep is not None:
+            self._sweep.lidar = lidar  # same beams and world: the sweep in progress goes on
+        return self.state()
+
+    @property
+    def total_mass_kg(self) -> float:
+        """Mass of the whole robot as MuJoCo integrates it (chassis, LiDAR, payload, wheels) [kg]."""
+        return float(self.model.body_subtreemass[self._body])
+
+    def push(self, force_n: tuple[float, float] | np.ndarray, duration_s: float) -> None:
+        """Push the chassis with a constant horizontal force for ``duration_s`` simulated
+        seconds, starting with the next :meth:`step`; then the force is removed.
+
+        ``force_n`` = (F_x, F_y) [N] in the world frame, applied at the chassis' centre of
+        mass (``data.xfrc_applied``, so it adds no torque about that point). The duration is
+        rounded to whole physics steps (at least one); the push may end inside a control
+        period. A disturbance, not a dynamics change: the robot's parameters stay as they
+        are. A new push replaces one in progress; :meth:`reset` and :meth:`set_world`
+        cancel it; it does not advance while nothing is stepped.
+
+        Raises:
+            InvalidCommandError: the force is not two finite values within
+                ``PushParams``' bound, or the duration is not in (0,
+                :data:`~dlfo.sim.params.MAX_PUSH_DURATION_S`] s.
+        """
+        arr = np.asarray(force_n, dtype=np.float64).reshape(-1)
+        if arr.shape != (2,):
+            raise InvalidCommandError(f"push force must be (F_x, F_y) [N], got shape {arr.shape}")
+        try:
+            push = PushParams(force_n=(float(arr[0]), float(arr[1])), duration_s=float(duration_s))
+        except ValidationError as exc:
+            raise InvalidCommandError(f"push: {_validation_text(exc)}") from exc
+        dt = self.model.opt.timestep
+        self._push_force = np.array([push.force_n[0], push.force_n[1], 0.0])
+        self._push_steps = max(1, int(round(push.duration_s / dt)))
+
+    @property
+    def push_remaining_s(self) -> float:
+        """Simulated time the current push still lasts [s] (0 when none)."""
+        return self._push_steps * float(self.model.opt.timestep)
+
+    @property
+    def external_force_n(self) -> np.ndarray:
+        """(3,) external force on the chassis now, world frame [N] (zero between pushes)."""
+        return self.data.xfrc_applied[self._body, :3].copy()
+
+    def _cancel_push(self) -> None:
+        self._push_steps = 0
+        self._push_force = np.zeros(3)
+        self.data.xfrc_applied[self._body, :] = 0.0
+
     @property
     def lidar_enabled(self) -> bool:
         """Whether ``step`` casts the LiDAR (:meth:`set_lidar`)."""
@@ -187,8 +326,9 @@ class SimRobot:
     ) -> SimState:
         """Place the robot at rest at (x, y) [m] with heading ``yaw`` [rad] and zero the clock.
 
-        The robot settles on its wheels for :data:`SETTLE_TIME_S` before the clock is zeroed.
-        ``seed`` re-seeds the sensor-noise generator.
+        The robot settles on its wheels for :data:`SETTLE_TIME_S` before the clock is zeroed;
+        a push in progress (:meth:`push`) is cancelled. ``seed`` re-seeds the sensor-noise
+        generator.
 
         Raises:
             InvalidPoseError: the pose is not finite or not free in the current world.
@@ -203,6 +343,7 @@ class SimRobot:
             self._rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self._cancel_push()
         d.qpos[0:3] = (x, y, self.params.robot.wheels.radius_m)
         d.qpos[3:7] = (np.cos(yaw / 2.0), 0.0, 0.0, np.sin(yaw / 2.0))
         mujoco.mj_step(m, d, nstep=int(round(SETTLE_TIME_S / m.opt.timestep)))
@@ -253,7 +394,8 @@ class SimRobot:
         return self.state()
 
     def _advance(self, n_steps: int, speed_target: np.ndarray | None) -> None:
-        """Run ``n_steps`` physics steps; optionally the wheel-speed loop and the LiDAR sweep.
+        """Run ``n_steps`` physics steps; optionally the wheel-speed loop, a push and the
+        LiDAR sweep.
 
         Wheel-speed loop (``speed_target`` given), at the physics rate:
         tau = K (omega* - omega) + b omega, saturated, with K = J_loop / alpha; the damping b
@@ -262,7 +404,7 @@ class SimRobot:
         """
         m, d = self.model, self.data
         sweep = self._sweep if self._lidar_on else None
-        if speed_target is None and sweep is None:
+        if speed_target is None and sweep is None and self._push_steps == 0:
             mujoco.mj_step(m, d, nstep=n_steps)
             return
         lim = self.params.input.torque_limit_nm
@@ -271,7 +413,13 @@ class SimRobot:
             if speed_target is not None:
                 w = d.qvel[self._wheel_dof]
                 d.ctrl[self._act] = np.clip(self._gain * (speed_target - w) + b * w, -lim, lim)
+            if self._push_steps > 0:
+                d.xfrc_applied[self._body, :3] = self._push_force
             mujoco.mj_step(m, d)
+            if self._push_steps > 0:
+                self._push_steps -= 1
+                if self._push_steps == 0:
+                    self._cancel_push()
             if sweep is not None:
                 t0 = time.perf_counter()
                 mujoco.mj_kinematics(m, d)  # mj_step leaves poses at the pre-step qpos
@@ -323,20 +471,3 @@ class SimRobot:
         """A random free pose (x, y, yaw) in the current world (see :mod:`dlfo.sim.excitation`)."""
         return sample_start_pose(self.world, rng, clearance=clearance)
 
-
-def rebuild_with_payload(robot: SimRobot, params: SimParams, mass_kg: float,
-                         offset_m: tuple[float, float, float], seed: int) -> tuple[SimRobot, SimParams, SimState]:
-    """A new robot carrying a payload of ``mass_kg`` [kg] at ``offset_m`` [m, body frame]
-    (none for mass 0), at the old robot's planar pose with zero twist and the old one's
-    LiDAR setting (an experiment's payload change); the old one is closed. Returns (robot,
-    its parameters, its state)."""
-    from dlfo.sim.params import PayloadParams
-
-    payload = PayloadParams(mass_kg=mass_kg, offset_m=offset_m) if mass_kg > 0 else None
-    params = params.model_copy(update={"robot": params.robot.model_copy(update={"payload": payload})})
-    st = robot.state()
-    pose = (float(st.p[0]), float(st.p[1]), float(st.yaw))
-    robot.close()
-    new = SimRobot(params, seed=seed)
-    new.set_lidar(robot.lidar_enabled)
-    return new, params, new.reset(*pose)

@@ -19,7 +19,7 @@ import time
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, model_validator
 
 from dlfo.wire.arrays import Array
 
@@ -278,15 +278,31 @@ class ControllerStatus(Message):
 
 
 class SimCommand(Message):
-    """An experiment command to the simulator (``sim/command``); ``set_lidar`` turns the
-    LiDAR on or off (``lidar``): an experiment that reads no clouds saves their casting."""
+    """An experiment command to the simulator (``sim/command``).
 
-    action: Literal["reset", "set_world", "set_payload", "pause", "resume", "set_lidar"]
+    * ``reset``: place the robot at rest at ``pose``; ``set_world``: load ``world``, then reset.
+    * ``set_payload``: bolt ``payload_mass_kg`` [kg] at ``payload_offset_m`` [m, body frame]
+      onto the chassis, replacing any payload (mass 0 removes it). The robot does not stop:
+      pose, twist, wheel speeds and the clock carry over, only the dynamics change.
+    * ``push``: an external force ``push_force_n`` = (F_x, F_y) [N, world frame] on the
+      chassis for ``push_duration_s`` [s, simulated time], then none (a disturbance, not a
+      dynamics change). The simulator accepts a duration in (0, 5] s and a force of at most
+      1000 N; any other is refused with a ``sim_command_failed`` diagnostic.
+    * ``pause``, ``resume``; ``set_lidar`` turns the LiDAR on or off (``lidar``): an
+      experiment that reads no clouds saves their casting.
+
+    The simulator checks each action's values against its own limits and reports a refusal
+    as a diagnostic; the fields here only need to be finite where noted.
+    """
+
+    action: Literal["reset", "set_world", "set_payload", "pause", "resume", "set_lidar", "push"]
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (x [m], y [m], yaw [rad])
     world: str = ""
     payload_mass_kg: float = 0.0
     payload_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lidar: bool = True
+    push_force_n: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)  # (F_x, F_y) [N], world frame
+    push_duration_s: float = Field(default=0.0, allow_inf_nan=False)  # [s], simulated time
 
 
 class ControllerCommand(Message):
