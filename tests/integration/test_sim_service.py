@@ -185,3 +185,62 @@ def test_lidar_switch_and_stage_times(bus_cfg, bus_sets):
         stop_process(proc)
     assert set(stage) == {"physics", "lidar", "publish", "wait_command"}
     assert stage["physics"] > 0 and stage["lidar"] > 0 and stage["wait_command"] > 0
+
+
+def _drain(states: queue.Queue) -> list:
+    out = []
+    while True:
+        try:
+            out.append(states.get(timeout=0.3))
+        except queue.Empty:
+            return out
+
+
+def test_a_payload_change_while_driving_keeps_the_twist(bus_cfg, bus_sets):
+    proc = _start_sim(bus_sets, "--set", "sim.clock=lockstep", "--set", "sim.world=empty")
+    try:
+        with Bus(bus_cfg.bus, "driver") as bus:
+            d = Driver(bus)
+            d.first_state()
+            before = d.drive([(1.0, 1.0)] * 15)[-1]
+            d.sim.put(m.SimCommand(action="set_payload", payload_mass_kg=8.0, payload_offset_m=(0.1, 0.0, 0.12)))
+            changed = _drain(d.states)  # a lockstep sim publishes the state a command leaves at once
+            after = d.drive([(1.0, 1.0)] * 10)
+            d.sim.put(m.SimCommand(action="set_payload", payload_mass_kg=0.0))  # removed, likewise in motion
+            removed = _drain(d.states) + d.drive([(1.0, 1.0)] * 5)
+            codes = {x.code for x in d.diags}
+    finally:
+        stop_process(proc)
+    assert "sim_command_failed" not in codes
+    assert before.linear_velocity[0] > 0.3
+    assert len(changed) == 1 and changed[0].sim_time_s == before.sim_time_s
+    np.testing.assert_allclose(changed[0].linear_velocity, before.linear_velocity, atol=1e-9)
+    v = [s.linear_velocity[0] for s in [before, *after]]
+    assert min(v) > 0.9 * before.linear_velocity[0]  # no drop to zero: it drives on
+    assert max(np.abs(np.diff(v))) < 0.05  # no jump at the change
+    assert all(s.linear_velocity[0] > 0.9 * after[-1].linear_velocity[0] for s in removed)
+
+
+def test_a_push_moves_the_robot_at_rest(bus_cfg, bus_sets):
+    proc = _start_sim(bus_sets, "--set", "sim.clock=lockstep", "--set", "sim.world=empty")
+    try:
+        with Bus(bus_cfg.bus, "driver") as bus:
+            d = Driver(bus)
+            st = d.first_state()
+            w, _, _, z = st.orientation
+            yaw = 2.0 * np.arctan2(z, w)
+            d.sim.put(m.SimCommand(action="push", push_force_n=(1.0, 0.0), push_duration_s=60.0))  # too long
+            wait_for(lambda: any(x.code == "sim_command_failed" for x in d.diags), 5, what="refusal")
+            _drain(d.states)
+            rest = d.drive([(0.0, 0.0)] * 3)[-1]
+            force = (100.0 * np.cos(yaw), 100.0 * np.sin(yaw))  # along the heading [N], world frame
+            d.sim.put(m.SimCommand(action="push", push_force_n=force, push_duration_s=0.2))
+            _drain(d.states)
+            moved = d.drive([(0.0, 0.0)] * 8)
+    finally:
+        stop_process(proc)
+    refusal = next(x for x in d.diags if x.code == "sim_command_failed")
+    assert "push" in refusal.detail and "duration_s" in refusal.detail
+    assert abs(rest.linear_velocity[0]) < 1e-3
+    assert max(s.linear_velocity[0] for s in moved) > 0.5
+    assert np.linalg.norm(moved[-1].position[:2] - rest.position[:2]) > 0.1

@@ -277,8 +277,8 @@ class Ros2Bridge:
     def _on_sim_command(self, cmd: m.SimCommand) -> None:
         assert self.pub_sim is not None
         out = self.ros.String()
-        out.data = json.dumps(cmd.model_dump(mode="json", include={"action", "pose", "world", "payload_mass_kg",
-                                                                    "payload_offset_m"}))
+        out.data = json.dumps(cmd.model_dump(mode="json", include={
+            "action", "pose", "world", "payload_mass_kg", "payload_offset_m", "push_force_n", "push_duration_s"}))
         with self.lock:
             if not self.closing:
                 self.pub_sim.publish(out)
