@@ -67,3 +67,25 @@ def test_the_report_tabulates_and_plots_the_adaptation(tmp_path):
     assert row in md
     assert "adapt_added_recover_s" in md
     assert (tmp_path / "adaptation.png").stat().st_size > 10_000
+
+
+def test_bench_adapt_aggregates_the_runs_worst_and_means():
+    from dlfo.apps.bench_adapt import aggregate
+
+    def run(rec_add, rec_rm, adapted, oracle=0.01, detected=4.0):
+        phases = [_phase("payload added", rec_add, adapted, oracle).model_dump(),
+                  _phase("payload removed", rec_rm, adapted / 2, oracle).model_dump()]
+        for p in phases:
+            p["detected_s"] = detected
+        return {"report": {"adaptation": {"reference": "lemniscate", "phases": phases, "series": {}}}, "wall_s": 300.0}
+
+    out = aggregate([run(20.0, 30.0, 0.012), run(35.0, 25.0, 0.014)])
+    assert out["runs"] == 2
+    assert out["recover_s_max"] == 35.0
+    assert abs(out["rmse_before_cm"] - 1.0) < 1e-9 and abs(out["rmse_after_change_cm"] - 4.0) < 1e-9
+    assert abs(out["rmse_adapted_cm_max"] - 1.4) < 1e-9 and abs(out["adapted_over_before_max"] - 1.4) < 1e-9
+    assert abs(out["oracle_with_payload_cm"] - 1.0) < 1e-9 and out["detected_s_max"] == 4.0
+    # a change that never recovered, or a run without the scenario, leaves no maximum to claim
+    assert aggregate([run(20.0, None, 0.012)])["recover_s_max"] is None
+    missing = aggregate([{"report": None, "wall_s": 10.0}])
+    assert missing["runs_passed"] == 0 and missing["recover_s_max"] is None
