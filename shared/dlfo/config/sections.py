@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from dlfo.control.params import GuardParams, IdaPbcParams
+from dlfo.control.params import ChangeParams, GuardParams, IdaPbcParams
 from dlfo.model.params import FitSettings, ModelOptions
 from dlfo.physics.params import JACKAL_LEFT_WHEEL_JOINTS, JACKAL_RIGHT_WHEEL_JOINTS, JACKAL_WHEEL_RADIUS_M
 from dlfo.registration.params import CorrespondenceParams, RegistrationParams
@@ -229,6 +229,10 @@ class ControllerSection(Section):
     #: When a pushed model may take over and when a driving one is reverted
     #: (``dlfo.control.guard.GuardParams``; see the controller's module docstring).
     guard: GuardParams = Field(default_factory=GuardParams)
+    #: When the driving model's live prediction error reports a change of the robot's
+    #: dynamics on ``model/change`` (``dlfo.control.params.ChangeParams``; runs with the
+    #: guard's passes, so not with ``guard.enabled=false``).
+    change: ChangeParams = Field(default_factory=ChangeParams)
 
 
 #: A finite number (no inf, no nan).

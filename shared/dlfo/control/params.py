@@ -3,7 +3,8 @@
 Pure pydantic (no numerical stack), so that the configuration tree (:mod:`dlfo.config`)
 can hold them without loading the control law. The laws that use them:
 :mod:`dlfo.control.ida_pbc` (:class:`IdaPbcParams`, :class:`GainParams`,
-:class:`RawGains`) and :mod:`dlfo.control.guard` (:class:`GuardParams`).
+:class:`RawGains`), :mod:`dlfo.control.guard` (:class:`GuardParams`) and
+:mod:`dlfo.control.change` (:class:`ChangeParams`).
 """
 
 from __future__ import annotations
@@ -234,3 +235,33 @@ class GuardParams(BaseModel):
     #: Revert a driving model once the position error has grown this much [m] above its
     #: smallest value since the model took over (or the reference or activation changed).
     max_tracking_error_m: float = Field(0.2, gt=0)
+
+
+class ChangeParams(BaseModel):
+    """When the controller reports that the robot's dynamics changed
+    (:class:`dlfo.control.change.ChangeDetector`).
+
+    Fed with the driving model's live prediction error [m] at each guard pass of the driving
+    model (``check_every_ticks`` ticks apart: 0.5 s at the default 20 Hz, on a window of
+    ``window_s`` = 3 s). A sample whose window holds a disturbance stays high for about the
+    guard's ``window_s + horizon_s`` (3.5 s by default): ``hold_s`` is longer, so one bump
+    or collision is not taken for a change.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: Off: the driving model is not watched for a change of the dynamics.
+    enabled: bool = True
+    #: The baseline: median of the errors of this first stretch after the (re)arm [s].
+    baseline_s: float = Field(5.0, gt=0)
+    #: The current level: median of the errors of this last stretch [s].
+    window_s: float = Field(2.0, gt=0)
+    #: A rise: the current level above ``rise_factor`` x the baseline ...
+    rise_factor: float = Field(2.0, gt=1)
+    #: ... and above this error [m] ...
+    min_error_m: float = Field(0.005, ge=0)
+    #: ... without interruption for at least this long [s].
+    hold_s: float = Field(5.0, gt=0)
+    #: Samples further apart than this [s] (the robot stood still, the controller was
+    #: inactive) restart the current level and a rise under way.
+    max_gap_s: float = Field(2.0, gt=0)
