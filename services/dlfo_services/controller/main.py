@@ -12,9 +12,10 @@ by :class:`dlfo.control.hotswap.HotSwap` on the guard's live predictions
 (``controller.guard``), which this service feeds with the bus's events; a model taken
 replaces the old one between two ticks. ``select_model`` on ``controller/command``:
 ``nominal``, ``latest``, ``oracle`` or a file in ``controller.model_dir``
-(:func:`dlfo.model.loading.selectable_model`). Status ``info``: ``model_version``,
-``model_candidate``, ``model_accepted``, ``model_refused``, ``reverted_from``,
-``guard_error_m`` [m].
+(:func:`dlfo.model.loading.selectable_model`). A change of the robot's dynamics seen in the
+driving model's error (``controller.change``) is published on ``model/change``. Status
+``info``: ``model_version``, ``model_candidate``, ``model_accepted``, ``model_refused``,
+``reverted_from``, ``guard_error_m`` [m], ``dynamics_changes``, ``dynamics_change_since_ns``.
 
 Safety: a state older than ``controller.max_state_age_s`` gives a zero command; a
 non-finite command is never sent (zero instead, plus a diagnostic). Between a state and
@@ -32,7 +33,7 @@ import numpy as np
 
 from dlfo.config import ConfigError, DlfoConfig, factories
 from dlfo.control.guard import ModelGuard
-from dlfo.control.hotswap import STATUS_FIELDS, Check, Diagnostic, HotSwap, Info, Judgement, LoadedModel, evaluate
+from dlfo.control.hotswap import INITIAL_INFO, Check, Diagnostic, HotSwap, Info, Judgement, LoadedModel, evaluate
 from dlfo.control.ida_pbc import IdaPbcController
 from dlfo.control.references import Reference
 from dlfo.control.scalar import quat_to_rotation
@@ -53,7 +54,7 @@ class ControllerService:
         self.version = initial.name
         self.swap = HotSwap(initial, LoadedModel(factories.nominal_control_model(cfg), -1), self.cc.guard,
                             follow_pushes=self.cc.model == "latest", active=self.cc.autostart,
-                            key=topics.MODEL_WEIGHTS.name)
+                            key=topics.MODEL_WEIGHTS.name, change=self.cc.change)
         self.guard = ModelGuard(self.cc.guard, self.dt)
         self.law = IdaPbcController(initial.model, self.cc.law)
         self.reference: Reference = factories.reference_from_config(self.cc.reference)
@@ -64,7 +65,7 @@ class ControllerService:
         self._state: tuple[m.RobotState, float, np.ndarray, np.ndarray] | None = None
         self.mode = cfg.sim.input.mode
         self.pub_cmd = bus.publisher(topics.CMD_WHEELS)
-        self.pub_status = bus.publisher(topics.CONTROLLER_STATUS)
+        self.pub_status, self.pub_change = bus.publisher(topics.CONTROLLER_STATUS), bus.publisher(topics.MODEL_CHANGE)
         self.ticks = 0
         src = {"truth": topics.STATE_TRUTH, "lidar_odom": topics.STATE_LIDAR_ODOM}.get(self.cc.state_source)
         self.state_topic = src or Topic(self.cc.estimator_topic, m.RobotState, "state")
@@ -74,7 +75,7 @@ class ControllerService:
             import dlfo.model.checkpoint  # noqa: F401 - import torch now, not on the first push
         bus.subscribe(topics.MODEL_WEIGHTS, self._on_weights)
         bus.subscribe(topics.CONTROLLER_COMMAND, self._on_command)
-        bus.info.update(dict.fromkeys(STATUS_FIELDS, ""), model_version=self.version)
+        bus.info.update(INITIAL_INFO, model_version=self.version)
 
     @property
     def follow_pushes(self) -> bool:
@@ -96,8 +97,10 @@ class ControllerService:
         for a in actions:
             if isinstance(a, Info):
                 self.bus.info.update(a.fields)
-            else:
+            elif isinstance(a, Diagnostic):
                 self.bus.diagnostic(a.code, a.detail, key=a.key, level=a.level)
+            else:  # a ChangeReport
+                self.pub_change.put(m.DynamicsChange(**a.fields))
         if request is not None:
             result = evaluate(self.guard, request)
             with self._lock:

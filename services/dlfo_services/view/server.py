@@ -46,7 +46,8 @@ log = logging.getLogger("dlfo.view")
 VIEW_TOPICS = (topics.STATE_TRUTH, topics.STATE_LIDAR_ODOM, topics.LIDAR_SCAN, topics.CMD_WHEELS,
                topics.CONTROLLER_STATUS, topics.REFERENCE, topics.DIAGNOSTICS, topics.MODEL_WEIGHTS,
                topics.ROBOT_APPLIED, topics.WHEELS_ODOM, topics.REGISTRATION_PAIRS, topics.COLLECT_EVENTS,
-               topics.RUN_PHASE, topics.SIM_CLOCK, topics.SIM_COMMAND, topics.CONTROLLER_COMMAND)
+               topics.RUN_PHASE, topics.SIM_CLOCK, topics.SIM_COMMAND, topics.CONTROLLER_COMMAND,
+               topics.MODEL_CHANGE)
 #: Seconds between repeats of the latest reference and model for late clients.
 LATCH_PERIOD_S = 2.0
 _LATCHED = (m.ReferenceTrajectory, m.ModelWeights, m.RunPhase)

@@ -146,6 +146,12 @@ class LiveWindow:
         self._u[j] = np.nan
         self._n += 1
 
+    @property
+    def newest_s(self) -> float | None:
+        """The time of the newest state received [s] (None: none yet)."""
+        last = self._last
+        return None if last is None else last[0]
+
     def note_command(self, u: np.ndarray) -> None:
         """The controller sent ``u`` (m,) for the newest state."""
         with self._lock:

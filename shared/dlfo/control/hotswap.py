@@ -52,6 +52,13 @@ Transitions (the guard of ``controller.guard``, :class:`dlfo.control.params.Guar
   candidate to ``latest`` without judging it.
 - activation (:meth:`~HotSwap.set_active`): restarts the tracking bound; while inactive
   pushes are taken at once (above).
+- dynamics change (``controller.change``, :class:`dlfo.control.change.ChangeDetector`): a
+  model not pushed (nominal, oracle, a file) is also checked at the guard passes while the
+  controller drives (:class:`Check` with ``observe``: its error only, never a revert); the
+  full-window error of the model that drives feeds the detector, which re-arms whenever
+  another model takes over. A change gives a :class:`ChangeReport` (the ``model/change``
+  message), status fields ``dynamics_changes``, ``dynamics_change_since_ns`` and a
+  ``dynamics_changed`` warning.
 
 Versions only grow, and a refused or reverted version is never taken again.
 """
@@ -62,8 +69,9 @@ import logging
 from dataclasses import dataclass
 from enum import Enum
 
+from dlfo.control.change import ChangeDetector, ChangeEvent
 from dlfo.control.guard import ModelGuard, TrackingMonitor, Verdict
-from dlfo.control.params import GuardParams
+from dlfo.control.params import ChangeParams, GuardParams
 from dlfo.physics.terms import HamiltonianModelLike
 
 log = logging.getLogger(__name__)
@@ -73,6 +81,8 @@ FALLBACK_DEPTH = 8
 
 #: The status fields the actions set (besides ``guard_error_m``).
 STATUS_FIELDS = ("model_candidate", "model_accepted", "model_refused", "reverted_from")
+#: The status fields at start-up (``dynamics_change_since_ns``: 0 while none was seen).
+INITIAL_INFO: dict = {**dict.fromkeys(STATUS_FIELDS, ""), "dynamics_changes": 0, "dynamics_change_since_ns": 0}
 
 _NOTHING: tuple = ()
 
@@ -120,6 +130,15 @@ class Diagnostic:
     level: str = "error"
 
 
+@dataclass(frozen=True)
+class ChangeReport:
+    """The robot's dynamics changed: the fields of the ``model/change`` message to publish
+    (``stamp_ns``, ``since_ns`` on the clock of the robot states, ``error_m``, ``baseline_m``
+    [m], ``model_version``, ``source``)."""
+
+    fields: dict
+
+
 @dataclass(frozen=True, eq=False)
 class Judgement:
     """Judge ``candidate`` against ``against`` (the model that drives next); ``verdict``
@@ -133,19 +152,23 @@ class Judgement:
 @dataclass(frozen=True, eq=False)
 class Check:
     """Check the pushed model that drives (or is about to) against its ``fallback``;
-    ``unjudged``: not yet judged on a full window (one-interval check while it is short)."""
+    ``unjudged``: not yet judged on a full window (one-interval check while it is short);
+    ``observe``: a model not pushed, whose error is only measured (never reverted)."""
 
     driving: LoadedModel
     fallback: LoadedModel
     unjudged: bool
+    observe: bool = False
 
 
 @dataclass(frozen=True)
 class Evaluation:
-    """A guard verdict on a request; ``full_window`` False for the one-interval check."""
+    """A guard verdict on a request; ``full_window`` False for the one-interval check;
+    ``t_s``: the time of the newest state in the window [s] (None: unknown)."""
 
     verdict: Verdict
     full_window: bool = True
+    t_s: float | None = None
 
 
 def evaluate(guard: ModelGuard, request: Judgement | Check) -> Evaluation:
@@ -158,11 +181,20 @@ def evaluate(guard: ModelGuard, request: Judgement | Check) -> Evaluation:
             return Evaluation(guard.compare(request.candidate.model, request.against.model))
         except Exception as exc:  # noqa: BLE001 - a model that cannot predict is not taken
             return Evaluation(Verdict("refuse", None, None, 0, 0, f"prediction failed: {exc!r}"))
+    window = getattr(guard, "window", None)  # a stand-in guard may have none
+    t_s = window.newest_s if window is not None else None
+    if request.observe:
+        try:
+            s = guard.score(request.driving.model)
+        except Exception as exc:  # noqa: BLE001 - a model not pushed is never reverted
+            return Evaluation(Verdict("wait", None, None, 0, 0, f"prediction failed: {exc!r}"), t_s=t_s)
+        return Evaluation(Verdict("keep" if s.error_m is not None else "wait", s.error_m, None, s.rollouts,
+                                  s.moving, "observed"), t_s=t_s)
     try:
         verdict = guard.check(request.driving.model, request.fallback.model)
         if verdict.decision == "wait" and request.unjudged:
             return Evaluation(guard.check(request.driving.model, request.fallback.model, early=True), False)
-        return Evaluation(verdict)
+        return Evaluation(verdict, t_s=t_s)
     except Exception as exc:  # noqa: BLE001 - a model that cannot predict does not drive
         return Evaluation(Verdict("revert", None, None, 0, 0, f"prediction failed: {exc!r}"))
 
@@ -177,11 +209,15 @@ class HotSwap:
         follow_pushes: pushes may take over (``latest``); False: pinned to ``initial``.
         active: the controller drives.
         key: the diagnostics' key prefix for pushed models (``<key>/v<version>``).
+        change: the dynamics-change rule (None or disabled: no detection).
+        change_key: the key of the ``dynamics_changed`` diagnostic.
     """
 
     def __init__(self, initial: LoadedModel, nominal: LoadedModel, params: GuardParams, *,
-                 follow_pushes: bool, active: bool, key: str = "model/weights") -> None:
-        self.params, self.key = params, key
+                 follow_pushes: bool, active: bool, key: str = "model/weights",
+                 change: ChangeParams | None = None, change_key: str = "model/change") -> None:
+        self.params, self.key, self.change_key = params, key, change_key
+        self.change = ChangeDetector(change) if change is not None and change.enabled else None
         self.current = initial
         self.nominal = nominal
         self.follow_pushes, self.active = follow_pushes, active
@@ -250,19 +286,35 @@ class HotSwap:
             verdict = Verdict("accept", None, None, 0, 0, "taken while the controller is inactive")
         return Judgement(cand, self.next_model, verdict)
 
-    def resolve(self, request: Judgement | Check, result: Evaluation) -> tuple[Info | Diagnostic, ...]:
+    def resolve(self, request: Judgement | Check,
+                result: Evaluation) -> tuple[Info | Diagnostic | ChangeReport, ...]:
         """Apply the guard's verdict on a request from :meth:`judgement` or :meth:`guard_pass`."""
         if isinstance(request, Judgement):
             return self._judged(request, result.verdict)
         verdict, driving = result.verdict, request.driving
-        if verdict.decision == "keep" and result.full_window:
+        if verdict.decision == "keep" and result.full_window and not request.observe:
             self.proven.add(driving.version)
         out: tuple = _NOTHING
         if verdict.error_m is not None:
             out = (Info({"guard_error_m": round(verdict.error_m, 5)}),)
-        if verdict.decision == "revert":
-            out = out + self.revert(driving, verdict.detail)
+        if verdict.decision == "revert" and not request.observe:
+            return out + self.revert(driving, verdict.detail)
+        if (self.change is not None and result.full_window and verdict.error_m is not None
+                and result.t_s is not None and driving is self.current and self.pending in (None, driving)):
+            event = self.change.update(result.t_s, verdict.error_m)
+            if isinstance(event, ChangeEvent):
+                out = out + self._changed(event, driving)
         return out
+
+    def _changed(self, event: ChangeEvent, driving: LoadedModel) -> tuple[Info | Diagnostic | ChangeReport, ...]:
+        since_ns = max(0, int(round(event.since_s * 1e9)))
+        log.warning("dynamics changed under model %s: %s", driving.name, event.describe())
+        return (Info({"dynamics_changes": self.change.changes if self.change else 0,
+                      "dynamics_change_since_ns": since_ns}),
+                Diagnostic("dynamics_changed", f"model {driving.name}: {event.describe()}", self.change_key, "warn"),
+                ChangeReport({"stamp_ns": max(0, int(round(event.t_s * 1e9))), "since_ns": since_ns,
+                              "error_m": event.error_m, "baseline_m": event.baseline_m,
+                              "model_version": driving.name, "source": event.source}))
 
     def _judged(self, req: Judgement, verdict: Verdict) -> tuple[Info | Diagnostic, ...]:
         cand = req.candidate
@@ -316,6 +368,8 @@ class HotSwap:
         self.tracking.reset()
         self._check_now = True
         self.current = pending
+        if self.change is not None:
+            self.change.rearm()  # the error is the new model's: a new baseline
         log.info("now using model %s", pending.name)
         return pending
 
@@ -348,8 +402,11 @@ class HotSwap:
         self._guard_ticks, self._check_now, self._checked_at = 0, False, intervals
         if waiting:
             return self.judgement(intervals)
-        if not driving.pushed or driving.version in self.refused or not (self.active or force):
+        if not (self.active or force):
             return None
+        if not driving.pushed or driving.version in self.refused:
+            # only watched for a change of the dynamics, while it drives
+            return Check(driving, driving, False, observe=True) if self.change is not None and self.active else None
         return Check(driving, self.fallback_for(driving), unjudged)
 
     # -- reverting ------------------------------------------------------------------------

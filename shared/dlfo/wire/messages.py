@@ -277,6 +277,24 @@ class ControllerStatus(Message):
     compute_ms: float = 0.0
 
 
+class DynamicsChange(Message):
+    """The robot's dynamics changed (``model/change``, from the controller): the driving
+    model's error rose and stayed above its baseline (:mod:`dlfo.control.change`).
+
+    ``stamp_ns``: when it was detected and ``since_ns`` when the rise began, both on the
+    clock of the robot states; ``error_m``: the error level then, ``baseline_m``: the level
+    it rose from [m] (``source`` ``prediction``: the live open-loop prediction error of the
+    controller's guard; ``tracking``: the position error); ``model_version``: the model
+    that drove.
+    """
+
+    since_ns: int = Field(ge=0)
+    error_m: float = Field(ge=0, allow_inf_nan=False)
+    baseline_m: float = Field(ge=0, allow_inf_nan=False)
+    model_version: str = ""
+    source: Literal["prediction", "tracking"] = "prediction"
+
+
 class SimCommand(Message):
     """An experiment command to the simulator (``sim/command``); ``set_lidar`` turns the
     LiDAR on or off (``lidar``): an experiment that reads no clouds saves their casting."""
@@ -344,6 +362,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ReferenceTrajectory,
         ServiceStatus,
         ControllerStatus,
+        DynamicsChange,
         SimCommand,
         ControllerCommand,
         TrajectoryEvent,

@@ -58,6 +58,8 @@ SIM_CLOCK = Topic("sim/clock", m.Tick, "state")
 COLLECT_EVENTS = Topic("collect/events", m.TrajectoryEvent, "journal")
 ROBOT_APPLIED = Topic("robot/applied", m.AppliedInput, "journal")
 RUN_PHASE = Topic("run/phase", m.RunPhase, "event")
+#: The controller saw the robot's dynamics change (the driving model's error rose).
+MODEL_CHANGE = Topic("model/change", m.DynamicsChange, "event")
 
 
 def status_topic(service: str) -> Topic:
@@ -86,6 +88,7 @@ ALL_TOPICS: dict[str, Topic] = {
         COLLECT_EVENTS,
         ROBOT_APPLIED,
         RUN_PHASE,
+        MODEL_CHANGE,
     )
 }
 
