@@ -56,9 +56,9 @@ Transitions (the guard of ``controller.guard``, :class:`dlfo.control.params.Guar
   model not pushed (nominal, oracle, a file) is also checked at the guard passes while the
   controller drives (:class:`Check` with ``observe``: its error only, never a revert); the
   full-window error of the model that drives feeds the detector, which re-arms whenever
-  another model takes over. A change gives a :class:`ChangeReport` (the ``model/change``
-  message), status fields ``dynamics_changes``, ``dynamics_change_since_ns`` and a
-  ``dynamics_changed`` warning.
+  another model takes over and at a new reference. A change gives a :class:`ChangeReport`
+  (the ``model/change`` message), status fields ``dynamics_changes``,
+  ``dynamics_change_since_ns`` and a ``dynamics_changed`` warning.
 
 Versions only grow, and a refused or reverted version is never taken again.
 """
@@ -355,7 +355,11 @@ class HotSwap:
         return None if active else self.judgement(intervals)
 
     def reference_changed(self) -> None:
+        """A new reference: the tracking bound restarts, and the dynamics-change baseline (the
+        error depends on the motion asked for)."""
         self.tracking.reset()
+        if self.change is not None:
+            self.change.rearm()
 
     # -- the control step -----------------------------------------------------------------
     def take_pending(self) -> LoadedModel | None:

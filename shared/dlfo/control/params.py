@@ -256,9 +256,11 @@ class ChangeParams(BaseModel):
     baseline_s: float = Field(5.0, gt=0)
     #: The current level: median of the errors of this last stretch [s].
     window_s: float = Field(2.0, gt=0)
-    #: A rise: the current level above ``rise_factor`` x the baseline ...
-    rise_factor: float = Field(2.0, gt=1)
-    #: ... and above this error [m] ...
+    #: A rise: the current level above ``rise_factor`` x the baseline (a 22 kg robot with
+    #: 2.5x the wheel damping under the 16 kg nominal, tracking a 2 m circle: 23x; 26 kg:
+    #: 1.55x) ...
+    rise_factor: float = Field(1.5, gt=1)
+    #: ... and above this error [m] (the exact model scores about 3 mm at 20 Hz) ...
     min_error_m: float = Field(0.005, ge=0)
     #: ... without interruption for at least this long [s].
     hold_s: float = Field(5.0, gt=0)
