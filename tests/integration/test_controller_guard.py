@@ -31,13 +31,13 @@ MAX_TRACKING_ERROR_M = 0.30
 MAX_REACTION_S = 3.0
 
 
-def _procs(bus_sets):
+def _procs(bus_sets, model: str = "latest"):
     sim = subprocess.Popen(
         dlfo_argv("run", "sim_robot",
                   *set_args(bus_sets + ["sim.clock=lockstep", "sim.nominal=true", "sim.world=empty"])),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     ctl = subprocess.Popen(
-        dlfo_argv("run", "controller", *set_args(bus_sets + ["controller.trigger=state", "controller.model=latest"])),
+        dlfo_argv("run", "controller", *set_args(bus_sets + ["controller.trigger=state", f"controller.model={model}"])),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     return sim, ctl
 

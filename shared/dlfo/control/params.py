@@ -260,8 +260,9 @@ class ChangeParams(BaseModel):
     #: 2.5x the wheel damping under the 16 kg nominal, tracking a 2 m circle: 23x; 26 kg:
     #: 1.55x) ...
     rise_factor: float = Field(1.5, gt=1)
-    #: ... and above this error [m] (the exact model scores about 3 mm at 20 Hz) ...
-    min_error_m: float = Field(0.005, ge=0)
+    #: ... and above this error [m] (the exact model scores 0.4 mm on the simulated robot,
+    #: 3 mm on the RK4 plant of :mod:`dlfo.control.plant`) ...
+    min_error_m: float = Field(0.002, ge=0)
     #: ... without interruption for at least this long [s].
     hold_s: float = Field(5.0, gt=0)
     #: Samples further apart than this [s] (the robot stood still, the controller was

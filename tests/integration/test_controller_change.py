@@ -1,0 +1,63 @@
+"""The controller reports a change of the robot's dynamics over the bus: the simulated robot
+(lockstep clock, nominal parameters, no LiDAR) tracks a lemniscate under the controller
+pinned to the nominal model, then gets a 16 kg payload (twice its mass); the controller
+publishes ``model/change``. No learner. A lemniscate, not a circle: its speed varies, and a
+mass shows in the prediction error only under acceleration (on a steady circle the wheel
+damping alone sets the motion)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from dlfo.runtime.bus import Bus
+from dlfo.wire import messages as m
+from dlfo.wire import topics
+from tests.conftest import stop_process, wait_for
+from tests.integration.test_controller_guard import PERIOD_S, _procs
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+PAYLOAD_KG = 16.0
+#: Seconds of tracking (robot time) before the payload, and the most the report may take after.
+BEFORE_S, REPORT_WITHIN_S = 15.0, 15.0
+
+
+@pytest.mark.timeout(120)
+def test_a_payload_is_reported_on_model_change(bus_cfg, bus_sets):
+    sim, ctl = _procs(bus_sets + ["controller.change.min_error_m=0.001"], model="nominal")
+    try:
+        with Bus(bus_cfg.bus, "operator") as bus:
+            lock = threading.Lock()
+            states: list[m.RobotState] = []
+            changes: list[m.DynamicsChange] = []
+            diags: list[m.Diagnostic] = []
+            bus.subscribe(topics.STATE_TRUTH, lambda s: (lock.acquire(), states.append(s), lock.release()))
+            bus.subscribe(topics.MODEL_CHANGE, changes.append)
+            bus.subscribe(topics.DIAGNOSTICS, diags.append)
+            info: list[tuple[float, dict]] = []
+            bus.subscribe(topics.status_topic("controller"),
+                          lambda s: info.append((states[-1].stamp_ns / 1e9 if states else 0.0, dict(s.info))))
+            sim_cmd, ref = bus.publisher(topics.SIM_COMMAND), bus.publisher(topics.REFERENCE)
+            wait_for(lambda: states, 30, what="closed loop running")
+            sim_cmd.put(m.SimCommand(action="set_lidar", lidar=False))
+            ref.put(m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)),
+                                          params={"a_m": 2.0, "period_s": PERIOD_S}))
+            t0 = states[-1].stamp_ns / 1e9
+            wait_for(lambda: states[-1].stamp_ns / 1e9 - t0 >= BEFORE_S, 60, what="tracking before the payload")
+            assert not changes, changes
+            t_payload = states[-1].stamp_ns / 1e9
+            sim_cmd.put(m.SimCommand(action="set_payload", payload_mass_kg=PAYLOAD_KG))
+            wait_for(lambda: changes or states[-1].stamp_ns / 1e9 - t_payload > REPORT_WITHIN_S, 60,
+                     what="a report after the payload")
+            errors = [(round(t - t_payload, 1), i.get("guard_error_m")) for t, i in info]
+            assert changes, f"no model/change within {REPORT_WITHIN_S} s of the payload; guard errors {errors}"
+            c = changes[0]
+            assert c.model_version == "nominal" and c.source == "prediction" and c.error_m > c.baseline_m
+            assert c.since_ns / 1e9 >= t_payload - 1.0 and c.stamp_ns / 1e9 - t_payload <= REPORT_WITHIN_S
+            assert any(d.code == "dynamics_changed" and d.source == "controller" for d in diags)
+    finally:
+        stop_process(ctl)
+        stop_process(sim)
