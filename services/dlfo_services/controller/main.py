@@ -10,11 +10,10 @@ A ``model/weights`` push is verified in the subscriber thread (:func:`dlfo.model
 load_control_model`); whether it takes over, is refused or is reverted later is decided
 by :class:`dlfo.control.hotswap.HotSwap` on the guard's live predictions
 (``controller.guard``), which this service feeds with the bus's events; a model taken
-replaces the old one between two ticks. ``select_model`` on ``controller/command``:
-``nominal``, ``latest``, ``oracle`` or a file in ``controller.model_dir``
-(:func:`dlfo.model.loading.selectable_model`). A change of the robot's dynamics seen in the
-driving model's error (``controller.change``) is published on ``model/change``. Status
-``info``: ``model_version``, ``model_candidate``, ``model_accepted``, ``model_refused``,
+replaces the old one between two ticks. ``select_model`` (``controller/command``): ``nominal``,
+``latest``, ``oracle`` (with a payload) or a file in ``controller.model_dir``. A change of the
+robot's dynamics seen in the driving model's error (``controller.change``) goes on ``model/change``.
+Status ``info``: ``model_version``, ``model_candidate``, ``model_accepted``, ``model_refused``,
 ``reverted_from``, ``guard_error_m`` [m], ``dynamics_changes``, ``dynamics_change_since_ns``.
 
 Safety: a state older than ``controller.max_state_age_s`` gives a zero command; a
@@ -129,7 +128,8 @@ class ControllerService:
             choice = selectable_model(cmd.model, self.cc.model_dir, allow_oracle=self.cc.allow_oracle)
             named = choice in NAMED_MODELS
             chosen = None if choice == "latest" else LoadedModel(
-                factories.named_control_model(choice, self.cfg) if named else load_model_file(choice, self.dt), -1)
+                factories.named_control_model(choice, self.cfg, cmd.payload_mass_kg, cmd.payload_offset_m) if named
+                else load_model_file(choice, self.dt), -1)
         except (ModelRejected, OSError, ValueError, KeyError, RuntimeError) as exc:
             why = exc.reason if isinstance(exc, ModelRejected) else exc
             self.bus.diagnostic("model_refused", f"select {cmd.model!r:.200}: {why}",

@@ -103,6 +103,7 @@ class Learner:
         bus.subscribe(topics.COLLECT_EVENTS, self.data.add_event)
         bus.subscribe(topics.CMD_WHEELS, self.data.add_command, with_bytes=True)
         bus.subscribe(topics.STATE_TRUTH, self.data.add_truth, with_bytes=True)
+        bus.subscribe(topics.MODEL_CHANGE, self.on_change)
         self.rounds_trained = 0  # rounds that trained a candidate (a round can find too little data)
         self.bus.info.update({names.ROUNDS: 0, names.ROUNDS_TRAINED: 0, names.TRAINING: False,
                               names.MODEL_VERSION: 0})
@@ -200,6 +201,12 @@ class Learner:
         """A change of the robot's dynamics reported by the controller: adapt on the
         closed-loop driving since its start (``learner.adapt``)."""
         if not self.lc.adapt.enabled:
+            return
+        version = change.model_version
+        if not (version.startswith("v") and version[1:].isdigit() and 0 < int(version[1:]) <= self.version):
+            # a model this learner did not push (the nominal, the oracle, a file): nothing of
+            # its own to adapt; it starts adapting only once one of its models drives
+            log.info("dynamics change reported for model %r, not one of this learner's: not adapting", version)
             return
         with self.data.lock:
             starts = [e for e in self.data.events if e.event == "start"]

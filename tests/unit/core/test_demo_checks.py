@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from dlfo.apps.demo import NO_HELDOUT_METRES, STARTS_DEG, evaluate_checks, heldout_metres, print_table
-from dlfo.apps.report import DemoReport, TrackingResult, write_report
+from dlfo.apps.report import DemoReport, write_report
 
 #: A ``report.json`` as ``dlfo demo`` writes it (a ROS 2 run; config cut to its ``demo``
 #: section and the paths to three points), with the checks the demo recorded.
@@ -229,14 +229,16 @@ def test_report_keys_of_a_stopped_and_an_adaptation_run() -> None:
     assert report.model_dump(mode="json") == stopped
     assert list(report.model_dump(mode="json")) == list(stopped)
     # --scenario payload-change: the adaptation after the tracking
-    row = stored["tracking"]["lemniscate"]["learned"]
+    phase = {"change": "payload added", "t_change_s": 30.0, "rmse_before_m": 0.01, "rmse_first_window_m": 0.04,
+             "recover_s": 20.0, "rmse_adapted_m": 0.012, "detected_s": 4.0, "pushes": [3, 4], "swaps": [[38.0, "v4"]],
+             "nominal_m": 0.03, "oracle_m": 0.01}
     adapted = dict(stored)
-    adapted["adaptation"] = {"before": row, "after_change": row, "pushes_after_change": [3, 4], "new_model": row}
+    adapted["adaptation"] = {"reference": "lemniscate", "phases": [phase], "series": {"t": [0.0], "err_m": [0.01]}}
     keys = list(stored)
     at = keys.index("tracking") + 1
     adapted = {k: adapted[k] for k in [*keys[:at], "adaptation", *keys[at:]]}
     report = DemoReport.model_validate(adapted)
-    assert isinstance(report.adaptation.new_model, TrackingResult)
+    assert report.adaptation.phases[0].recover_s == 20.0
     assert report.model_dump(mode="json") == adapted and list(report.model_dump(mode="json")) == list(adapted)
 
 

@@ -41,6 +41,7 @@ SAMPLES = [
     m.WheelOdometry(left=1.0, right=1.0),
     m.Tick(sim_time_s=1.5, step=30),
     m.RunPhase(phase="evaluate", detail="empty"),
+    m.DynamicsChange(stamp_ns=20, since_ns=10, error_m=0.02, baseline_m=0.004, model_version="v3", source="prediction"),
 ]
 
 
