@@ -61,3 +61,44 @@ def test_a_payload_is_reported_on_model_change(bus_cfg, bus_sets):
     finally:
         stop_process(ctl)
         stop_process(sim)
+
+
+#: A 1 s push: about 40 % of the robot's weight, sideways (world y) while it tracks.
+PUSH_N, PUSH_S, QUIET_S = (0.0, 60.0), 1.0, 20.0
+
+
+@pytest.mark.timeout(120)
+def test_a_one_second_push_is_no_change(bus_cfg, bus_sets):
+    """The same detector settings that report the payload above see a 1 s push knock the
+    robot off its path and recover: no ``model/change`` (nothing for the learner to adapt to)."""
+    sim, ctl = _procs(bus_sets + ["controller.change.min_error_m=0.001"], model="nominal")
+    try:
+        with Bus(bus_cfg.bus, "operator") as bus:
+            states: list[m.RobotState] = []
+            changes: list[m.DynamicsChange] = []
+            bus.subscribe(topics.STATE_TRUTH, states.append)
+            bus.subscribe(topics.MODEL_CHANGE, changes.append)
+            errors: list[float] = []
+            bus.subscribe(topics.status_topic("controller"),
+                          lambda s: errors.append(float(s.info.get("guard_error_m") or 0.0)))
+            sim_cmd, ref = bus.publisher(topics.SIM_COMMAND), bus.publisher(topics.REFERENCE)
+            wait_for(lambda: states, 30, what="closed loop running")
+            sim_cmd.put(m.SimCommand(action="set_lidar", lidar=False))
+            ref.put(m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)),
+                                          params={"a_m": 2.0, "period_s": PERIOD_S}))
+            t0 = states[-1].stamp_ns / 1e9
+            wait_for(lambda: states[-1].stamp_ns / 1e9 - t0 >= BEFORE_S, 60, what="tracking before the push")
+            quiet_errors = list(errors)
+            t_push = states[-1].stamp_ns / 1e9
+            sim_cmd.put(m.SimCommand(action="push", push_force_n=PUSH_N, push_duration_s=PUSH_S))
+            wait_for(lambda: states[-1].stamp_ns / 1e9 - t_push >= QUIET_S, 60, what="tracking after the push")
+            pushed = [s for s in states if t_push <= s.stamp_ns / 1e9 <= t_push + 2.0]
+            lateral = max(abs(float(s.linear_velocity[1])) for s in pushed)
+    finally:
+        stop_process(ctl)
+        stop_process(sim)
+    assert lateral > 0.05, f"the push did not move the robot sideways ({lateral:.3f} m/s)"
+    # the push shows in the guard's error (so the detector saw it) ...
+    assert max(errors[len(quiet_errors):]) > 2 * max(np.median(quiet_errors), 1e-4), (quiet_errors, errors)
+    # ... and is not taken for a change of the robot's dynamics
+    assert changes == [], changes

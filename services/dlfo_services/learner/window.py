@@ -154,10 +154,17 @@ class OnlineDataset:
         self.adapt_steps = 0
         self.adapt_dt_s = 0.0
         self.adapt_used = 0
+        #: (scan n, scan n+1) stamps [ns] of the pairs since the change, in arrival order
+        self.adapt_pairs: list[tuple[int, int]] = []
 
     def add_pair(self, p: m.Correspondences, encoded: bytes | None = None) -> None:
         with self.lock:
             self.streams["pairs"].append(p, encoded)
+            if self.adapt_since_ns is not None and p.scan_stamps_ns[0] >= self.adapt_since_ns:
+                self.adapt_pairs.append((int(p.scan_stamps_ns[0]), int(p.scan_stamps_ns[1])))
+                excess = len(self.adapt_pairs) - 4 * self.max_trajectories * max(self.adapt_steps, 1)
+                if excess > 0:  # far more than the window can use (4 pairs per interval at most)
+                    del self.adapt_pairs[:excess]
             last = self.events[-1] if self.events else None
             if last is None or last.event == "start" or p.scan_stamps_ns[0] <= last.stamp_ns:
                 # inside a trajectory (or no trajectory marks at all, as on a real robot)
@@ -186,27 +193,44 @@ class OnlineDataset:
     def begin_adaptation(self, since_ns: int, steps: int, dt_s: float) -> None:
         """From now on train on closed-loop driving since ``since_ns`` [ns] (the reported
         start of a change of the robot's dynamics), cut into trajectories of ``steps``
-        intervals of ``dt_s`` [s]; a later change starts again from its own start."""
+        intervals of ``dt_s`` [s]; a later change starts again from its own start. The
+        pairs that arrived since the change are taken from the window."""
         with self.lock:
             self.adapt_since_ns, self.adapt_steps, self.adapt_dt_s = int(since_ns), int(steps), float(dt_s)
             self.adapt_used = 0
+            pairs = self.streams["pairs"]
+            self.adapt_pairs = []
+            for t, b in zip(pairs.stamps, pairs.payloads, strict=True):
+                if t >= since_ns:
+                    c = codec.decode(b, m.Correspondences)
+                    if c.scan_stamps_ns[0] >= since_ns:
+                        self.adapt_pairs.append((int(c.scan_stamps_ns[0]), int(c.scan_stamps_ns[1])))
 
     def adaptation_starts(self) -> list[int]:
         """Start stamps [ns] of the complete closed-loop trajectories since the change (none
-        before :meth:`begin_adaptation`): the intervals with registered pairs after the
-        change, in runs split where the pairs pause (:func:`~dlfo.learning.dataset.splits_run`),
-        cut into whole trajectories of ``adapt_steps`` intervals. Call with the lock held."""
-        if self.adapt_since_ns is None:
+        before :meth:`begin_adaptation`). The registered pairs since the change form chains
+        (each pair's scan n is the previous pair's scan n+1; a LiDAR slower than the control
+        loop, or scans skipped by a busy registration, give pairs over several intervals);
+        a chain breaks where the registration restarted or paused for more than
+        :func:`~dlfo.learning.dataset.splits_run` allows. Each chain is cut into whole
+        trajectories of ``adapt_steps`` intervals, each starting at a pair's scan n. Call
+        with the lock held."""
+        if self.adapt_since_ns is None or not self.adapt_pairs:
             return []
-        dt_ns = int(round(self.adapt_dt_s * 1e9))
-        starts = np.unique(self.streams["pairs"].stamps_array() - dt_ns)  # a pair is stamped at its interval's end
-        starts = starts[starts >= self.adapt_since_ns]
-        if starts.size < self.adapt_steps:
-            return []
-        cuts = np.flatnonzero(splits_run(np.diff(starts) / 1e9, self.adapt_dt_s)) + 1
+        tol = int(STAMP_TOLERANCE * self.adapt_dt_s * 1e9)
+        length = int(round(self.adapt_steps * self.adapt_dt_s * 1e9))
         out: list[int] = []
-        for run in np.split(starts, cuts):
-            out.extend(int(run[k]) for k in range(0, run.size - self.adapt_steps + 1, self.adapt_steps))
+        seg_start: int | None = None
+        prev_end: int | None = None
+        for a, b in sorted(set(self.adapt_pairs)):
+            if prev_end is None or abs(a - prev_end) > tol:  # a new chain
+                seg_start = a
+            prev_end = b
+            if splits_run((b - a) / 1e9, 4 * self.adapt_dt_s):  # a pause inside the pair: after it
+                seg_start = b
+            elif b - seg_start >= length:
+                out.append(seg_start)
+                seg_start = b  # the next trajectory starts at this pair's scan n+1
         return out
 
     def adaptation_counts(self) -> tuple[int, int]:

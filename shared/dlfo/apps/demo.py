@@ -258,12 +258,20 @@ class Experiment:
         self.drain()
         self.episode_versions = []
         self.sim.put(st(m.SimCommand(action="resume")))
-        out = []
+        # the placed state is the first: the controller's reference starts at its answer to it
+        out = [placed]
+        if on_state is not None:
+            on_state(0, placed)
         while len(out) < steps:
             try:
-                out.append(self.states.get(timeout=20))
+                state = self.states.get(timeout=20)
             except queue.Empty:
                 raise DemoError("the closed loop stopped (no state for 20 s)") from None
+            if state.stamp_ns <= placed.stamp_ns:
+                # the placed state once more (the simulator sends its current state again when
+                # a command reaches it while it waits), or one from before it
+                continue
+            out.append(state)
             if on_state is not None:
                 on_state(len(out) - 1, out[-1])
         self.ctl.put(self.stamped(m.ControllerCommand(action="deactivate")))

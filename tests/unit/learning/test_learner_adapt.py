@@ -87,3 +87,45 @@ def test_pruning_keeps_the_closed_loop_driving_since_the_change():
     kept = data.streams["pairs"].stamps_array()
     assert kept.min() <= 18 * S and kept.min() >= 16 * S
     assert len(data.adaptation_starts()) >= 4
+
+
+def test_pairs_over_several_intervals_still_make_trajectories():
+    """A LiDAR slower than the control loop, and scans a busy registration skipped: pairs span
+    1 to 4 intervals, one after the other; a restart of the chain (a pair whose scan n is not
+    the previous scan n+1) and a long pause inside a pair both cut it."""
+    data = OnlineDataset(max_trajectories=16)
+    data.begin_adaptation(0, steps=60, dt_s=DT)
+    rng = np.random.default_rng(3)
+    t, pts = 0, np.zeros((4, 3), np.float32)
+    while t < 20 * S:
+        span = int(rng.integers(1, 5)) * STEP_NS
+        data.add_pair(m.Correspondences(stamp_ns=t + span, src=pts, dst=pts, requested=4, scan_stamps_ns=(t, t + span)))
+        t += span
+    starts = data.adaptation_starts()
+    assert len(starts) == 6 and starts[0] == 0  # 20 s of driving: six whole 3 s trajectories
+    assert all(b - a >= 3 * S for a, b in zip(starts, starts[1:], strict=False))
+    # the chain restarts at 25 s (after a gap), and a pair over a 2 s pause starts it again after it
+    for a, b in [(25 * S + k * STEP_NS, 25 * S + (k + 1) * STEP_NS) for k in range(70)] + [(28.5 * S, 30.5 * S)]:
+        data.add_pair(m.Correspondences(stamp_ns=int(b), src=pts, dst=pts, requested=4, scan_stamps_ns=(int(a), int(b))))
+    later = [s for s in data.adaptation_starts() if s >= 25 * S]
+    assert later == [25 * S]
+
+
+def test_trajectories_of_pairs_over_several_intervals_are_usable_for_a_round():
+    from dlfo_services.learner.window import usable_trajectories
+
+    data = OnlineDataset(max_trajectories=16)
+    data.begin_adaptation(0, steps=60, dt_s=DT)
+    rng = np.random.default_rng(4)
+    t = 0
+    while t < 13 * S:
+        span = int(rng.integers(1, 4)) * STEP_NS
+        for k in range(span // STEP_NS):  # the robot's record of each interval
+            data.add_applied(m.AppliedInput(stamp_ns=t + k * STEP_NS, left=0.1, right=0.1))
+        pts = rng.random((8, 3)).astype(np.float32)
+        data.add_pair(m.Correspondences(stamp_ns=t + span, src=pts, dst=pts, requested=8, scan_stamps_ns=(t, t + span)))
+        t += span
+    rec = EncodedSnapshot(data.adaptation_snapshot().payloads).decode()
+    ts = build_trajectories(rec, m_corr=8, steps=60)
+    assert ts.u.shape[:2] == (4, 60)
+    assert usable_trajectories(ts, 0.8).all(), ts.covered().mean(axis=1)
