@@ -106,7 +106,8 @@ def test_pairs_over_several_intervals_still_make_trajectories():
     assert all(b - a >= 3 * S for a, b in zip(starts, starts[1:], strict=False))
     # the chain restarts at 25 s (after a gap), and a pair over a 2 s pause starts it again after it
     for a, b in [(25 * S + k * STEP_NS, 25 * S + (k + 1) * STEP_NS) for k in range(70)] + [(28.5 * S, 30.5 * S)]:
-        data.add_pair(m.Correspondences(stamp_ns=int(b), src=pts, dst=pts, requested=4, scan_stamps_ns=(int(a), int(b))))
+        data.add_pair(m.Correspondences(stamp_ns=int(b), src=pts, dst=pts, requested=4,
+                                        scan_stamps_ns=(int(a), int(b))))
     later = [s for s in data.adaptation_starts() if s >= 25 * S]
     assert later == [25 * S]
 
