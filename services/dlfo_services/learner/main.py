@@ -211,7 +211,7 @@ class Learner:
         with self.data.lock:
             starts = [e for e in self.data.events if e.event == "start"]
         dt = starts[-1].dt_s if starts else self.cfg.sim.physics.control_period_s
-        self.data.begin_adaptation(change.since_ns, self.lc.adapt.segment_steps, dt)
+        self.data.begin_adaptation(change.since_ns, self.lc.adapt.segment_steps, dt, self.lc.adapt.max_trajectories)
         self.bus.info.update({names.ADAPTING_SINCE_NS: int(change.since_ns)})
         log.info("dynamics changed since %d ns (%s): adapting on closed-loop driving", change.since_ns,
                  change.source)
@@ -236,6 +236,13 @@ class Learner:
         path = Path(name)
         try:
             snap = self.data.adaptation_snapshot() if adapting else self.data.snapshot()
+            if adapting:
+                with self.data.lock:
+                    spans = {k: (st.stamps[0], st.stamps[-1], len(st)) if len(st) else None
+                             for k, st in self.data.streams.items()}
+                log.info("adaptation round: %d trajectories since %d ns; window %s; snapshot %s",
+                         len(snap.payloads["events"]), self.data.adapt_since_ns, spans,
+                         {k: len(v) for k, v in snap.payloads.items()})
             snap.write(path)
             del snap
             dump = self.ckpt / "datasets" / f"round_{self.rounds + 1:03d}.npz" if self.lc.dump_datasets else None

@@ -154,6 +154,7 @@ class OnlineDataset:
         self.adapt_steps = 0
         self.adapt_dt_s = 0.0
         self.adapt_used = 0
+        self.adapt_max = 24
         #: (scan n, scan n+1) stamps [ns] of the pairs since the change, in arrival order
         self.adapt_pairs: list[tuple[int, int]] = []
 
@@ -162,7 +163,7 @@ class OnlineDataset:
             self.streams["pairs"].append(p, encoded)
             if self.adapt_since_ns is not None and p.scan_stamps_ns[0] >= self.adapt_since_ns:
                 self.adapt_pairs.append((int(p.scan_stamps_ns[0]), int(p.scan_stamps_ns[1])))
-                excess = len(self.adapt_pairs) - 4 * self.max_trajectories * max(self.adapt_steps, 1)
+                excess = len(self.adapt_pairs) - 4 * self.adapt_max * max(self.adapt_steps, 1)
                 if excess > 0:  # far more than the window can use (4 pairs per interval at most)
                     del self.adapt_pairs[:excess]
             last = self.events[-1] if self.events else None
@@ -190,13 +191,15 @@ class OnlineDataset:
         with self.lock:
             self.streams["truth"].append(s, encoded)
 
-    def begin_adaptation(self, since_ns: int, steps: int, dt_s: float) -> None:
+    def begin_adaptation(self, since_ns: int, steps: int, dt_s: float, max_trajectories: int = 24) -> None:
         """From now on train on closed-loop driving since ``since_ns`` [ns] (the reported
         start of a change of the robot's dynamics), cut into trajectories of ``steps``
-        intervals of ``dt_s`` [s]; a later change starts again from its own start. The
-        pairs that arrived since the change are taken from the window."""
+        intervals of ``dt_s`` [s], the newest ``max_trajectories`` kept; a later change starts
+        again from its own start. The pairs that arrived since the change are taken from the
+        window."""
         with self.lock:
             self.adapt_since_ns, self.adapt_steps, self.adapt_dt_s = int(since_ns), int(steps), float(dt_s)
+            self.adapt_max = int(max_trajectories)
             self.adapt_used = 0
             pairs = self.streams["pairs"]
             self.adapt_pairs = []
@@ -247,7 +250,7 @@ class OnlineDataset:
         with self.lock:
             starts = self.adaptation_starts()
             self.adapt_used = len(starts)
-            starts = starts[-self.max_trajectories:]
+            starts = starts[-self.adapt_max:]
             truth = self.streams["truth"]
             t_truth = truth.stamps_array()
             tol = int(STAMP_TOLERANCE * self.adapt_dt_s * 1e9)
@@ -296,9 +299,12 @@ class OnlineDataset:
         with self.lock:
             newest = max((t for st in self.streams.values() if (t := st.newest()) is not None), default=0)
             horizon = newest - grace_ns
-            if self.adapt_since_ns is not None:  # closed-loop driving since the change, up to the window's size
-                span = int(self.max_trajectories * self.adapt_steps * self.adapt_dt_s * 1e9)
-                horizon = min(horizon, max(self.adapt_since_ns, newest - span) - margin)
+            if self.adapt_since_ns is not None:
+                # closed-loop driving since the change, up to the window's size behind the newest
+                # pair (pairs come later than the inputs and states of their interval)
+                span = int(self.adapt_max * self.adapt_steps * self.adapt_dt_s * 1e9)
+                newest_pair = self.streams["pairs"].newest() or newest
+                horizon = min(horizon, max(self.adapt_since_ns, newest_pair - span) - margin)
             starts = [e for e in self.events if e.event == "start"][-self.max_trajectories:]
             ends = {e.index: e.stamp_ns for e in self.events if e.event == "end"}
             lo = np.array([(e.initial_state.stamp_ns if e.initial_state is not None else e.stamp_ns) - margin

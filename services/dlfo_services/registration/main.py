@@ -85,8 +85,23 @@ class RegistrationService:
         bus.subscribe(topics.CMD_WHEELS, self.commands.add)
         bus.subscribe(topics.COLLECT_EVENTS, self._on_event)
         bus.subscribe(topics.SIM_COMMAND, lambda c: self._restart.set() if c.action in ("reset", "set_world") else None)
+        self.keeping_up = False  # in one of registration.keep_up_phases
+        self._deskew = self.stage.deskew
+        bus.subscribe(topics.RUN_PHASE, self._on_phase)
+
+    def _on_phase(self, phase: m.RunPhase) -> None:
+        self.keeping_up = phase.phase in self.rc.keep_up_phases
+        self.stage.deskew = "constant_velocity" if self.keeping_up and self._deskew == "refine" else self._deskew
+        self.bus.info.update(keeping_up=self.keeping_up)
 
     def _on_scan(self, scan: m.Scan) -> None:
+        if self.keeping_up:
+            while self.scans.qsize() >= self.rc.queue_size:  # only the newest wait
+                try:
+                    self.scans.get_nowait()
+                except queue.Empty:
+                    break
+                self.bus.count("dropped_pairs")
         try:
             self.scans.put_nowait(scan)
         except queue.Full:

@@ -125,6 +125,12 @@ class RegistrationSection(Section):
     queue_size: int = Field(default=8, ge=1)
     #: Register every scan, however far behind (data collection with a lockstep clock).
     lossless: bool = False
+    #: Run phases (``run/phase``) in which registration keeps up instead, even when
+    #: ``lossless``: only the newest ``queue_size`` scans wait (a pair then spans the ones
+    #: skipped) and each scan is de-skewed with the previous motion only, once. The robot is
+    #: tracking there, and what it drives is learned from while it drives (adaptation): a
+    #: pair minutes late is of no use.
+    keep_up_phases: list[str] = Field(default_factory=lambda: ["adapt"])
     params: RegistrationParams = Field(default_factory=RegistrationParams)
     pairing: CorrespondenceParams = Field(default_factory=CorrespondenceParams)
     #: Motion de-skew of scans whose points carry times (a spinning LiDAR on a moving
@@ -147,7 +153,7 @@ class AdaptSection(Section):
     needed) and trains only on those (a recency window: nothing from before the change),
     warm-started from the model in use, as soon as ``min_train_trajectories`` + ``held_out``
     of them are complete and again with each new one, with ``iterations`` per round. The
-    window grows with the driving up to ``max_trajectories``; the next reported change
+    window grows with the driving up to ``adapt.max_trajectories``; the next reported change
     starts it again."""
 
     enabled: bool = True
@@ -155,6 +161,8 @@ class AdaptSection(Section):
     segment_steps: int = Field(default=60, ge=10)
     #: Iterations of each adaptation round.
     iterations: int = Field(default=60, ge=1)
+    #: Closed-loop trajectories kept (the newest; 72 s of driving at the defaults).
+    max_trajectories: int = Field(default=24, ge=2)
     #: Trajectories to train on besides the held-out ones (``learner.held_out``).
     min_train_trajectories: int = Field(default=2, ge=1)
 

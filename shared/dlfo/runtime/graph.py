@@ -89,7 +89,7 @@ ROLES: tuple[Role, ...] = (
          publishes=(t.LIDAR_SCAN,), reads=(t.LIDAR_POINTS,)),
     Role("registration", ("robot",), "scan registration (with motion de-skew): correspondences and LiDAR odometry",
          publishes=(t.REGISTRATION_PAIRS, t.STATE_LIDAR_ODOM),
-         reads=(t.LIDAR_SCAN, t.CMD_WHEELS, t.COLLECT_EVENTS, t.SIM_COMMAND)),
+         reads=(t.LIDAR_SCAN, t.CMD_WHEELS, t.COLLECT_EVENTS, t.SIM_COMMAND, t.RUN_PHASE)),
     Role("controller", ("robot",), "IDA-PBC on the current model: the only automatic driver",
          publishes=(t.CMD_WHEELS, t.CONTROLLER_STATUS, t.MODEL_CHANGE),
          reads=(t.STATE_TRUTH, t.STATE_LIDAR_ODOM, t.STATE_ODOM, t.REFERENCE, t.MODEL_WEIGHTS,

@@ -81,7 +81,7 @@ def test_a_later_change_starts_the_window_again():
 def test_pruning_keeps_the_closed_loop_driving_since_the_change():
     data = OnlineDataset(max_trajectories=4)
     _drive(data, 0.0, 30.0)
-    data.begin_adaptation(int(3.0 * S), steps=60, dt_s=DT)
+    data.begin_adaptation(int(3.0 * S), steps=60, dt_s=DT, max_trajectories=4)
     data.prune(grace_ns=10 * S)
     # the window holds 4 trajectories of 3 s: the newest 12 s (and a second of margin)
     kept = data.streams["pairs"].stamps_array()
