@@ -220,14 +220,14 @@ class ControllerService:
             return self._zero("control_error", record, repr(exc))
         if not all(map(math.isfinite, ul)):
             return self._zero("nonfinite_command", record, f"law produced {ul}")
-        stamp = state.stamp_ns
-        self.pub_cmd.put(m.WheelCommand(stamp_ns=stamp, mode=self.mode, left=ul[0], right=ul[1],
-                                        model_version=self.version))
+        stamp, version = state.stamp_ns, self.version
+        self.pub_cmd.put(m.WheelCommand(stamp_ns=stamp, mode=self.mode, left=ul[0], right=ul[1], model_version=version))
         self._record(record)
         self.guard.window.note_command(u)
         self.ticks += 1
         self.pub_status.put(m.ControllerStatus(
             stamp_ns=stamp, model_version=self.version, reference_kind=self.reference_kind,
+            reference_t0_ns=self.ref_t0_ns or 0,
             position_error_m=res.position_error_m, yaw_error_rad=res.yaw_error_rad, saturated=res.saturated,
             matching_residual=res.matching_residual_norm, compute_ms=(time.perf_counter() - t_start) * 1e3,
         ))

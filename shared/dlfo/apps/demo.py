@@ -275,6 +275,11 @@ class Experiment:
             if on_state is not None:
                 on_state(len(out) - 1, out[-1])
         self.ctl.put(self.stamped(m.ControllerCommand(action="deactivate")))
+        # the episode's time counts from where the controller's reference did: the placed
+        # state it answered on activation, or (a hand-over that missed it) the next one
+        t0 = next((c.reference_t0_ns for c in reversed(self.ctl_status[-steps:])
+                   if c.reference_t0_ns >= placed.stamp_ns), placed.stamp_ns)
+        out = [s for s in out if s.stamp_ns >= t0]
         versions = list(self.episode_versions)
         return out, (max(set(versions), key=versions.count) if versions else "")
 

@@ -270,6 +270,8 @@ class ControllerStatus(Message):
 
     model_version: str = ""
     reference_kind: str = ""
+    #: The state stamp [ns] the reference's time counts from (0: none yet).
+    reference_t0_ns: int = 0
     position_error_m: float = 0.0
     yaw_error_rad: float = 0.0
     saturated: bool = False
