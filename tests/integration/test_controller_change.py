@@ -78,9 +78,11 @@ def test_a_one_second_push_is_no_change(bus_cfg, bus_sets):
             changes: list[m.DynamicsChange] = []
             bus.subscribe(topics.STATE_TRUTH, states.append)
             bus.subscribe(topics.MODEL_CHANGE, changes.append)
-            errors: list[float] = []
-            bus.subscribe(topics.status_topic("controller"),
-                          lambda s: errors.append(float(s.info.get("guard_error_m") or 0.0)))
+            status: list[tuple[float, float, float]] = []  # (t [s], tracking error [m], guard error [m])
+            bus.subscribe(topics.status_topic("controller"), lambda s: status.append(
+                (states[-1].stamp_ns / 1e9 if states else 0.0, 0.0, float(s.info.get("guard_error_m") or 0.0))))
+            tracking: list[tuple[float, float]] = []
+            bus.subscribe(topics.CONTROLLER_STATUS, lambda c: tracking.append((c.stamp_ns / 1e9, c.position_error_m)))
             sim_cmd, ref = bus.publisher(topics.SIM_COMMAND), bus.publisher(topics.REFERENCE)
             wait_for(lambda: states, 30, what="closed loop running")
             sim_cmd.put(m.SimCommand(action="set_lidar", lidar=False))
@@ -88,17 +90,19 @@ def test_a_one_second_push_is_no_change(bus_cfg, bus_sets):
                                           params={"a_m": 2.0, "period_s": PERIOD_S}))
             t0 = states[-1].stamp_ns / 1e9
             wait_for(lambda: states[-1].stamp_ns / 1e9 - t0 >= BEFORE_S, 60, what="tracking before the push")
-            quiet_errors = list(errors)
             t_push = states[-1].stamp_ns / 1e9
             sim_cmd.put(m.SimCommand(action="push", push_force_n=PUSH_N, push_duration_s=PUSH_S))
             wait_for(lambda: states[-1].stamp_ns / 1e9 - t_push >= QUIET_S, 60, what="tracking after the push")
-            pushed = [s for s in states if t_push <= s.stamp_ns / 1e9 <= t_push + 2.0]
-            lateral = max(abs(float(s.linear_velocity[1])) for s in pushed)
     finally:
         stop_process(ctl)
         stop_process(sim)
-    assert lateral > 0.05, f"the push did not move the robot sideways ({lateral:.3f} m/s)"
-    # the push shows in the guard's error (so the detector saw it) ...
-    assert max(errors[len(quiet_errors):]) > 2 * max(np.median(quiet_errors), 1e-4), (quiet_errors, errors)
-    # ... and is not taken for a change of the robot's dynamics
+    before = [e for t, e in tracking if t0 + 5.0 <= t < t_push]
+    after = [e for t, e in tracking if t_push <= t < t_push + 3.0]
+    # the push knocked the robot well off its path ...
+    assert max(after) > 3 * max(before) and max(after) > 0.02, (max(before), max(after))
+    # ... the guard's prediction error saw it ...
+    g_before = [g for t, _, g in status if t0 + 5.0 <= t < t_push]
+    g_after = [g for t, _, g in status if t_push <= t < t_push + 4.0]
+    assert max(g_after) > 2 * max(np.median(g_before), 1e-4), (g_before, g_after)
+    # ... and it is not taken for a change of the robot's dynamics
     assert changes == [], changes
