@@ -186,12 +186,16 @@ def test_a_subscriber_with_bytes_gets_each_message_with_the_bytes_it_was_decoded
     with Bus(bus_cfg.bus, "learner") as sub_bus, Bus(bus_cfg.bus, "controller") as pub_bus:
         sub_bus.subscribe(topics.CMD_WHEELS, lambda msg, data: got.append((msg, data)), with_bytes=True)
         pub = pub_bus.publisher(topics.CMD_WHEELS)
-        time.sleep(0.3)
-        sent = [m.WheelCommand(stamp_ns=1000 + i, left=0.5 * i, right=-0.25 * i) for i in range(5)]
-        for msg in sent:
-            pub.put(msg)
-        wait_for(lambda: len(got) >= 5, 10, what="five commands")
-    for (msg, data), original in zip(got, sent, strict=True):
+        sent = {}
+        deadline = time.monotonic() + 20
+        while len(got) < 5 and time.monotonic() < deadline:  # commands are not queued for a late subscriber
+            i = len(sent)
+            sent[1000 + i] = m.WheelCommand(stamp_ns=1000 + i, left=0.5 * i, right=-0.25 * i)
+            pub.put(sent[1000 + i])
+            time.sleep(0.05)
+    assert len(got) >= 5, f"{len(got)} of {len(sent)} commands arrived"
+    for msg, data in got:
+        original = sent[msg.stamp_ns]
         assert isinstance(data, bytes)
-        assert (msg.left, msg.right, msg.stamp_ns) == (original.left, original.right, original.stamp_ns)
+        assert (msg.left, msg.right) == (original.left, original.right)
         assert codec.decode(data, m.WheelCommand) == msg  # the very bytes, not another message's

@@ -50,7 +50,7 @@ def test_pairs_and_odometry_from_the_simulator(bus_cfg, bus_sets):
             wait_ready(bus, ["sim_robot", "lidar_ingest", "registration"], timeout_s=90.0)
             plan = make_plans(cfg)[0]
             collector.drive(0, plan)
-            wait_for(lambda: len(pairs) >= 75, 30, what="pairs")
+            wait_for(lambda: len(pairs) >= 75, 90, what="pairs")  # about 10 s alone; a busy machine is slower
             # bad clouds: empty, all-NaN, garbage bytes; the services keep running
             pts = bus.publisher(topics.LIDAR_POINTS)
             pts.put(m.PointCloud(points=np.zeros((0, 3), "<f4")))

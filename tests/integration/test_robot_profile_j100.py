@@ -75,6 +75,7 @@ class Truth:
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.exclusive  # a real-time loop on LiDAR odometry: its settling time is a wall-clock bound
 def test_the_robot_profile_drives_a_j100_to_a_goal_on_lidar_odometry(tmp_path, monkeypatch):
     prof = load_profile(REPO / "deploy" / "profiles" / "robot.yaml")
     port = free_port()
