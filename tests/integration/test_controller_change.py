@@ -25,6 +25,19 @@ PAYLOAD_KG = 16.0
 BEFORE_S, REPORT_WITHIN_S = 15.0, 15.0
 
 
+def _start_lemniscate(bus: Bus, states: list[m.RobotState]) -> tuple[float, object]:
+    """Wait for the closed loop, switch the LiDAR off, send the lemniscate and track it for
+    ``BEFORE_S`` of robot time; returns (its start [s], the simulator's command publisher)."""
+    sim_cmd, ref = bus.publisher(topics.SIM_COMMAND), bus.publisher(topics.REFERENCE)
+    wait_for(lambda: states, 30, what="closed loop running")
+    sim_cmd.put(m.SimCommand(action="set_lidar", lidar=False))
+    ref.put(m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)),
+                                  params={"a_m": 2.0, "period_s": PERIOD_S}))
+    t0 = states[-1].stamp_ns / 1e9
+    wait_for(lambda: states[-1].stamp_ns / 1e9 - t0 >= BEFORE_S, 60, what="tracking before the change")
+    return t0, sim_cmd
+
+
 @pytest.mark.timeout(120)
 def test_a_payload_is_reported_on_model_change(bus_cfg, bus_sets):
     sim, ctl = _procs(bus_sets + ["controller.change.min_error_m=0.001"], model="nominal")
@@ -40,13 +53,7 @@ def test_a_payload_is_reported_on_model_change(bus_cfg, bus_sets):
             info: list[tuple[float, dict]] = []
             bus.subscribe(topics.status_topic("controller"),
                           lambda s: info.append((states[-1].stamp_ns / 1e9 if states else 0.0, dict(s.info))))
-            sim_cmd, ref = bus.publisher(topics.SIM_COMMAND), bus.publisher(topics.REFERENCE)
-            wait_for(lambda: states, 30, what="closed loop running")
-            sim_cmd.put(m.SimCommand(action="set_lidar", lidar=False))
-            ref.put(m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)),
-                                          params={"a_m": 2.0, "period_s": PERIOD_S}))
-            t0 = states[-1].stamp_ns / 1e9
-            wait_for(lambda: states[-1].stamp_ns / 1e9 - t0 >= BEFORE_S, 60, what="tracking before the payload")
+            _, sim_cmd = _start_lemniscate(bus, states)
             assert not changes, changes
             t_payload = states[-1].stamp_ns / 1e9
             sim_cmd.put(m.SimCommand(action="set_payload", payload_mass_kg=PAYLOAD_KG))
@@ -78,18 +85,12 @@ def test_a_one_second_push_is_no_change(bus_cfg, bus_sets):
             changes: list[m.DynamicsChange] = []
             bus.subscribe(topics.STATE_TRUTH, states.append)
             bus.subscribe(topics.MODEL_CHANGE, changes.append)
-            status: list[tuple[float, float, float]] = []  # (t [s], tracking error [m], guard error [m])
-            bus.subscribe(topics.status_topic("controller"), lambda s: status.append(
-                (states[-1].stamp_ns / 1e9 if states else 0.0, 0.0, float(s.info.get("guard_error_m") or 0.0))))
-            tracking: list[tuple[float, float]] = []
+            guard: list[tuple[float, float]] = []  # (t [s], the guard's prediction error [m])
+            bus.subscribe(topics.status_topic("controller"), lambda s: guard.append(
+                (states[-1].stamp_ns / 1e9 if states else 0.0, float(s.info.get("guard_error_m") or 0.0))))
+            tracking: list[tuple[float, float]] = []  # (t [s], the controller's position error [m])
             bus.subscribe(topics.CONTROLLER_STATUS, lambda c: tracking.append((c.stamp_ns / 1e9, c.position_error_m)))
-            sim_cmd, ref = bus.publisher(topics.SIM_COMMAND), bus.publisher(topics.REFERENCE)
-            wait_for(lambda: states, 30, what="closed loop running")
-            sim_cmd.put(m.SimCommand(action="set_lidar", lidar=False))
-            ref.put(m.ReferenceTrajectory(kind="lemniscate", samples=np.zeros((0, 4)),
-                                          params={"a_m": 2.0, "period_s": PERIOD_S}))
-            t0 = states[-1].stamp_ns / 1e9
-            wait_for(lambda: states[-1].stamp_ns / 1e9 - t0 >= BEFORE_S, 60, what="tracking before the push")
+            t0, sim_cmd = _start_lemniscate(bus, states)
             t_push = states[-1].stamp_ns / 1e9
             sim_cmd.put(m.SimCommand(action="push", push_force_n=PUSH_N, push_duration_s=PUSH_S))
             wait_for(lambda: states[-1].stamp_ns / 1e9 - t_push >= QUIET_S, 60, what="tracking after the push")
@@ -101,8 +102,8 @@ def test_a_one_second_push_is_no_change(bus_cfg, bus_sets):
     # the push knocked the robot well off its path ...
     assert max(after) > 3 * max(before) and max(after) > 0.02, (max(before), max(after))
     # ... the guard's prediction error saw it ...
-    g_before = [g for t, _, g in status if t0 + 5.0 <= t < t_push]
-    g_after = [g for t, _, g in status if t_push <= t < t_push + 4.0]
+    g_before = [g for t, g in guard if t0 + 5.0 <= t < t_push]
+    g_after = [g for t, g in guard if t_push <= t < t_push + 4.0]
     assert max(g_after) > 2 * max(np.median(g_before), 1e-4), (g_before, g_after)
     # ... and it is not taken for a change of the robot's dynamics
     assert changes == [], changes

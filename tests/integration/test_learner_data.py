@@ -123,6 +123,22 @@ def test_learner_dataset_equals_the_recording_despite_a_slow_start(tmp_path, bus
         assert set(learner.files) == set(ts.arrays())  # states included: simulation truth
 
 
+def write_synthetic_snapshot(cfg, path, n_traj: int = 3, steps: int = 20, dt: float = 0.05):
+    """A learner window holding ``n_traj`` synthetic trajectories (:func:`_synthetic_trajectories`),
+    written to ``path`` as a round's snapshot; returns their (events, applied, pairs)."""
+    from dlfo_services.learner.window import OnlineDataset
+
+    events, applied, pairs = _synthetic_trajectories(n_traj, steps, cfg.learner.correspondences, dt)
+    data = OnlineDataset(max_trajectories=8)
+    for e in events:
+        data.add_event(e)
+    for a, p in zip(applied, pairs, strict=True):
+        data.add_applied(a)
+        data.add_pair(p)
+    data.snapshot().write(path)
+    return events, applied, pairs
+
+
 def _synthetic_trajectories(n_traj: int, steps: int, m_corr: int, dt: float):
     """(events, applied, pairs) of a known system, stamped on a lockstep-like clock."""
     from dlfo.geometry import matrix_to_quat

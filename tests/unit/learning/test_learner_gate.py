@@ -137,19 +137,11 @@ def test_the_worker_builds_the_round_from_the_snapshot_file(tmp_path):
     from dlfo.config import load_config
     from dlfo.learning.dataset import Recording, build_trajectories
     from dlfo_services.learner.rounds import RoundPolicy
-    from dlfo_services.learner.window import OnlineDataset
     from dlfo_services.learner.worker import prepare
-    from tests.integration.test_learner_data import _synthetic_trajectories
+    from tests.integration.test_learner_data import write_synthetic_snapshot
 
     cfg = load_config(None, ["learner.min_train_trajectories=1", "learner.held_out=2"])
-    events, applied, pairs = _synthetic_trajectories(3, 20, cfg.learner.correspondences, 0.05)
-    data = OnlineDataset(max_trajectories=8)
-    for e in events:
-        data.add_event(e)
-    for a, p in zip(applied, pairs, strict=True):
-        data.add_applied(a)
-        data.add_pair(p)
-    data.snapshot().write(tmp_path / "snap.bin")
+    events, applied, pairs = write_synthetic_snapshot(cfg, tmp_path / "snap.bin")
     prep = prepare(cfg, tmp_path / "snap.bin", RoundPolicy.from_config(cfg.learner), tmp_path / "d" / "round.npz")
     assert prep.ts is not None and prep.diagnostics == []
     assert prep.seen is not None and prep.seen.status() == {

@@ -172,18 +172,10 @@ def test_a_worker_round_computes_scores_nominal_and_data_config_once(tmp_path, m
     from dlfo.config import factories, load_config
     from dlfo.learning import train
     from dlfo_services.learner import worker
-    from dlfo_services.learner.window import OnlineDataset
-    from tests.integration.test_learner_data import _synthetic_trajectories
+    from tests.integration.test_learner_data import write_synthetic_snapshot
 
     cfg = load_config(None, ["learner.min_train_trajectories=1", "learner.held_out=2", "learner.threads=1"])
-    events, applied, pairs = _synthetic_trajectories(3, 20, cfg.learner.correspondences, 0.05)
-    data = OnlineDataset(max_trajectories=8)
-    for e in events:
-        data.add_event(e)
-    for a, p in zip(applied, pairs, strict=True):
-        data.add_applied(a)
-        data.add_pair(p)
-    data.snapshot().write(tmp_path / "snap.bin")
+    write_synthetic_snapshot(cfg, tmp_path / "snap.bin")
 
     calls = {"score": 0, "data_config": 0, "build_model": 0}
 
