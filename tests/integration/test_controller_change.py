@@ -103,7 +103,8 @@ def test_a_one_second_push_is_no_change(bus_cfg, bus_sets):
     assert max(after) > 3 * max(before) and max(after) > 0.02, (max(before), max(after))
     # ... the guard's prediction error saw it ...
     g_before = [g for t, g in guard if t0 + 5.0 <= t < t_push]
-    g_after = [g for t, g in guard if t_push <= t < t_push + 4.0]
+    g_after = [g for t, g in guard if t >= t_push]  # the status comes every 0.2 s of wall time
+    assert g_before and g_after, (len(g_before), len(g_after))
     assert max(g_after) > 2 * max(np.median(g_before), 1e-4), (g_before, g_after)
     # ... and it is not taken for a change of the robot's dynamics
     assert changes == [], changes
