@@ -157,6 +157,7 @@ class OnlineDataset:
         self.adapt_max = 24
         #: (scan n, scan n+1) stamps [ns] of the pairs since the change, in arrival order
         self.adapt_pairs: list[tuple[int, int]] = []
+        self._adapt_starts: tuple[tuple[int, int, tuple[int, int]] | None, list[int]] = (None, [])
 
     def add_pair(self, p: m.Correspondences, encoded: bytes | None = None) -> None:
         with self.lock:
@@ -220,6 +221,9 @@ class OnlineDataset:
         with the lock held."""
         if self.adapt_since_ns is None or not self.adapt_pairs:
             return []
+        key = (self.adapt_since_ns, len(self.adapt_pairs), self.adapt_pairs[-1])
+        if self._adapt_starts[0] == key:  # asked every round decision; pairs only ever arrive
+            return list(self._adapt_starts[1])
         tol = int(STAMP_TOLERANCE * self.adapt_dt_s * 1e9)
         length = int(round(self.adapt_steps * self.adapt_dt_s * 1e9))
         out: list[int] = []
@@ -234,7 +238,8 @@ class OnlineDataset:
             elif b - seg_start >= length:
                 out.append(seg_start)
                 seg_start = b  # the next trajectory starts at this pair's scan n+1
-        return out
+        self._adapt_starts = (key, out)
+        return list(out)
 
     def adaptation_counts(self) -> tuple[int, int]:
         """(complete closed-loop trajectories since the change, how many of them are new

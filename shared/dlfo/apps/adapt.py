@@ -55,15 +55,20 @@ def rmse(t: np.ndarray, err: np.ndarray, t0: float, t1: float) -> float:
 def recovery_s(t: np.ndarray, err: np.ndarray, t_change: float, t_end: float, window_s: float,
                threshold_m: float) -> float | None:
     """Driving after ``t_change`` [s] until the RMSE over the preceding ``window_s`` is at most
-    ``threshold_m`` (the end of the first such window), before ``t_end``; None if never."""
-    sel = (t >= t_change + window_s) & (t <= t_end)
-    for tk in t[sel]:
-        if rmse(t, err, tk - window_s, tk) <= threshold_m:
-            return float(tk - t_change)
-    return None
+    ``threshold_m`` (the end of the first such window), before ``t_end``; None if never.
+    The windows' RMSE of :func:`rmse` (``tk - window_s <= t < tk``), from running sums."""
+    ends = t[(t >= t_change + window_s) & (t <= t_end)]
+    if ends.size == 0:
+        return None
+    sq = np.concatenate(([0.0], np.cumsum(err**2)))
+    lo, hi = np.searchsorted(t, ends - window_s, "left"), np.searchsorted(t, ends, "left")
+    n = hi - lo
+    ok = (n > 0) & (np.sqrt((sq[hi] - sq[lo]) / np.maximum(n, 1)) <= threshold_m)
+    return float(ends[np.argmax(ok)] - t_change) if ok.any() else None
 
 
-def rmse_cm(states: list[m.RobotState], ref_obj: Any, settle_s: float, measure_s: float) -> float:
+def run_rmse_m(states: list[m.RobotState], ref_obj: Any, settle_s: float, measure_s: float) -> float:
+    """Position RMSE [m] of one run against ``ref_obj`` over ``settle_s <= t < settle_s + measure_s``."""
     t, err = position_errors(states, ref_obj)
     return rmse(t, err, settle_s, settle_s + measure_s)
 
@@ -128,7 +133,7 @@ def payload_change(ex: Any, cfg: DlfoConfig, bus: Bus, stop: threading.Event, sa
         if label not in cfg.demo.models:
             continue
         run, _ = ex.episode(tp.start, tp.message, n_pinned, label, select=select)
-        pinned[label] = rmse_cm(run, tp.ref, sc.settle_s, sc.before_s)
+        pinned[label] = run_rmse_m(run, tp.ref, sc.settle_s, sc.before_s)
     ex.sim.put(ex.stamped(remove.model_copy()))
     ex.sim.put(ex.stamped(m.SimCommand(action="set_world", world=cfg.demo.evaluation_world)))
     ex.sim.put(ex.stamped(m.SimCommand(action="set_lidar", lidar=clouds)))
